@@ -55,21 +55,30 @@ def broadcast_dense(
     A: torch.Tensor | None,
     b: torch.Tensor | None,
 ) -> tuple[torch.Tensor, ...]:
-    """Give every argument the batch dimension (expanded views, no copies); empty A/b if None."""
-    batch = max(t.shape[0] for t, nd in ((Q, 3), (q, 2), (G, 3), (h, 2), (A, 3), (b, 2))
-                if t is not None and t.dim() == nd) if any(
-        t is not None and t.dim() == nd for t, nd in ((Q, 3), (q, 2), (G, 3), (h, 2), (A, 3), (b, 2))
-    ) else 1
-    n = q.shape[-1]
+    """Give every argument the batch dimension (expanded views, no copies); empty A/b if None.
+
+    An argument with one dimension fewer than its batched form (``Q [n,n]``, ``q [n]``, ...) is
+    shared across the batch, and so is a batched argument of batch size 1. Any other number of
+    dimensions, or two different batch sizes, raises ``ValueError`` naming the argument.
+    """
+    if A is None or b is None:
+        A, b = q.new_zeros(0, q.shape[-1]), q.new_zeros(0)
+    args = {"Q": (Q, 3), "q": (q, 2), "G": (G, 3), "h": (h, 2), "A": (A, 3), "b": (b, 2)}
+    batch, batch_of = 1, "q"
+    for name, (t, nd) in args.items():
+        if t.dim() not in (nd - 1, nd):
+            raise ValueError(f"QP argument {name} has shape {tuple(t.shape)}: expected {nd} dimensions "
+                             f"(batched) or {nd - 1} (shared across the batch)")
+        if t.dim() == nd and t.shape[0] != 1:
+            if batch != 1 and t.shape[0] != batch:
+                raise ValueError(f"QP argument {name} has batch size {t.shape[0]} but {batch_of} has {batch}")
+            batch, batch_of = int(t.shape[0]), name
 
     def lift(t: torch.Tensor, nd: int) -> torch.Tensor:
-        return t.expand(batch, *t.shape[-(nd - 1):]) if t.dim() == nd else t.unsqueeze(0).expand(
-            batch, *t.shape)
+        core = t.shape[1:] if t.dim() == nd else t.shape
+        return t.expand(batch, *core) if t.dim() == nd else t.unsqueeze(0).expand(batch, *core)
 
-    if A is None or b is None:
-        A = q.new_zeros(0, n)
-        b = q.new_zeros(0)
-    return lift(Q, 3), lift(q, 2), lift(G, 3), lift(h, 2), lift(A, 3), lift(b, 2)
+    return tuple(lift(t, nd) for t, nd in args.values())
 
 
 def solve(

@@ -1,0 +1,35 @@
+# swarmcast: two commands do all set-up on a fresh machine: `make demo` and `make test`.
+PYTHON ?= python3.11
+VENV ?= .venv
+# CPU wheel on this machine; override e.g. TORCH_SPEC="torch==2.13.0 --index-url ..." for CUDA.
+TORCH_SPEC ?= torch==2.13.0
+PY := $(VENV)/bin/python
+PYTEST_ARGS ?=
+
+.PHONY: venv demo test bench lint clean
+
+$(VENV)/.installed: pyproject.toml
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q $(TORCH_SPEC)
+	$(PY) -m pip install -q -e ".[dev]"
+	touch $@
+
+venv: $(VENV)/.installed
+
+demo: venv
+	$(VENV)/bin/swarmcast simulate --config recipes/tiny/simulate.yaml
+
+# pytest exits 5 when it collects no test: that is not a failure of the suite itself.
+test: venv
+	$(PY) -m pytest -q --ignore=tests/benchmarks $(PYTEST_ARGS); rc=$$?; \
+	if [ $$rc -eq 5 ]; then echo "pytest: no tests collected"; exit 0; fi; exit $$rc
+
+bench: venv
+	$(PY) -m pytest tests/benchmarks -m bench -q -s --benchmark-columns=min,mean,median,rounds $(PYTEST_ARGS); \
+	rc=$$?; if [ $$rc -eq 5 ]; then echo "pytest: no benchmarks collected"; exit 0; fi; exit $$rc
+
+lint: venv
+	$(VENV)/bin/ruff check framework plugins tests
+
+clean:
+	rm -rf runs datasets .pytest_cache .benchmarks

@@ -1,0 +1,108 @@
+"""Message passing on the communication graph: the base every channel plugin builds on.
+
+``MessageChannel`` is a TorchRL transform applied after sensing noise. Each step it selects each
+drone's K nearest neighbours by sensed position, asks the subclass which directed links deliver
+this step (:meth:`MessageChannel.delivered`), keeps per (receiver, sender) the latest plan received
+and its age, and exposes them per neighbour slot::
+
+    reads   ("agents","pos_measured") [S,N,3], ("agents","mask") [S,N],
+            ("agents","prev_plan") [S,N,P,3] (what each drone broadcast at the end of last step)
+    writes  ("agents","neighbours") [S,N,K] int64 (-1 padded),
+            ("message","received") [S,N,K,P,3] m, ("message","age") [S,N,K] int64 steps since sent
+            (1 = sent at the end of the previous step), ("message","valid") [S,N,K] bool
+
+A message sent at the end of step k-1 has age 1 at step k; a stale one ages by one per step.
+
+Example:
+    >>> from swarmcast.comm import MessageChannel
+    >>> MessageChannel(n_neighbours=4).n_neighbours
+    4
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from tensordict import TensorDictBase
+from torchrl.data import Bounded, Categorical, Composite, Unbounded
+
+from swarmcast import keys
+from swarmcast.graph import gather_agents, nearest_neighbours
+from swarmcast.interfaces import Channel
+
+_MAX_AGE = 10_000
+
+
+class MessageChannel(Channel):
+    """Perfect delivery on the K-nearest graph; subclasses override :meth:`delivered`."""
+
+    def __init__(self, n_neighbours: int = 4, comm_range: float = math.inf) -> None:
+        super().__init__(in_keys=[keys.AGENT_POS_MEASURED, keys.AGENT_MASK, keys.AGENT_PREV_PLAN],
+                         out_keys=[keys.AGENT_NEIGHBOURS, keys.MSG_RECEIVED, keys.MSG_AGE, keys.MSG_VALID])
+        if n_neighbours < 0:
+            raise ValueError(f"n_neighbours must be >= 0, got {n_neighbours}")
+        if not comm_range > 0:
+            raise ValueError(f"comm_range must be > 0 (inf for unlimited), got {comm_range}")
+        self.n_neighbours = n_neighbours
+        self.comm_range = comm_range
+        self._buffer: torch.Tensor | None = None  # [S,N,N,P,3] latest plan i received from j
+        self._age: torch.Tensor | None = None  # [S,N,N] int64 steps since that plan was sent
+        self._step_index = 0
+
+    def delivered(self, td: TensorDictBase, step_index: int) -> torch.Tensor:
+        """``[S, N(receiver), N(sender)]`` bool: which broadcasts arrive this step (all, here)."""
+        S, N = td[keys.AGENT_MASK].shape
+        return torch.ones(S, N, N, dtype=torch.bool, device=td.device)
+
+    def _exchange(self, td: TensorDictBase, reset: bool) -> TensorDictBase:
+        mask = td[keys.AGENT_MASK]
+        sent = td[keys.AGENT_PREV_PLAN]
+        S, N, P, _ = sent.shape
+        if reset or self._buffer is None or self._buffer.shape[:2] != (S, N):
+            self._step_index = 0
+            # Everyone starts hovering and knows it: the initial plan counts as received.
+            self._buffer = sent[:, None].expand(S, N, N, P, 3).clone()
+            self._age = torch.ones(S, N, N, dtype=torch.int64, device=sent.device)
+        else:
+            self._step_index += 1
+            arrive = self.delivered(td, self._step_index) & mask[:, None, :] & mask[:, :, None]
+            self._buffer = torch.where(arrive[..., None, None], sent[:, None], self._buffer)
+            self._age = torch.where(arrive, 1, (self._age + 1).clamp(max=_MAX_AGE))
+        ids = nearest_neighbours(td[keys.AGENT_POS_MEASURED], mask, self.n_neighbours, self.comm_range)
+        valid = ids >= 0
+        safe = ids.clamp_min(0)
+        s_idx = torch.arange(S, device=ids.device)[:, None, None]
+        r_idx = torch.arange(N, device=ids.device)[None, :, None]
+        received = self._buffer[s_idx, r_idx, safe]  # [S,N,K,P,3]
+        age = self._age[s_idx, r_idx, safe]
+        td.set(keys.AGENT_NEIGHBOURS, ids)
+        td.set(keys.MSG_RECEIVED, torch.where(valid[..., None, None], received, 0.0))
+        td.set(keys.MSG_AGE, torch.where(valid, age, 0))
+        td.set(keys.MSG_VALID, valid)
+        return td
+
+    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
+        return self._exchange(next_tensordict, reset=False)
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        return self._exchange(tensordict_reset, reset=True)
+
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        S, N, P = observation_spec[keys.AGENT_PREV_PLAN].shape[:3]
+        K, dev = self.n_neighbours, observation_spec.device
+        agents = observation_spec["agents"]
+        agents["neighbours"] = Bounded(-1, N - 1, shape=(S, N, K), dtype=torch.int64, device=dev)
+        observation_spec["message"] = Composite(
+            received=Unbounded(shape=(S, N, K, P, 3), dtype=torch.float32, device=dev),
+            age=Bounded(0, _MAX_AGE, shape=(S, N, K), dtype=torch.int64, device=dev),
+            valid=Categorical(2, shape=(S, N, K), dtype=torch.bool, device=dev),
+            shape=(S,), device=dev,
+        )
+        return observation_spec
+
+
+def gather_neighbour_states(td: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
+    """Sensed positions and velocities of each slot's neighbour: ``([S,N,K,3], [S,N,K,3])``."""
+    ids = td[keys.AGENT_NEIGHBOURS]
+    return gather_agents(td[keys.AGENT_POS_MEASURED], ids), gather_agents(td[keys.AGENT_VEL], ids)
