@@ -134,8 +134,8 @@ def from_mapping(cls: type[T], data: dict[str, Any] | None, where: str = "") -> 
         key = unknown[0]
         close = difflib.get_close_matches(key, list(fields), n=1)
         hint = f"; did you mean {close[0]!r}?" if close else ""
-        prefix = f"{where}." if where else ""
-        raise ConfigError(f"unknown key {prefix}{key!r}{hint} Known keys of {where or cls.__name__}: "
+        dotted = f"{where}.{key}" if where else key
+        raise ConfigError(f"unknown key {dotted!r}{hint} Known keys of {where or cls.__name__}: "
                           f"{sorted(fields)}")
     kwargs = {}
     for name, value in data.items():

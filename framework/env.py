@@ -107,6 +107,8 @@ class SwarmEnv(EnvBase):
         )
         self.full_action_spec = Composite(agents=action_agents, shape=(S,), device=dev)
         self.reward_spec = Unbounded(shape=(S, 1), dtype=f32, device=dev)
+        flag = lambda: Categorical(2, shape=(S, 1), dtype=torch.bool, device=dev)  # noqa: E731
+        self.full_done_spec = Composite(done=flag(), terminated=flag(), truncated=flag(), shape=(S,), device=dev)
 
     def _static(self) -> TensorDict:
         return self.scenarios.select(*_STATIC_KEYS).clone()

@@ -86,8 +86,9 @@ def ellipsoid_closest_point(
         dg = -2.0 * (ratio * ratio / denom).sum(dim=-1)
         return g, dg
 
-    # g^(-1/2) is concave in s, so Newton started left of the root climbs to it monotonically; the
-    # lower bound is such a start even when the root hugs the pole at s = 0 (near the hard case).
+    # g^(-1/2) is concave in s (Moré–Sorensen's secular function), so Newton started left of the root
+    # climbs to it monotonically; the lower bound is such a start even when the root hugs the pole at
+    # s = 0 (near the hard case).
     s = lo
     for _ in range(iterations):
         g, dg = secular(s)
@@ -108,7 +109,7 @@ def ellipsoid_closest_point(
     off_ratio = torch.where(on_min_axis, 0.0, c / shift.clamp_min(tiny))
     hard = (torch.where(on_min_axis, c, 0.0).amax(dim=-1) == 0) & ((off_ratio**2).sum(dim=-1) <= 1.0)
     q_off = torch.where(on_min_axis, 0.0, a2 * y_abs / shift.clamp_min(tiny))
-    first_min = torch.nn.functional.one_hot(a2.argmin(dim=-1), 3).to(torch.bool)
+    first_min = torch.arange(3, device=p.device) == a2.argmin(dim=-1, keepdim=True)
     fill = (1.0 - ((q_off / axes) ** 2).sum(dim=-1, keepdim=True)).clamp_min(0.0).sqrt() * axes
     q_hard = torch.where(first_min, fill, q_off)
     q_abs = torch.where(hard.unsqueeze(-1), q_hard, q_abs)
@@ -161,11 +162,12 @@ def ellipsoid_distance(
     as their widest separating slab). We take the best of a fixed grid of directions (plus the centre
     line) as a start, then run Riemannian Newton on the sphere with a vectorised line search.
     ``φ`` is concave and 1-homogeneous, so where ``φ > 0`` its only local maximum on the sphere is the
-    global one and Newton converges quadratically (to ~1e-12 m in a few steps). Alternating projections
-    between the surfaces would converge only linearly, at a rate near ``(R/(R+d))²`` for curvature
-    radii ``R`` (up to 21 m for the scenario semi-axes) and gap ``d`` (about 1 m), i.e. hundreds of
-    projections for 1e-6 m. The result ``max(φ(û), 0)`` is a certified lower bound at every step, exact
-    at convergence, and exactly 0 for overlapping ellipsoids since then no direction separates them.
+    global one and Newton converges quadratically (8 steps reach 1e-15 m on random pairs).
+    Alternating projections between the surfaces would converge only linearly, at a rate near
+    ``(R/(R+d))²`` for curvature radii ``R`` (up to 21 m for the scenario semi-axes) and gap ``d``
+    (about 1 m), i.e. hundreds of projections for 1e-6 m. The result ``max(φ(û), 0)`` is a certified
+    lower bound at every step, exact at convergence, and exactly 0 for overlapping ellipsoids since then
+    no direction separates them.
     """
     center1, axes1, center2, axes2 = torch.broadcast_tensors(center1, axes1, center2, axes2)
     dtype, device = center1.dtype, center1.device
@@ -212,14 +214,34 @@ def ellipsoid_distance(
             + phi.clamp_min(0.0).unsqueeze(-1) * projector
             + u.unsqueeze(-1) * u.unsqueeze(-2)
         )
-        delta, _ = torch.linalg.solve_ex(system, tangent_grad.unsqueeze(-1))
-        trial = _normalise(u.unsqueeze(-2) + steps.unsqueeze(-1) * delta.squeeze(-1).unsqueeze(-2), tiny)
+        delta = _solve_3x3(system, tangent_grad)
+        trial = _normalise(u.unsqueeze(-2) + steps.unsqueeze(-1) * delta.unsqueeze(-2), tiny)
         values = gap_of(trial)
         values = torch.where(torch.isfinite(values), values, -torch.inf)
         best = values.argmax(dim=-1, keepdim=True)
         u = torch.take_along_dim(trial, best.unsqueeze(-1), dim=-2).squeeze(-2)
 
     return ellipsoid_support_gap(u, center1, axes1, center2, axes2).clamp_min(0.0)
+
+
+def _solve_3x3(matrix: torch.Tensor, rhs: torch.Tensor) -> torch.Tensor:
+    """``[..., 3]`` solution of ``matrix [..., 3, 3] @ x = rhs [..., 3]`` by Cramer's rule.
+
+    Closed form because batched LAPACK calls cost milliseconds each on small CPU batches (and check
+    for errors on GPU); our systems are symmetric positive definite and well conditioned.
+    """
+    c0, c1, c2 = matrix[..., 0], matrix[..., 1], matrix[..., 2]  # columns
+    c1_x_c2 = torch.linalg.cross(c1, c2)
+    det = (c0 * c1_x_c2).sum(dim=-1, keepdim=True)
+    x = torch.stack(
+        [
+            (rhs * c1_x_c2).sum(dim=-1),
+            (c0 * torch.linalg.cross(rhs, c2)).sum(dim=-1),
+            (c0 * torch.linalg.cross(c1, rhs)).sum(dim=-1),
+        ],
+        dim=-1,
+    )
+    return x / det
 
 
 def _normalise(v: torch.Tensor, tiny: float) -> torch.Tensor:

@@ -1,16 +1,19 @@
-"""The reduced KKT system of the condensed QP solver, and its implicit-differentiation backward.
+"""The reduced KKT system of the condensed QP solver: reduction, active-set polish, implicit backward.
 
 The condensed solver (:mod:`swarmcast.qp.condensed`) eliminates the equalities with an orthonormal
-null-space basis ``N`` (``w = w_p + N y``) and every slack in closed form, so each interior-point
-Newton system is one ``k × k`` SPD matrix (``k = n - p``, 27 in the DMPC QP)::
+null-space basis ``N`` (``w = w_p + N y``) and every slack in closed form, so each linear system it
+solves is one ``k × k`` SPD matrix (``k = n - p``, 27 in the DMPC QP)::
 
     H(D) = Nᵀ Q N + G'ᵀ diag(D_h) G' + F'ᵀ diag(D_s) F'      with  D_s = D₁ (c₂ + D₂) / (c₂ + D₁ + D₂)
 
-where ``G' = diag(1/ν_h) G N`` and ``F' = diag(1/ν_s) F N`` are the row-normalised reduced rows. This
-module holds those rows (:class:`RowBlock`, shared across the batch when the data is), the assembly
-of ``H``, and the backward pass: the adjoint of the KKT conditions at the solution is the same ``H``
-at the final iterate (complementarity damped by ``δ``), so the backward costs one more ``k × k``
-factorisation and a few matrix-vector products per sample.
+where ``G' = diag(1/ν_h) G N`` and ``F' = diag(1/ν_s) F N`` are the row-normalised reduced rows and
+``D₁, D₂`` belong to a soft row and its slack's ``s ≥ 0``. The same ``H`` serves three purposes:
+
+- the interior-point Newton step (``D = λ / t``);
+- the *polish*: the KKT system of the equality QP on the estimated active set (``D = 1/δ`` on active
+  rows, 0 elsewhere) with iterative refinement, which removes the ``√μ`` error that nearly degenerate
+  rows leave in an interior-point iterate;
+- the backward: the adjoint of the KKT conditions at the solution (``D = λ / (t + δ)``).
 
 Example:
     >>> import torch
@@ -26,36 +29,47 @@ import dataclasses
 
 import torch
 
+from swarmcast.qp.solution import QPStatus
+from swarmcast.qp.structured import SoftQP
+
 Tensor = torch.Tensor
+_F64 = torch.float64
 
 # Chunk of the batch for the per-sample Gram products: keeps the scaled copy of the rows in L2 cache,
 # which measured ~2x faster than one batched call at batch 1400 (the temporary is 40 MB otherwise).
 _GRAM_CHUNK = 96
 
 
+def amax(x: Tensor) -> Tensor:
+    """``[B]`` ``‖x‖∞`` over the last dim (0 for an empty one)."""
+    return x.abs().amax(-1) if x.shape[-1] else x.new_zeros(x.shape[0])
+
+
+def where_rows(mask: Tensor, a: Tensor, b: Tensor | float) -> Tensor:
+    """``a`` where ``mask [B]`` else ``b`` (``where``, so NaN in the other branch cannot leak)."""
+    m = mask.view(-1, *([1] * (a.dim() - 1)))
+    return torch.where(m, a, torch.as_tensor(b, dtype=a.dtype, device=a.device))
+
+
 class RowBlock:
     """Constraint rows ``M`` acting on the reduced variable ``y [B, k]``.
 
-    Shapes: ``M [B, m, k]`` (batched) or ``[1, m, k]`` / ``[m, k]`` with ``shared=True`` (one matrix for the
-    whole batch, e.g. the DMPC dynamic-feasibility rows). Shared rows turn every product into one GEMM
-    over the batch; the Gram product ``Mᵀ diag(d) M`` then is ``d @ vec(M_r M_rᵀ)``.
+    Shapes: ``M [B, m, k]`` (batched) or ``[1, m, k]`` with ``shared=True`` (one matrix for the whole
+    batch, e.g. the DMPC dynamic-feasibility rows). Shared rows turn every product into one GEMM over
+    the batch; the Gram product ``Mᵀ diag(d) M`` then is ``d @ vec(M_r M_rᵀ)``.
     """
 
     def __init__(self, M: Tensor, shared: bool) -> None:
         self.shared = shared
         self.m, self.k = int(M.shape[-2]), int(M.shape[-1])
         if shared:
-            self.M = (M[0] if M.dim() == 3 else M).contiguous()  # [m, k]
+            self.M = M.reshape(self.m, self.k).contiguous()  # [m, k]
             self.Mt: Tensor | None = None
             self.outer: Tensor | None = (self.M[:, :, None] * self.M[:, None, :]).reshape(self.m, -1)
         else:
             self.M = M.contiguous()  # [B, m, k]
             self.Mt = M.transpose(-1, -2).contiguous()  # [B, k, m], rows as a right operand of bmm
             self.outer = None
-
-    def dense(self, batch: int) -> Tensor:
-        """``[B, m, k]`` view of the rows."""
-        return self.M.expand(batch, self.m, self.k) if self.shared else self.M
 
     def mv(self, y: Tensor) -> Tensor:
         """``[B, m]`` ``M y`` for ``y [B, k]``."""
@@ -84,32 +98,32 @@ class RowBlock:
 
 
 def batched_mv(M: Tensor, x: Tensor) -> Tensor:
-    """``[B, m]`` ``M x`` for ``M [B, m, n]`` (possibly expanded) and ``x [B, n]``."""
+    """``[B, m]`` ``M x`` for ``M [B, m, n]`` (possibly an expanded view) and ``x [B, n]``."""
     if M.shape[-2] == 0:
         return x.new_zeros(x.shape[0], 0)
-    if M.dim() == 3 and M.stride(0) == 0:
+    if M.stride(0) == 0:
         return x @ M[0].T
     return torch.bmm(M, x.unsqueeze(-1)).squeeze(-1)
 
 
 def batched_rmv(M: Tensor, u: Tensor) -> Tensor:
-    """``[B, n]`` ``Mᵀ u`` for ``M [B, m, n]`` (possibly expanded) and ``u [B, m]``."""
+    """``[B, n]`` ``Mᵀ u`` for ``M [B, m, n]`` (possibly an expanded view) and ``u [B, m]``."""
     if M.shape[-2] == 0:
         return u.new_zeros(u.shape[0], M.shape[-1])
-    if M.dim() == 3 and M.stride(0) == 0:
+    if M.stride(0) == 0:
         return u @ M[0]
     return torch.bmm(u.unsqueeze(1), M).squeeze(1)
 
 
 @dataclasses.dataclass
 class ReducedSystem:
-    """What the interior point and the backward share (scaled rows, original data, null space).
+    """The reduced, row-normalised problem over ``y`` plus the original data (all float64).
 
     Shapes (``B`` batch, ``n`` plan variables, ``k = n - p``, ``mh`` hard and ``ms`` soft rows):
     ``QN [B|1, k, k]`` (``Nᵀ Q N``), ``N [B|1, n, k]``, ``Y [B|1, n, p]`` and ``R [B|1, p, p]`` with
-    ``Aᵀ = Y R``; ``hard``/``soft`` :class:`RowBlock` (``G'``, ``F'``); ``nu_h [B|1, mh]``,
-    ``nu_s [B, ms]`` row scales; ``c2s [B, ms]`` scaled slack curvature ``c₂ ν_s²``; the original
-    ``Q, G, F, A`` (float64, detached, ``[B, ·, n]``).
+    ``Aᵀ = Y R``; ``hard``/``soft`` rows ``G'``, ``F'``; row scales ``nu_h [B|1, mh]``, ``nu_s [B, ms]``;
+    reduced vectors ``qN [B,k]``, ``hh [B,mh]``, ``gg [B,ms]``, ``w_p [B,n]``; scaled slack costs
+    ``c1s = c₁ν_s``, ``c2s = c₂ν_s²``; the original ``Q, G, F, A`` as ``[B, ·, n]`` (maybe expanded).
     """
 
     QN: Tensor
@@ -120,7 +134,12 @@ class ReducedSystem:
     soft: RowBlock
     nu_h: Tensor
     nu_s: Tensor
+    qN: Tensor
+    hh: Tensor
+    gg: Tensor
+    c1s: Tensor
     c2s: Tensor
+    w_p: Tensor
     Q: Tensor
     G: Tensor
     F: Tensor
@@ -128,7 +147,21 @@ class ReducedSystem:
 
     @property
     def batch(self) -> int:
-        return int(self.c2s.shape[0])
+        return int(self.qN.shape[0])
+
+    @property
+    def rhs(self) -> Tensor:
+        """``[B, mh + 2ms]`` right-hand sides of the rows ``[hard; soft; s ≥ 0]``."""
+        return torch.cat([self.hh, self.gg, torch.zeros_like(self.gg)], -1)
+
+    def rows(self, y: Tensor, s: Tensor) -> Tensor:
+        """``[B, mh + 2ms]`` row values ``[G'y; F'y - s; -s]``."""
+        return torch.cat([self.hard.mv(y), self.soft.mv(y) - s, -s], -1)
+
+    def qmv(self, y: Tensor) -> Tensor:
+        """``[B, k]`` ``Nᵀ Q N y``."""
+        QN = self.QN
+        return y @ QN[0] if QN.shape[0] == 1 else torch.bmm(y.unsqueeze(1), QN).squeeze(1)
 
     def hessian(self, Dh: Tensor, Ds: Tensor) -> Tensor:
         """``[B, k, k]`` ``Nᵀ Q N + G'ᵀ diag(Dh) G' + F'ᵀ diag(Ds) F'``."""
@@ -137,6 +170,18 @@ class ReducedSystem:
         self.hard.add_gram(H, Dh)
         self.soft.add_gram(H, Ds)
         return H
+
+    def factor(self, D: Tensor, reg: float = 0.0) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """Upper Cholesky ``U`` of ``H(D) + reg·I`` for row weights ``D [B, m]``, its ``[B]`` info, and
+        the soft-slack elimination terms ``D₁`` and ``1/(c₂ + D₁ + D₂)``."""
+        mh, ms = self.hard.m, self.soft.m
+        D1, D2 = D[:, mh : mh + ms], D[:, mh + ms :]
+        Kinv = 1.0 / (self.c2s + D1 + D2).clamp_min(1e-300)
+        H = self.hessian(D[:, :mh], D1 * (self.c2s + D2) * Kinv)
+        if reg:
+            H.diagonal(dim1=-2, dim2=-1).add_(reg)
+        U, info = torch.linalg.cholesky_ex(H, upper=True)
+        return U, info, D1, Kinv
 
     def null_mv(self, y: Tensor) -> Tensor:
         """``[B, n]`` ``N y``."""
@@ -155,6 +200,215 @@ class ReducedSystem:
         return torch.linalg.solve_triangular(self.R.expand(B, p, p), Yx.unsqueeze(-1), upper=True).squeeze(-1)
 
 
+def cholesky_solve(U: Tensor, rhs: Tensor) -> Tensor:
+    """``[B, k]`` ``(UᵀU)⁻¹ rhs`` (two triangular solves: ~2x faster than ``cholesky_solve`` here)."""
+    z = torch.linalg.solve_triangular(U.mT, rhs.unsqueeze(-1), upper=False)
+    return torch.linalg.solve_triangular(U, z, upper=True).squeeze(-1)
+
+
+def eliminate(
+    sys: ReducedSystem, U: Tensor, D: Tensor, D1: Tensor, Kinv: Tensor, r: Tensor, rc_t: Tensor,
+    ry: Tensor, rs: Tensor,
+) -> tuple[Tensor, Tensor, Tensor]:
+    """Solve the linearised KKT system for ``(dy, ds, da)`` by eliminating rows and slacks.
+
+    Equations: ``QN dy + G'ᵀdλ_h + F'ᵀdλ₁ = -r_y``, ``c₂ ds - dλ₁ - dλ₂ = -r_s``, and per row
+    ``dλ = D (a(dy, ds) + r) - rc_t``; ``da = a(dy, ds) [B, m]`` is the change of the row values.
+    """
+    mh, ms = sys.hard.m, sys.soft.m
+    S1, S2 = slice(mh, mh + ms), slice(mh + ms, mh + 2 * ms)
+    vv = D * r - rc_t
+    e = vv[:, S1] + vv[:, S2] - rs
+    u1 = vv[:, S1] - D1 * e * Kinv
+    dy = cholesky_solve(U, -ry - sys.hard.rmv(vv[:, :mh]) - sys.soft.rmv(u1))
+    Fdy = sys.soft.mv(dy)
+    ds = (D1 * Fdy + e) * Kinv
+    return dy, ds, torch.cat([sys.hard.mv(dy), Fdy - ds, -ds], -1)
+
+
+def kkt_residuals(sys: ReducedSystem, y: Tensor, s: Tensor, L: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """``(r_y [B,k], r_s [B,ms], a(y,s) - rhs [B,m])``: stationarity in ``y`` and ``s``, row values."""
+    mh, ms = sys.hard.m, sys.soft.m
+    L1 = L[:, mh : mh + ms]
+    ry = sys.qmv(y) + sys.qN + sys.hard.rmv(L[:, :mh]) + sys.soft.rmv(L1)
+    rs = sys.c1s + sys.c2s * s - L1 - L[:, mh + ms :]
+    return ry, rs, sys.rows(y, s) - sys.rhs
+
+
+def _active_weight(sys: ReducedSystem) -> Tensor:
+    """``[B]`` ``1/δ`` of the active-set systems: large against ``NᵀQN`` (refinement then contracts by
+    ~1e-6 per step) yet far from float64 limits (``cond(H) ≲ 1e12`` on the DMPC QP)."""
+    diag = sys.QN.diagonal(dim1=-2, dim2=-1).amax(-1)
+    return (1e6 * (1.0 + diag)).expand(sys.batch)
+
+
+def polish(
+    sys: ReducedSystem, y: Tensor, s: Tensor, T: Tensor, L: Tensor, kappa: Tensor, tol: Tensor,
+    refine: int = 3,
+) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
+    """Solve the equality QP of the active set guessed from an interior iterate (OSQP-style polish).
+
+    Row ``i`` counts as active when ``λ_i / κ > t_i``. The regularised KKT system (``a_i - h_i = δλ_i``
+    on active rows, ``λ_i = 0`` on the others) is the reduced ``H`` with ``D = 1/δ`` on active rows;
+    ``refine`` steps of iterative refinement against the unregularised system remove the ``δ`` bias.
+    ``tol [B, 3]`` holds the accepted primal violation, negative multiplier and stationarity residual.
+    Returns ``y, s, T, L`` (``T = t₊``, ``L = λ₊``) and ``[B]`` accepted.
+    """
+    act = L > T * kappa[:, None]
+    D = torch.where(act, _active_weight(sys)[:, None], 0.0)
+    lam = torch.where(act, L, 0.0)
+    U, info, D1, Kinv = sys.factor(D)
+    zero = torch.zeros_like(D)
+    for it in range(refine + 1):
+        ry, rs, r = kkt_residuals(sys, y, s, lam)
+        if it == refine:
+            break
+        r = torch.where(act, r, 0.0)
+        dy, ds, da = eliminate(sys, U, D, D1, Kinv, r, zero, ry, rs)
+        y, s, lam = y + dy, s + ds, lam + D * (da + r)
+    t = -r
+    ok = (
+        (info == 0)
+        & (amax(t.clamp_max(0.0)) <= tol[:, 0])
+        & (amax(lam.clamp_max(0.0)) <= tol[:, 1])
+        & (torch.maximum(amax(ry), amax(rs)) <= tol[:, 2])
+        & torch.isfinite(y).all(-1)
+        & torch.isfinite(lam).all(-1)
+    )
+    return y, s, t.clamp_min(0.0), lam.clamp_min(0.0), ok
+
+
+# --------------------------------------------------------------------------------------------------
+# Reduction of a SoftQP: validation, equality elimination, row normalisation.
+
+
+def _is_shared(t: Tensor) -> bool:
+    """True when every sample of ``t [B, ...]`` is the same (expanded view or equal values)."""
+    if t.shape[0] <= 1 or t.stride(0) == 0 or t.numel() == 0:
+        return True
+    return bool(torch.equal(t, t[:1].expand_as(t)))
+
+
+def _finite(t: Tensor, batch: int) -> Tensor:
+    """``[B]`` True where all of one sample's entries are finite."""
+    if t.numel() == 0:
+        return torch.ones(batch, dtype=torch.bool, device=t.device)
+    return t.isfinite().reshape(batch, -1).all(-1)
+
+
+def _null_space(A: Tensor, rank_tol: float) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """``N [b,n,k]``, ``Y [b,n,p]``, ``R [b,p,p]`` with ``Aᵀ = Y R``, and ``[b]`` rank-deficiency flags."""
+    b_, p, n = A.shape
+    dev = A.device
+    if p == 0 or p > n:
+        # p > n cannot have full row rank: flag it and drop the equalities so the batch still runs.
+        eye = torch.eye(n, dtype=_F64, device=dev).expand(b_, n, n)
+        flags = torch.full((b_,), p > n, dtype=torch.bool, device=dev)
+        return eye, A.new_zeros(b_, n, p), torch.eye(p, dtype=_F64, device=dev).expand(b_, p, p), flags
+    Qf, Rf = torch.linalg.qr(A.mT, mode="complete")
+    R = Rf[:, :p, :]
+    d = R.diagonal(dim1=-2, dim2=-1).abs()
+    rankdef = d.amin(-1) <= rank_tol * d.amax(-1).clamp_min(1e-300)
+    return Qf[:, :, p:].contiguous(), Qf[:, :, :p].contiguous(), R.contiguous(), rankdef
+
+
+def _flag(status: Tensor, messages: list[str], mask: Tensor, code: QPStatus, why: str) -> None:
+    """Set ``status`` to ``code`` where ``mask`` and no earlier verdict; record ``why``."""
+    new = mask & (status < 0)
+    if not bool(new.any()):
+        return
+    status[new] = int(code)
+    for i in torch.nonzero(new).flatten().tolist():
+        messages[i] = why
+
+
+def reduce_softqp(qp: SoftQP, rank_tol: float) -> tuple[ReducedSystem, Tensor, list[str]]:
+    """Validate a float64 SoftQP, eliminate its equalities and normalise its rows.
+
+    Returns the :class:`ReducedSystem`, a ``[B]`` int64 status seed (``-1``: to be solved, else the
+    :class:`QPStatus` of an invalid sample, whose data are replaced by a harmless stand-in so that
+    no NaN reaches the batched kernels) and one message per sample.
+    """
+    Q, q, G, h, F, g = qp.Q, qp.q, qp.G, qp.h, qp.F, qp.g
+    c1, c2, A, b = qp.slack_linear, qp.slack_quadratic, qp.A, qp.b
+    B, n, p, dev = qp.batch, qp.n_plan, int(qp.b.shape[-1]), q.device
+    status = torch.full((B,), -1, dtype=torch.int64, device=dev)
+    messages = [""] * B
+    eye_n = torch.eye(n, dtype=_F64, device=dev)
+    eye_pn = torch.eye(p, n, dtype=_F64, device=dev)
+
+    finite = torch.ones(B, dtype=torch.bool, device=dev)
+    for t in (Q, q, G, h, F, g, c1, c2, A, b):
+        finite &= _finite(t, B)
+    bad = ~finite
+    if bool(bad.any()):
+        Q, q, G, F = where_rows(bad, Q, eye_n), where_rows(bad, q, 0.0), where_rows(bad, G, 0.0), \
+            where_rows(bad, F, 0.0)
+        h, g, c1, c2 = where_rows(bad, h, 1.0), where_rows(bad, g, 1.0), where_rows(bad, c1, 1.0), \
+            where_rows(bad, c2, 1.0)
+        A, b = where_rows(bad, A, eye_pn), where_rows(bad, b, 0.0)
+    _flag(status, messages, bad, QPStatus.INVALID_INPUT, "NaN or inf in the QP data")
+
+    # Convexity: Q + tiny·I must factor and the slack curvatures must be ≥ 0.
+    Qs = 0.5 * (Q + Q.mT)
+    Q_shared = _is_shared(Qs)
+    Qc = Qs[:1] if Q_shared else Qs
+    scale = Qc.diagonal(dim1=-2, dim2=-1).abs().amax(-1).clamp_min(1.0)
+    _, info = torch.linalg.cholesky_ex(Qc + (1e-11 * scale)[:, None, None] * eye_n)
+    nonconvex = (info != 0).expand(B) | (c2 < 0).any(-1)
+    _flag(status, messages, nonconvex, QPStatus.INVALID_INPUT, "non-convex objective (Q or slack curvature)")
+    if bool(nonconvex.any()):
+        Qs, c2 = where_rows(nonconvex, Qs.expand(B, n, n), eye_n), where_rows(nonconvex, c2, 1.0)
+        Q_shared = _is_shared(Qs)
+
+    # Equalities: Aᵀ = [Y N][R; 0]; N spans null(A) and w_p = Y R⁻ᵀ b is the least-norm point of Aw = b.
+    A_shared = _is_shared(A)
+    N, Y, R, rankdef = _null_space(A[:1] if A_shared else A, rank_tol)
+    rankdef = rankdef.expand(B)
+    _flag(status, messages, rankdef, QPStatus.INVALID_INPUT,
+          "rank-deficient equality constraints (A has dependent rows)")
+    if bool(rankdef.any()):
+        A = where_rows(rankdef, A.expand(B, p, n), eye_pn)
+        A_shared = _is_shared(A)
+        N, Y, R, _ = _null_space(A[:1] if A_shared else A, rank_tol)
+    if 0 < p <= n:
+        u = torch.linalg.solve_triangular(R.expand(B, p, p).mT, b.unsqueeze(-1), upper=False).squeeze(-1)
+        w_p = batched_mv(Y.expand(B, n, p), u)
+    else:
+        w_p = q.new_zeros(B, n)
+
+    QN = N.mT @ (Qs[:1] if Q_shared else Qs) @ N  # [1|B, k, k]
+    qN = batched_rmv(N.expand(B, *N.shape[-2:]), q + batched_mv(Qs.expand(B, n, n), w_p))
+    G_shared = _is_shared(G) and A_shared
+    F_shared = _is_shared(F) and A_shared
+    GN = (G[:1] if G_shared else G) @ N
+    FN = (F[:1] if F_shared else F) @ N
+
+    # Row normalisation in the reduced space; a row that loses all dependence on y keeps scale 1.
+    nG = torch.linalg.vector_norm(G[:1] if G_shared else G, dim=-1)
+    nGN = torch.linalg.vector_norm(GN, dim=-1)
+    nu_h = torch.where(nGN > 1e-9 * nG, nGN, torch.ones_like(nGN))
+    # Soft rows only shrink (a scale below 1 would inflate the slack costs c₂ν² and c₁ν).
+    nu_s1 = torch.linalg.vector_norm(FN, dim=-1).clamp_min(1.0)
+    nu_s = nu_s1.expand(B, -1)
+    sys = ReducedSystem(
+        QN=QN, N=N, Y=Y, R=R,
+        hard=RowBlock(GN / nu_h[..., None], shared=G_shared),
+        soft=RowBlock(FN / nu_s1[..., None], shared=F_shared),
+        nu_h=nu_h, nu_s=nu_s,
+        qN=qN,
+        hh=(h - batched_mv(G, w_p)) / nu_h,
+        gg=(g - batched_mv(F, w_p)) / nu_s,
+        c1s=c1 * nu_s, c2s=c2 * nu_s**2, w_p=w_p,
+        Q=Qs.expand(B, n, n), G=G.expand(B, *G.shape[-2:]), F=F.expand(B, *F.shape[-2:]), A=A.expand(B, p, n),
+    )
+    return sys, status, messages
+
+
+# --------------------------------------------------------------------------------------------------
+# Backward: implicit differentiation of the KKT conditions.
+
+
 @dataclasses.dataclass
 class Adjoint:
     """Solution of the transposed KKT system for an incoming gradient (original units).
@@ -171,45 +425,47 @@ class Adjoint:
     a_nu: Tensor
 
     def masked(self, keep: Tensor) -> Adjoint:
-        """Zero the samples where ``keep [B]`` is False (``where``, so NaN there cannot leak)."""
-
-        def z(t: Tensor) -> Tensor:
-            return torch.where(keep[:, None], t, torch.zeros((), dtype=t.dtype, device=t.device))
-
-        return Adjoint(*(z(getattr(self, f.name)) for f in dataclasses.fields(self)))
+        """Zero the samples where ``keep [B]`` is False."""
+        return Adjoint(*(where_rows(keep, getattr(self, f.name), 0.0) for f in dataclasses.fields(self)))
 
 
 def kkt_adjoint(
-    sys: ReducedSystem, T: Tensor, L: Tensor, g_w: Tensor, g_s: Tensor, damping: float
+    sys: ReducedSystem, T: Tensor, L: Tensor, exact: Tensor, g_w: Tensor, g_s: Tensor, damping: float,
+    refine: int = 2,
 ) -> Adjoint:
-    """Solve ``Kᵀ a = [g_w; g_s; 0; 0]`` for the QP's KKT matrix ``K`` at the final iterate.
+    """Solve ``Kᵀ a = [g_w; g_s; 0; 0]`` for the QP's KKT matrix ``K`` at the solution.
 
-    ``T, L [B, mh + 2ms]`` are the scaled slacks and multipliers of rows ``[hard; soft; s ≥ 0]``. The
-    complementarity block is damped, ``D = λ / (t + δ)``, so weakly active or degenerate rows (both ``t``
-    and ``λ`` near 0) give a bounded, well-defined gradient instead of 0/0.
+    ``T, L [B, mh + 2ms]`` are the scaled slacks and multipliers of rows ``[hard; soft; s ≥ 0]``.
+    Where ``exact [B]`` (a polished, complementary solution) the system is the equality QP of the
+    active rows (``L > 0``), solved like :func:`polish` with ``refine`` refinement steps. Elsewhere
+    (an interior iterate) the complementarity block is damped, ``D = λ / (t + δ)``, so weakly active
+    or degenerate rows give a bounded gradient instead of 0/0.
     """
-    mh, ms = sys.hard.m, sys.soft.m
-    D = L / (T + damping)
-    Dh, D1, D2 = D[:, :mh], D[:, mh : mh + ms], D[:, mh + ms :]
-    K = sys.c2s + D1 + D2
-    Ds = D1 * (sys.c2s + D2) / K
-    H = sys.hessian(Dh, Ds)
-    U, _ = torch.linalg.cholesky_ex(H, upper=True)
+    act = exact[:, None] & (L > 0)
+    D = torch.where(act, _active_weight(sys)[:, None], torch.where(exact[:, None], 0.0, L / (T + damping)))
+    U, _, D1, Kinv = sys.factor(D)
     nu_s = sys.nu_s
-    rhs = sys.null_rmv(g_w) + sys.soft.rmv(nu_s * (D1 / K) * g_s)
-    a_y = torch.linalg.solve_triangular(U.mT, rhs.unsqueeze(-1), upper=False)
-    a_y = torch.linalg.solve_triangular(U, a_y, upper=True).squeeze(-1)
+    # Scaled problem: y, s' = s/ν_s, rows divided by their ν; its gradient input is (Nᵀg_w, ν_s g_s).
+    gy, gs = sys.null_rmv(g_w), nu_s * g_s
+    zero = torch.zeros_like(D)
+    a_y, a_s, da = eliminate(sys, U, D, D1, Kinv, zero, zero, -gy, -gs)
+    at = D * da
+    for _ in range(refine):
+        # Residuals of the unregularised system: stationarity, and a(a) = 0 on exactly active rows.
+        ey, es, _ = kkt_residuals(sys, a_y, a_s, at)
+        ey, es = ey - sys.qN - gy, es - sys.c1s - gs
+        r = torch.where(act, da, 0.0)
+        dy, ds, dda = eliminate(sys, U, D, D1, Kinv, r, zero, ey, es)
+        a_y, a_s = a_y + dy, a_s + ds
+        da = da + dda
+        at = at + D * (dda + r)
+    mh, ms = sys.hard.m, sys.soft.m
     a_w = sys.null_mv(a_y)
-    Fa_s = sys.soft.mv(a_y)  # F' a_y, scaled rows
-    Fa = nu_s * Fa_s
-    # In scaled units D₁' = ν_s² D₁ and K' = ν_s² K; these are the original-unit formulas.
-    a_s = nu_s * (nu_s * g_s + D1 * Fa_s) / K
-    at_h = Dh * sys.hard.mv(a_y) / sys.nu_h
-    at_1 = D1 * (Fa - a_s) / nu_s**2
-    at_2 = -D2 * a_s / nu_s**2
+    at_h = at[:, :mh] / sys.nu_h
+    at_1, at_2 = at[:, mh : mh + ms] / nu_s, at[:, mh + ms :] / nu_s
+    a_s = nu_s * a_s
     stat = g_w - batched_mv(sys.Q, a_w) - batched_rmv(sys.G, at_h) - batched_rmv(sys.F, at_1)
-    a_nu = sys.range_solve(stat)
-    return Adjoint(a_w=a_w, a_s=a_s, at_h=at_h, at_1=at_1, at_2=at_2, a_nu=a_nu)
+    return Adjoint(a_w=a_w, a_s=a_s, at_h=at_h, at_1=at_1, at_2=at_2, a_nu=sys.range_solve(stat))
 
 
 def structured_gradients(

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import torch
 from scipy.optimize import minimize
+from scipy.spatial import cKDTree
 from swarmcast.geometry import ellipsoid_closest_point, ellipsoid_distance, ellipsoid_support_gap
 
 F64 = torch.float64
@@ -184,14 +185,12 @@ def test_ellipsoid_distance_against_surface_sampling_and_support_bound() -> None
     c1, a1, c2, a2 = scenario_pairs(rng, 4)
     d = ellipsoid_distance(t64(c1), t64(a1), t64(c2), t64(a2))
     # Dense surface samples: the minimum sampled pair distance bounds the distance from above.
-    u = rng.normal(size=(2000, 3))
+    u = rng.normal(size=(6000, 3))
     u /= np.linalg.norm(u, axis=-1, keepdims=True)
     for i in range(4):
-        x = c1[i] + a1[i] * u
-        y = c2[i] + a2[i] * u
-        sampled = np.sqrt(((x[:, None, :] - y[None, :, :]) ** 2).sum(-1).min())
+        sampled = cKDTree(c2[i] + a2[i] * u).query(c1[i] + a1[i] * u)[0].min()
         assert d[i].item() <= sampled + 1e-9
-        assert sampled - d[i].item() < 0.1, sampled - d[i].item()
+        assert sampled - d[i].item() < 0.05, sampled - d[i].item()
     # Every direction's support gap is a lower bound.
     directions = torch.nn.functional.normalize(torch.randn(4, 500, 3, dtype=F64), dim=-1)
     bounds = ellipsoid_support_gap(directions, *(t64(x).unsqueeze(1) for x in (c1, a1, c2, a2)))

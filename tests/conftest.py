@@ -1,0 +1,26 @@
+"""Shared fixtures: small deterministic oracle episodes (real env, real QPs), computed once."""
+
+import os
+
+import pytest
+
+os.environ.setdefault("MPLBACKEND", "Agg")
+
+
+@pytest.fixture(scope="session")
+def oracle_config():
+    from swarmcast.simulation import SimulateConfig
+
+    cfg = SimulateConfig()
+    cfg.scenario = type(cfg.scenario)(n_agents_range=(6, 8))
+    cfg.simulation.steps = 150
+    cfg.tracking.enabled = False
+    return cfg
+
+
+@pytest.fixture(scope="session")
+def oracle_episodes(oracle_config):
+    """Two full 30 s oracle episodes through the funnel (seeds 11 and 12)."""
+    from swarmcast.simulation import simulate_shard
+
+    return simulate_shard(oracle_config, [11, 12])
