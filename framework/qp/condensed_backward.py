@@ -244,38 +244,53 @@ def _active_weight(sys: ReducedSystem) -> Tensor:
 
 def polish(
     sys: ReducedSystem, y: Tensor, s: Tensor, T: Tensor, L: Tensor, kappa: Tensor, tol: Tensor,
-    refine: int = 3,
+    rounds: int = 3, refine: int = 3,
 ) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
     """Solve the equality QP of the active set guessed from an interior iterate (OSQP-style polish).
 
-    Row ``i`` counts as active when ``λ_i / κ > t_i``. The regularised KKT system (``a_i - h_i = δλ_i``
-    on active rows, ``λ_i = 0`` on the others) is the reduced ``H`` with ``D = 1/δ`` on active rows;
+    Row ``i`` starts active when ``λ_i > κ t_i``. The regularised KKT system (``a_i - h_i = δλ_i`` on
+    active rows, ``λ_i = 0`` on the others) is the reduced ``H`` with ``D = 1/δ`` on active rows;
     ``refine`` steps of iterative refinement against the unregularised system remove the ``δ`` bias.
-    ``tol [B, 3]`` holds the accepted primal violation, negative multiplier and stationarity residual.
-    Returns ``y, s, T, L`` (``T = t₊``, ``L = λ₊``) and ``[B]`` accepted.
+    A sample is accepted when its primal violation, negative multipliers and stationarity residual
+    are below ``tol [B, 3]``; the others get up to ``rounds - 1`` primal–dual active-set updates
+    (``active ← λ - κt > 0``), which repair a row misclassified near the end of the interior point.
+    Returns ``y, s, T, L`` (``T = t₊``, ``L = λ₊`` where accepted, the inputs elsewhere) and ``[B]``
+    accepted.
     """
     act = L > T * kappa[:, None]
-    D = torch.where(act, _active_weight(sys)[:, None], 0.0)
     lam = torch.where(act, L, 0.0)
-    U, info, D1, Kinv = sys.factor(D)
-    zero = torch.zeros_like(D)
-    for it in range(refine + 1):
-        ry, rs, r = kkt_residuals(sys, y, s, lam)
-        if it == refine:
+    weight = _active_weight(sys)[:, None]
+    accepted = torch.zeros(y.shape[0], dtype=torch.bool, device=y.device)
+    out = (y, s, T, L)
+    for rnd in range(rounds):
+        D = torch.where(act, weight, 0.0)
+        U, info, D1, Kinv = sys.factor(D)
+        zero = torch.zeros_like(D)
+        for it in range(refine + 1):
+            ry, rs, r = kkt_residuals(sys, y, s, lam)
+            if it == refine:
+                break
+            r = torch.where(act, r, 0.0)
+            dy, ds, da = eliminate(sys, U, D, D1, Kinv, r, zero, ry, rs)
+            y, s, lam = y + dy, s + ds, lam + D * (da + r)
+        t = -r
+        ok = (
+            (info == 0)
+            & (amax(t.clamp_max(0.0)) <= tol[:, 0])
+            & (amax(lam.clamp_max(0.0)) <= tol[:, 1])
+            & (torch.maximum(amax(ry), amax(rs)) <= tol[:, 2])
+            & torch.isfinite(y).all(-1)
+            & torch.isfinite(lam).all(-1)
+        )
+        new = ok & ~accepted
+        out = tuple(where_rows(new, a, b) for a, b in zip((y, s, t.clamp_min(0.0), lam.clamp_min(0.0)), out,
+                                                           strict=True))
+        accepted |= ok
+        if rnd == rounds - 1 or bool(accepted.all()):
             break
-        r = torch.where(act, r, 0.0)
-        dy, ds, da = eliminate(sys, U, D, D1, Kinv, r, zero, ry, rs)
-        y, s, lam = y + dy, s + ds, lam + D * (da + r)
-    t = -r
-    ok = (
-        (info == 0)
-        & (amax(t.clamp_max(0.0)) <= tol[:, 0])
-        & (amax(lam.clamp_max(0.0)) <= tol[:, 1])
-        & (torch.maximum(amax(ry), amax(rs)) <= tol[:, 2])
-        & torch.isfinite(y).all(-1)
-        & torch.isfinite(lam).all(-1)
-    )
-    return y, s, t.clamp_min(0.0), lam.clamp_min(0.0), ok
+        act = (lam - kappa[:, None] * t) > 0
+        lam = torch.where(act, lam.clamp_min(0.0), 0.0)
+    return (*out, accepted)
 
 
 # --------------------------------------------------------------------------------------------------

@@ -1,0 +1,24 @@
+"""The command line: light --help, plugin listing."""
+
+import subprocess
+import sys
+
+
+def test_help_does_not_import_lightning_or_mlflow():
+    code = ("import sys; from swarmcast.cli import main\n"
+            "try:\n    main(['--help'])\nexcept SystemExit:\n    pass\n"
+            "heavy = [m for m in ('lightning', 'mlflow', 'torchrl') if m in sys.modules]\n"
+            "print('HEAVY', heavy)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert "simulate" in out.stdout
+    assert "HEAVY []" in out.stdout, out.stdout
+
+
+def test_plugins_list_shows_every_first_party_plugin(capsys):
+    from swarmcast.cli import main
+
+    assert main(["plugins", "list"]) == 0
+    table = capsys.readouterr().out
+    for name in ("DMPC", "Oracle", "ConstantVelocity", "Ideal", "MeasurementNoise"):
+        line = next(row for row in table.splitlines() if row.split() and row.split()[0] == name)
+        assert "ok" in line.split() and "swarmcast" in line
