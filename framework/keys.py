@@ -70,3 +70,35 @@ EPISODE_QP_FAILURES: NestedKey = ("episode", "qp_failures")  # [S] int64
 ACTION: NestedKey = ("action",)  # [S, N, P, 3] m, the plans chosen this step (policy output)
 DONE: NestedKey = ("done",)
 TERMINATED: NestedKey = ("terminated",)
+
+# --- per-sample predictor features (predictors.md §1) --------------------------------------------
+# A sample is (ego i, target j, step k); batch dims ``[*B]`` ([B] in training, [S, N, K] in closed
+# loop). Frames: "target frame" = world axes, origin p_hat_j(k), positions / S_P, velocities / S_V.
+FRAME_ORIGIN: NestedKey = ("frame", "origin")  # [*B, 3] m, p_hat_j(k) (world)
+TARGET_POS_HIST: NestedKey = ("target", "pos_hist")  # [*B, H+1, 3] sensed j, k-H..k, target frame
+TARGET_PLAN: NestedKey = ("target", "plan")  # [*B, P, 3] m, ground truth U_j^k (world; training/eval only)
+SWARM_POS_HIST: NestedKey = ("swarm", "pos_hist")  # [*B, H+1, N-1, 3] other drones, target frame (LIA)
+SWARM_MASK: NestedKey = ("swarm", "mask")  # [*B, N-1] bool
+GRAPH_POS: NestedKey = ("graph", "pos")  # [*B, H, 5, 3] node positions per history step, target frame
+GRAPH_VEL: NestedKey = ("graph", "vel")  # [*B, H, 5, 3] node velocities (own id-tracked history) / S_V
+GRAPH_MASK: NestedKey = ("graph", "mask")  # [*B, H, 5] bool, node 0 = j
+GRAPH_ADJ: NestedKey = ("graph", "adj")  # [*B, H, 5, 5] float {0,1}, symmetric comm adjacency
+OBSTACLE_PARAMS: NestedKey = ("obstacles", "params")  # [*B, M, 6] centre (target frame, /S_P) + semi-axes (/S_P)
+CONTEXT_GOAL: NestedKey = ("context", "goal")  # [*B, 3] (p_mig - p_hat_j(k)) / S_P
+PREV_PRED_MEAN: NestedKey = ("prev_pred", "mean")  # [*B, P, 3] i's previous prediction of j, re-aligned, target frame
+PREV_PRED_VALID: NestedKey = ("prev_pred", "valid")  # [*B] bool
+MSG_Z: NestedKey = ("message", "z")  # [*B, L] latest latent received from j
+MSG_ORIGIN: NestedKey = ("message", "origin")  # [*B, 3] m, p_hat_j when that message was sent (world)
+SENDER_PLAN: NestedKey = ("sender", "plan")  # [*B, P, 3] (U_j^k - p_j(k)) / S_P, the VAE encoder's input
+SAMPLE_INDEX: NestedKey = ("sample", "index")  # [*B, 4] int64 (scenario, step k, ego i, target j)
+
+S_P = 2.0  # m, position scale of the target frame
+S_V = 1.5  # m/s, velocity scale
+
+# --- intermediate predictor outputs (world frame, m) -------------------------------------------
+EG_MEAN: NestedKey = ("eg", "mean")  # [*B, P, 3] EvolveGCN prior mean
+EG_STD: NestedKey = ("eg", "std")  # [*B, P, 3] EvolveGCN prior std
+VAE_MEAN: NestedKey = ("vae", "mean")  # [*B, P, 3] VAE reconstruction
+VAE_STD: NestedKey = ("vae", "std")  # [*B, P, 3] sqrt(Sigma_VAE) from validation residuals
+VAE_MU_Z: NestedKey = ("vae", "mu_z")  # [*B, L] encoder mean
+VAE_LOGVAR_Z: NestedKey = ("vae", "logvar_z")  # [*B, L] encoder log variance
