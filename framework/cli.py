@@ -13,6 +13,8 @@ import argparse
 import sys
 from collections.abc import Sequence
 
+LIGHTNING_COMMANDS = ("fit", "validate", "test", "predict")
+
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
@@ -32,6 +34,9 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--backend", help="QP backend: piqp, clarabel, qpth or condensed")
     sim.add_argument("--tracking-uri", help="MLflow tracking URI (default sqlite:///runs/mlflow.db)")
     sim.add_argument("--no-progress", action="store_true", help="hide progress bars")
+    for name in LIGHTNING_COMMANDS:
+        sub.add_parser(name, help=f"Lightning {name} of a predictor recipe (see `swarmcast {name} --help`)",
+                       add_help=False)
     plugins = sub.add_parser("plugins", help="list registered plugins (predictors, controllers, channels)")
     plugins_sub = plugins.add_subparsers(dest="plugins_command", metavar="ACTION")
     lst = plugins_sub.add_parser("list", help="name, kind, distribution, version and load status")
@@ -109,6 +114,11 @@ def _plugins(args: argparse.Namespace) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] in LIGHTNING_COMMANDS:
+        from swarmcast.tasks.lightning_cli import main as lightning_main
+
+        return lightning_main(argv)
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.command == "simulate":

@@ -13,6 +13,11 @@ and its age, and exposes them per neighbour slot::
 
 A message sent at the end of step k-1 has age 1 at step k; a stale one ages by one per step.
 
+Neighbour selection (``neighbour_rule``): ``nearest`` is the paper's K nearest by sensed position;
+``closest_approach`` (default) ranks drones by their constant-velocity closest approach within
+``lookahead`` seconds (sensed positions, velocities): in a dense swarm a drone closing fast from the
+5th rank otherwise enters the neighbour set too late to be avoided under the 1 m/s² bound.
+
 Example:
     >>> from swarmcast.comm import MessageChannel
     >>> MessageChannel(n_neighbours=4).n_neighbours
@@ -22,6 +27,7 @@ Example:
 from __future__ import annotations
 
 import math
+from typing import Literal
 
 import torch
 from tensordict import TensorDictBase
@@ -37,15 +43,27 @@ _MAX_AGE = 10_000
 class MessageChannel(Channel):
     """Perfect delivery on the K-nearest graph; subclasses override :meth:`delivered`."""
 
-    def __init__(self, n_neighbours: int = 4, comm_range: float = math.inf) -> None:
-        super().__init__(in_keys=[keys.AGENT_POS_MEASURED, keys.AGENT_MASK, keys.AGENT_PREV_PLAN],
+    def __init__(
+        self,
+        n_neighbours: int = 4,
+        comm_range: float = math.inf,
+        neighbour_rule: Literal["nearest", "closest_approach"] = "closest_approach",
+        lookahead: float = 1.6,
+    ) -> None:
+        super().__init__(in_keys=[keys.AGENT_POS_MEASURED, keys.AGENT_VEL, keys.AGENT_MASK, keys.AGENT_PREV_PLAN],
                          out_keys=[keys.AGENT_NEIGHBOURS, keys.MSG_RECEIVED, keys.MSG_AGE, keys.MSG_VALID])
         if n_neighbours < 0:
             raise ValueError(f"n_neighbours must be >= 0, got {n_neighbours}")
         if not comm_range > 0:
             raise ValueError(f"comm_range must be > 0 (inf for unlimited), got {comm_range}")
+        if neighbour_rule not in ("nearest", "closest_approach"):
+            raise ValueError(f"neighbour_rule must be 'nearest' or 'closest_approach', got {neighbour_rule!r}")
+        if lookahead < 0:
+            raise ValueError(f"lookahead must be >= 0 seconds, got {lookahead}")
         self.n_neighbours = n_neighbours
         self.comm_range = comm_range
+        self.neighbour_rule = neighbour_rule
+        self.lookahead = lookahead
         self._buffer: torch.Tensor | None = None  # [S,N,N,P,3] latest plan i received from j
         self._age: torch.Tensor | None = None  # [S,N,N] int64 steps since that plan was sent
         self._step_index = 0
@@ -69,7 +87,9 @@ class MessageChannel(Channel):
             arrive = self.delivered(td, self._step_index) & mask[:, None, :] & mask[:, :, None]
             self._buffer = torch.where(arrive[..., None, None], sent[:, None], self._buffer)
             self._age = torch.where(arrive, 1, (self._age + 1).clamp(max=_MAX_AGE))
-        ids = nearest_neighbours(td[keys.AGENT_POS_MEASURED], mask, self.n_neighbours, self.comm_range)
+        closest = self.neighbour_rule == "closest_approach"
+        ids = nearest_neighbours(td[keys.AGENT_POS_MEASURED], mask, self.n_neighbours, self.comm_range,
+                                 vel=td[keys.AGENT_VEL] if closest else None, lookahead=self.lookahead)
         valid = ids >= 0
         safe = ids.clamp_min(0)
         s_idx = torch.arange(S, device=ids.device)[:, None, None]

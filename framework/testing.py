@@ -13,6 +13,8 @@ Example:
 
 from __future__ import annotations
 
+import functools
+import io
 from typing import Any
 
 import torch
@@ -38,6 +40,47 @@ def tiny_env(transforms: list[Channel] | None = None, max_steps: int = 3):
                     max_steps=max_steps)
 
 
+@functools.cache
+def _tiny_episodes() -> TensorDictBase:
+    from swarmcast.scenario import ScenarioConfig
+    from swarmcast.simulation import SimulateConfig, simulate_shard
+
+    cfg = SimulateConfig()
+    cfg.scenario = ScenarioConfig(n_agents_range=(6, TINY_AGENTS), max_agents=TINY_AGENTS)
+    cfg.simulation.steps = 4
+    return simulate_shard(cfg, list(TINY_SEEDS))
+
+
+def tiny_samples(n: int = 24) -> TensorDictBase:
+    """``n`` per-sample feature TensorDicts ``[n]`` (predictors.md §1 keys) from a tiny real rollout."""
+    from swarmcast.features import FeatureConfig, build_samples
+
+    episodes = _tiny_episodes()
+    samples = build_samples(episodes, FeatureConfig(max_swarm=TINY_AGENTS - 1))
+    return samples[torch.linspace(0, samples.batch_size[0] - 1, n).long()].clone()
+
+
+def _latent_dim(predictor: Any) -> int | None:
+    for owner in (predictor, getattr(predictor, "observation", None)):
+        if owner is not None and isinstance(getattr(owner, "latent_dim", None), int):
+            return owner.latent_dim
+    return None
+
+
+def _with_messages(samples: TensorDictBase, predictor: Any) -> TensorDictBase:
+    """Received-message keys a channel would provide: every other sample has a fresh latent."""
+    declared = set(predictor.in_keys)
+    B = samples.batch_size[0]
+    latent = _latent_dim(predictor)
+    if keys.MSG_Z in declared and latent is not None:
+        samples.set(keys.MSG_Z, torch.randn(B, latent, generator=torch.Generator().manual_seed(0)))
+    if keys.MSG_VALID in declared:
+        samples.set(keys.MSG_VALID, torch.arange(B) % 2 == 0)
+    if keys.MSG_AGE in declared:
+        samples.set(keys.MSG_AGE, torch.ones(B, dtype=torch.int64))
+    return samples
+
+
 def tiny_observation() -> TensorDictBase:
     """A reset observation of :func:`tiny_env`, with the oracle's predictions filled in."""
     from swarmcast_plugins.predictors.oracle import Oracle
@@ -53,23 +96,69 @@ def _build(cls: type, init_args: dict[str, Any] | None) -> Any:
 
 
 def check_predictor(cls: type, init_args: dict[str, Any] | None = None) -> None:
-    """A predictor writes finite ``("pred","mean"|"std")`` ``[S,N,K,P,3]`` from its declared keys only."""
+    """A predictor writes finite ``("pred","mean"|"std")`` ``[*B,P,3]`` from its declared keys only.
+
+    It runs on the env observation (batch ``[S,N,K]`` of neighbour slots) when its in_keys are
+    env keys, else on per-sample features ``[B]`` built from a tiny real rollout. Parametric
+    predictors must also pass gradients to every parameter and survive a state_dict round trip.
+    """
     assert issubclass(cls, Predictor), f"{cls.__name__} must derive from swarmcast.interfaces.Predictor"
     predictor = _build(cls, init_args)
-    obs = tiny_observation()
     declared = list(predictor.in_keys)
-    missing = [k for k in declared if k not in obs.keys(include_nested=True)]
-    assert not missing, f"{cls.__name__} declares in_keys the env does not provide: {missing}"
-    only_declared = obs.select(*declared).clone()
-    out = predictor(only_declared)
-    S, N = obs[keys.AGENT_MASK].shape
-    K, P = obs[keys.AGENT_NEIGHBOURS].shape[-1], obs[keys.AGENT_PREV_PLAN].shape[-2]
+    obs = tiny_observation()
+    if all(k in obs.keys(include_nested=True) for k in declared):
+        source, batch = obs, tuple(obs[keys.AGENT_NEIGHBOURS].shape)
+        valid = obs[keys.AGENT_NEIGHBOURS] >= 0
+    else:
+        source = _with_messages(tiny_samples(), predictor)
+        missing = [k for k in declared if k not in source.keys(include_nested=True)]
+        assert not missing, f"{cls.__name__} declares in_keys neither the env nor the features provide: {missing}"
+        batch = tuple(source.batch_size)
+        valid = torch.ones(batch, dtype=torch.bool)
+    P = 16
+    torch.manual_seed(0)
+    out = predictor(source.select(*declared).clone())
     for key in (keys.PRED_MEAN, keys.PRED_STD):
         assert key in out.keys(include_nested=True), f"{cls.__name__} did not write {key}"
-        assert tuple(out[key].shape) == (S, N, K, P, 3), f"{cls.__name__} {key} has shape {tuple(out[key].shape)}"
-    valid = obs[keys.AGENT_NEIGHBOURS] >= 0
+        shape = tuple(out[key].shape)
+        assert shape[-2:] == (P, 3) and shape[:-2] == batch, f"{cls.__name__} {key} has shape {shape}"
     assert bool(torch.isfinite(out[keys.PRED_MEAN][valid]).all()), f"{cls.__name__} predicted NaN/inf"
     assert bool((out[keys.PRED_STD][valid] >= 0).all()), f"{cls.__name__} wrote a negative std"
+    params = [p for p in predictor.parameters() if p.requires_grad]
+    if not params:
+        return
+    _check_gradients(cls, init_args, source)
+    buffer = io.BytesIO()
+    torch.save(predictor.state_dict(), buffer)
+    twin = _build(cls, init_args)
+    buffer.seek(0)
+    twin.load_state_dict(torch.load(buffer, weights_only=True))
+    predictor.eval()
+    twin.eval()
+    torch.manual_seed(1)
+    a = predictor(source.select(*declared).clone())[keys.PRED_MEAN]
+    torch.manual_seed(1)
+    b = twin(source.select(*declared).clone())[keys.PRED_MEAN]
+    assert torch.allclose(a, b), f"{cls.__name__}: a state_dict round trip changes its predictions"
+
+
+def _check_gradients(cls: type, init_args: dict[str, Any] | None, source: TensorDictBase) -> None:
+    """Every parameter gets a gradient in the training configuration.
+
+    Predictors with a sender side (``message_source``) are trained end to end with the sender's
+    encoder in the graph (``message_source="encode"``), so that is the configuration checked.
+    """
+    import inspect
+
+    args = dict(init_args or {})
+    if "message_source" in inspect.signature(cls).parameters:
+        args["message_source"] = "encode"
+    model = _build(cls, args)
+    model.train()
+    out = model(source.select(*model.in_keys, strict=False).clone())
+    (out[keys.PRED_MEAN].sum() + out[keys.PRED_STD].sum()).backward()
+    dead = [name for name, p in model.named_parameters() if p.requires_grad and p.grad is None]
+    assert not dead, f"{cls.__name__}: no gradient reaches {dead[:5]}"
 
 
 def check_controller(cls: type, init_args: dict[str, Any] | None = None) -> None:

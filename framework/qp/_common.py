@@ -185,10 +185,8 @@ def finalize(
         primal = residuals.primal_residual(xd, G, h, A, b)
         dual = residuals.dual_residual(xd, Q, q, G, ineq_dual, A, eq_dual)
         objective = residuals.objective(xd, Q, q)
-        rhs_scale = 1 + torch.cat([h.abs(), b.abs()], dim=-1).amax(-1) if h.shape[-1] + b.shape[-1] else \
-            torch.ones_like(primal)
-        cost_scale = 1 + torch.maximum(q.abs().amax(-1), (Q @ xd.unsqueeze(-1)).abs().squeeze(-1).amax(-1)) \
-            if q.shape[-1] else torch.ones_like(primal)
+        rhs_scale = 1 + _max_abs(h, b)
+        cost_scale = 1 + _max_abs(q, (Q @ xd.unsqueeze(-1)).squeeze(-1))
         primal_bad = ~(primal <= residual_tol * rhs_scale)
         dual_bad = ~(dual <= residual_tol * cost_scale) if ineq_dual is not None else torch.zeros_like(finite)
         solved = status == int(QPStatus.SOLVED)
@@ -222,6 +220,12 @@ def finalize(
         eq_dual=eq_dual,
         message=messages,
     )
+
+
+def _max_abs(*rows: torch.Tensor) -> torch.Tensor:
+    """``[B]`` largest ``|entry|`` over the last dims of ``[B, k]`` tensors (0 when all are empty)."""
+    joined = torch.cat([r.abs() for r in rows], dim=-1)
+    return joined.amax(-1) if joined.shape[-1] else joined.new_zeros(joined.shape[0])
 
 
 def initial_status(validation: Validation) -> torch.Tensor:

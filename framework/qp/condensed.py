@@ -43,6 +43,7 @@ from swarmcast.qp.condensed_backward import (
     dense_gradients,
     eliminate,
     kkt_adjoint,
+    kkt_residuals,
     polish,
     reduce_softqp,
     structured_gradients,
@@ -57,8 +58,6 @@ __all__ = ["CondensedOptions", "from_dense", "solve_dense", "solve_structured"]
 
 Tensor = torch.Tensor
 _F64 = torch.float64
-import os
-_DEBUG = bool(os.environ.get("CDEBUG"))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -71,8 +70,12 @@ class CondensedOptions:
     - ``check_every``: every so many iterations stop the whole batch if every sample is done (one
       host synchronisation); 0 always runs ``max_iter`` iterations.
     - ``step_fraction``: fraction of the step to the boundary of the positive orthant.
+    - ``compact_fraction``: at a check, continue on the running samples only once they are at most
+      this fraction of the current batch (gathers their data; 0 never compacts).
     - ``stall_window``: a sample whose merit has not improved for this many iterations stops.
     - ``polish``: finish with an exact solve on the active set (accepted per sample if it validates).
+    - ``polish_at``: merit at which the interior point stops to polish; samples whose polish is
+      rejected resume the interior point down to ``tol`` and are polished again.
     - ``regularisation``: added to the Newton matrix diagonal (does not move the solution).
     - ``infeasible_tol``: tolerance of the Farkas certificate for infeasible hard rows.
     - ``rank_tol``: relative pivot below which the equalities count as rank-deficient.
@@ -84,7 +87,9 @@ class CondensedOptions:
     check_every: int = 5
     step_fraction: float = 0.99
     stall_window: int = 5
+    compact_fraction: float = 0.7
     polish: bool = True
+    polish_at: float = 1e-7
     regularisation: float = 1e-10
     infeasible_tol: float = 1e-9
     rank_tol: float = 1e-10
@@ -128,121 +133,160 @@ class _Core:
     polished: Tensor
 
 
-def _interior_point(sys: ReducedSystem, status: Tensor, opts: CondensedOptions) -> _IPMResult:
+def _interior_point(
+    sys: ReducedSystem, status: Tensor, opts: CondensedOptions, tol: float, max_iter: int,
+    start: tuple[Tensor, Tensor, Tensor, Tensor] | None = None,
+) -> _IPMResult:
     """Mehrotra predictor–corrector on the reduced, row-scaled problem (``w`` eliminated to ``y``).
 
     Variables: ``y [B,k]``, slacks ``s [B,ms]``, and for the rows ``[hard; soft; s ≥ 0]``
-    (``m = mh + 2ms``) the row slacks ``T [B,m]`` and multipliers ``L [B,m]``.
+    (``m = mh + 2ms``) the row slacks ``T [B,m]`` and multipliers ``L [B,m]``. Row products are
+    cached and updated with the step (``G'y``, ``F'y``, ``G'ᵀλ``, ``F'ᵀλ``), so an iteration reads
+    the per-sample rows only for the Gram product and the two eliminations. At each check the
+    samples still running are compacted into a smaller batch once they are few enough.
     """
-    qN, hh, gg, c1, c2 = sys.qN, sys.hh, sys.gg, sys.c1s, sys.c2s
-    hard, soft = sys.hard, sys.soft
-    B, mh, ms = sys.batch, hard.m, soft.m
+    B, mh, ms = sys.batch, sys.hard.m, sys.soft.m
     m = mh + 2 * ms
     S1, S2 = slice(mh, mh + ms), slice(mh + ms, m)
-    hfull = sys.rhs
-    reg = opts.regularisation
+    dev = sys.qN.device
+    reg, eta, m_ = opts.regularisation, opts.step_fraction, max(m, 1)
 
     # Starting point (CVXOPT's): minimise ½yᵀQy + qᵀy + c(s) + ½κ‖a(y,s) - h‖², i.e. one elimination
     # with D = κ from (y, s, λ) = 0; κ puts the initial multipliers on the scale of the costs.
-    kap = torch.maximum(amax(qN), amax(c1)).clamp_min(1.0)
+    kap = torch.maximum(amax(sys.qN), amax(sys.c1s)).clamp_min(1.0)
     kc = kap[:, None]
-    D0 = kc.expand(B, m)
-    U0, _, D1_0, Kinv0 = sys.factor(D0, reg)
-    y, s, da = eliminate(sys, U0, D0, D1_0, Kinv0, -hfull, torch.zeros_like(D0), qN, c1)
-    z = kc * (da - hfull)
-    T, L = -z / kc, z
-    if m:
-        for X, unit in ((T, torch.ones_like(kc)), (L, kc)):
-            lo = (X / unit).amin(-1, keepdim=True)
-            X.add_(torch.where(lo < 1e-8, 1.0 - lo, 0.0) * unit)
+    hfull = sys.rhs
+    zero = torch.zeros(B, m, dtype=_F64, device=dev)
+    if start is None:
+        st = eliminate(sys, sys.factor(kc.expand(B, m), reg), -hfull, zero, sys.qN, sys.c1s)
+        y, s = st.dy, st.ds
+        # Caches updated with every step instead of re-reading the rows: AR = a(y,s) - h, GL = G'ᵀλ_h + F'ᵀλ₁.
+        AR = st.da - hfull
+        T, L = -AR, AR * kc
+        if m:
+            for X, unit in ((T, torch.ones_like(kc)), (L, kc)):
+                lo = (X / unit).amin(-1, keepdim=True)
+                X.add_(torch.where(lo < 1e-8, 1.0 - lo, 0.0) * unit)
+    else:  # warm start from an interior iterate (T, L > 0)
+        y, s, T, L = (t.clone() for t in start)
+        AR = sys.rows(y, s) - hfull
+    GL = sys.hard.rmv(L[:, :mh]) + sys.soft.rmv(L[:, S1])
 
-    hscale = 1.0 + torch.maximum(amax(hh), amax(gg))
-    qscale = 1.0 + torch.maximum(amax(qN), amax(c1))
+    hscale_full = 1.0 + torch.maximum(amax(sys.hh), amax(sys.gg))
+    qscale_full = 1.0 + torch.maximum(amax(sys.qN), amax(sys.c1s))
+    converged, infeasible, failed, stalled = (torch.zeros(B, dtype=torch.bool, device=dev) for _ in range(4))
+    iters = torch.zeros(B, dtype=torch.int64, device=dev)
+    out = [y.clone(), s.clone(), T.clone(), L.clone()]  # best iterate of every sample
+    idx = torch.arange(B, device=dev)  # the samples in the current (compacted) batch
+    cur, hscale, qscale = sys, hscale_full, qscale_full
     active = status < 0
-    converged = torch.zeros_like(active)
-    infeasible = torch.zeros_like(active)
-    failed = torch.zeros_like(active)
-    stalled = torch.zeros_like(active)
-    iters = torch.zeros(B, dtype=torch.int64, device=qN.device)
-    best = (y, s, T, L)
-    phi_best = torch.full((B,), float("inf"), dtype=_F64, device=qN.device)
-    it_best = torch.zeros(B, dtype=torch.int64, device=qN.device)
-    eta, m_ = opts.step_fraction, max(m, 1)
+    best = [y, s, T, L]
+    phi_best = torch.full((B,), float("inf"), dtype=_F64, device=dev)
+    it_best = torch.zeros(B, dtype=torch.int64, device=dev)
 
     def max_step(dT: Tensor, dL: Tensor) -> Tensor:
+        # Largest α with T + α dT ≥ 0 and L + α dL ≥ 0 is 1 / max(-dT/T, -dL/L).
         if not m:
-            return torch.zeros(B, dtype=_F64, device=qN.device)
-        return torch.maximum((-dT / T).amax(-1), (-dL / L).amax(-1))
+            return torch.zeros(dT.shape[0], dtype=_F64, device=dev)
+        return -torch.minimum((dT / T).amin(-1), (dL / L).amin(-1))
 
-    for it in range(opts.max_iter + 1):
-        Lh, L1 = L[:, :mh], L[:, S1]
-        r = sys.rows(y, s).sub_(hfull).add_(T)
-        glam = hard.rmv(Lh)
-        Qy = sys.qmv(y)
-        ry = Qy + qN + glam + soft.rmv(L1)
-        rs = c1 + c2 * s - L1 - L[:, S2]
+    for it in range(max_iter + 1):
+        qN, c1, c2 = cur.qN, cur.c1s, cur.c2s
+        L1 = L[:, S1]
+        r = AR + T
+        Qy = cur.qmv(y)
+        ry = Qy + qN + GL
+        rs = torch.addcmul(c1, c2, s).sub_(L1).sub_(L[:, S2])
         TL = T * L
         gap = TL.sum(-1)
         # Gap relative to the size of the objective's terms: the reduced objective drops a constant and
         # can pass through 0, which would make |objective| a useless scale.
-        cost = 0.5 * (y * Qy).sum(-1) + (qN * y).abs().sum(-1) + (c1 * s).abs().sum(-1) + 0.5 * (c2 * s * s).sum(-1)
+        cost = ((0.5 * (y * Qy).sum(-1)).add_((qN * y).sum(-1).abs_()).add_((c1 * s).sum(-1).abs_())
+                .add_(0.5 * (c2 * s * s).sum(-1)).clamp_min_(1.0))
         phi = torch.maximum(torch.maximum(amax(r) / hscale, torch.maximum(amax(ry), amax(rs)) / qscale),
-                            gap / cost.clamp_min(1.0))
-        if _DEBUG:
-            print(it, "pres %.2e dres %.2e gap %.2e cost %.3e" % ((amax(r) / hscale)[0], (torch.maximum(amax(ry), amax(rs)) / qscale)[0], gap[0], cost[0]))
+                            gap / cost)
         better = active & (phi < phi_best)
-        best = tuple(where_rows(better, new, old) for new, old in zip((y, s, T, L), best, strict=True))
+        best = [where_rows(better, a, b) for a, b in zip((y, s, T, L), best, strict=True)]
         phi_best = torch.where(better, phi, phi_best)
         it_best = torch.where(better, it, it_best)
-        done = active & (phi <= opts.tol)
+        done = active & (phi <= tol)
         # Farkas certificate for the hard rows: λ ≥ 0 with G'ᵀλ ≈ 0 and h'ᵀλ < 0 (soft rows can always
         # be met by their slack, so only hard multipliers diverge on an infeasible problem).
+        Lh = L[:, :mh]
         lnorm = amax(Lh).clamp_min(1e-300)
-        cert = (active & ~done & (amax(glam) <= opts.infeasible_tol * lnorm)
-                & (-(hh * Lh).sum(-1) > 1e3 * opts.infeasible_tol * lnorm * hscale))
+        cert = (active & ~done & (amax(cur.hard.rmv(Lh)) <= opts.infeasible_tol * lnorm)
+                & (-(cur.hh * Lh).sum(-1) > 1e3 * opts.infeasible_tol * lnorm * hscale))
         # Stalling only matters near the float64 floor; early on, slow phases are normal.
         stall = active & ~done & (phi_best <= 1e-6) & (it - it_best >= opts.stall_window)
-        converged |= done
-        infeasible |= cert
-        stalled |= stall
-        active &= ~(done | cert | stall)
-        if it == opts.max_iter:
+        converged[idx] |= done
+        infeasible[idx] |= cert
+        stalled[idx] |= stall
+        active = active & ~(done | cert | stall)
+        if it == max_iter:
             break
-        if opts.check_every and it % opts.check_every == 0 and not bool(active.any()):
-            break
+        if opts.check_every and it % opts.check_every == 0 and it:
+            n_active = int(active.sum())
+            if n_active == 0:
+                break
+            if n_active <= opts.compact_fraction * len(idx):
+                for buf, b in zip(out, best, strict=True):
+                    buf[idx] = b
+                keep = torch.nonzero(active).flatten()
+                idx, cur = idx[keep], cur.subset(keep)
+                y, s, T, L, AR, GL = (t[keep] for t in (y, s, T, L, AR, GL))
+                best = [b[keep] for b in best]
+                hscale, qscale = hscale[keep], qscale[keep]
+                phi_best, it_best, active = phi_best[keep], it_best[keep], active[keep]
+                r, ry, rs, TL, gap = r[keep], ry[keep], rs[keep], TL[keep], gap[keep]
 
         D = L / T
-        U, info, D1, Kinv = sys.factor(D, reg)
+        fac = cur.factor(D, reg)
         mu = gap / m_
+        Dr = D * r
         # Predictor (affine scaling), then Mehrotra's corrector with the same factorisation.
-        dy, ds, da = eliminate(sys, U, D, D1, Kinv, r, L, ry, rs)
-        dT = -(r + da)
-        dL = -D * dT - L
+        st = eliminate(cur, fac, r, L, ry, rs, Dr)
+        dT = (r + st.da).neg_()
+        dL = torch.addcmul(L, D, dT).neg_()
         a_aff = (1.0 / max_step(dT, dL).clamp_min(1.0))[:, None]
-        mu_aff = ((T + a_aff * dT) * (L + a_aff * dL)).sum(-1) / m_
+        mu_aff = (torch.addcmul(T, a_aff, dT).mul_(torch.addcmul(L, a_aff, dL))).sum(-1) / m_
         sigma = (mu_aff / mu.clamp_min(1e-300)).clamp(0.0, 1.0) ** 3
-        rc_t = (TL + dT * dL - (sigma * mu)[:, None]) / T
-        dy, ds, da = eliminate(sys, U, D, D1, Kinv, r, rc_t, ry, rs)
-        dT = -(r + da)
-        dL = -D * dT - rc_t
+        rc_t = TL.addcmul_(dT, dL).sub_((sigma * mu)[:, None]).div_(T)
+        st = eliminate(cur, fac, r, rc_t, ry, rs, Dr)
+        dT = (r + st.da).neg_()
+        dL = torch.addcmul(rc_t, D, dT).neg_()
         alpha = eta / max_step(dT, dL).clamp_min(eta)
 
-        if _DEBUG:
-            print("   alpha", alpha.tolist(), "a_aff", a_aff.flatten().tolist(), "sigma", sigma.tolist(), "minT %.2e minL %.2e" % (T.min(), L.min()), "info", info.tolist())
-        bad = active & ((info != 0) | ~torch.isfinite(alpha))
-        failed |= bad
-        active &= ~bad
-        step = torch.where(active, alpha, 0.0)[:, None]
-        upd = active[:, None]
-        y = torch.where(upd, y + step * dy, y)
-        s = torch.where(upd, s + step * ds, s)
-        T = torch.where(upd, T + step * dT, T)
-        L = torch.where(upd, L + step * dL, L)
-        iters += active.to(torch.int64)
+        bad = active & ((fac.info != 0) | ~torch.isfinite(alpha))
+        failed[idx] |= bad
+        active = active & ~bad
+        # Frozen samples take a zero step (their factor is I where it failed, so the step is finite).
+        a = torch.where(active, alpha, 0.0)[:, None]
+        dglam, dflam = st.dual_products(fac)
+        y = y.addcmul(a, st.dy)
+        s = s.addcmul(a, st.ds)
+        T = T.addcmul(a, dT)
+        L = L.addcmul(a, dL)
+        AR = AR.addcmul(a, st.da)
+        GL = GL.addcmul(a, dglam.add_(dflam))
+        iters[idx] += active.to(torch.int64)
 
-    y, s, T, L = best
-    return _IPMResult(y=y, s=s, T=T, L=L, converged=converged, infeasible=infeasible, failed=failed,
-                      stalled=stalled, iterations=iters, kappa=kap, hscale=hscale, qscale=qscale)
+    for buf, b in zip(out, best, strict=True):
+        buf[idx] = b
+    return _IPMResult(y=out[0], s=out[1], T=out[2], L=out[3], converged=converged, infeasible=infeasible,
+                      failed=failed, stalled=stalled, iterations=iters,
+                      kappa=torch.maximum(amax(sys.qN), amax(sys.c1s)).clamp_min(1.0),
+                      hscale=hscale_full, qscale=qscale_full)
+
+
+def _merit(sys: ReducedSystem, y: Tensor, s: Tensor, T: Tensor, L: Tensor, hscale: Tensor, qscale: Tensor
+           ) -> Tensor:
+    """``[B]`` exact ``max(‖a - h + t‖∞ / hs, max(‖r_y‖∞, ‖r_s‖∞) / qs, tᵀλ / cost)`` at an iterate."""
+    ry, rs, ar = kkt_residuals(sys, y, s, L)
+    Qy = sys.qmv(y)
+    cost = (0.5 * (y * Qy).sum(-1) + (sys.qN * y).sum(-1).abs() + (sys.c1s * s).sum(-1).abs()
+            + 0.5 * (sys.c2s * s * s).sum(-1)).clamp_min(1.0)
+    return torch.maximum(torch.maximum(amax(ar + T) / hscale, torch.maximum(amax(ry), amax(rs)) / qscale),
+                         (T * L).sum(-1) / cost)
 
 
 _STATUS_WHY = {
@@ -252,23 +296,50 @@ _STATUS_WHY = {
 }
 
 
+def _polish_into(
+    sys: ReducedSystem, ipm: _IPMResult, rows: Tensor, y: Tensor, s: Tensor, T: Tensor, L: Tensor,
+    polished: Tensor, opts: CondensedOptions,
+) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
+    """Polish the samples ``rows [B]`` (bool) and keep the accepted ones."""
+    tol = opts.tol * torch.stack([ipm.hscale, ipm.qscale, ipm.qscale], -1)
+    py, ps, pT, pL, ok = polish(sys, y, s, T, L, ipm.kappa, tol)
+    ok = ok & rows & ~ipm.infeasible
+    return (where_rows(ok, py, y), where_rows(ok, ps, s), where_rows(ok, pT, T), where_rows(ok, pL, L),
+            polished | ok)
+
+
 def _solve_core(fields: tuple[Tensor, ...], opts: CondensedOptions) -> _Core:
     """Forward solve on detached float64 SoftQP fields ``(Q, q, G, h, F, g, c1, c2, A, b)``."""
     qp = SoftQP(*(t.detach() for t in fields))
     sys, status, messages = reduce_softqp(qp, opts.rank_tol)
-    ipm = _interior_point(sys, status, opts)
-    y, s_sc, T, L = ipm.y, ipm.s, ipm.T, ipm.L
     undecided = status < 0
+    # Stop the interior point at polish_at, polish, and resume only the samples whose polish failed.
+    early = opts.polish and opts.polish_at > opts.tol
+    ipm = _interior_point(sys, status, opts, opts.polish_at if early else opts.tol, opts.max_iter)
+    y, s_sc, T, L = ipm.y, ipm.s, ipm.T, ipm.L
     polished = torch.zeros_like(undecided)
     if opts.polish:
-        tol = opts.tol * torch.stack([ipm.hscale, ipm.qscale, ipm.qscale], -1)
-        py, ps, pT, pL, ok = polish(sys, y, s_sc, T, L, ipm.kappa, tol)
-        polished = ok & undecided & ~ipm.infeasible
-        y, s_sc = where_rows(polished, py, y), where_rows(polished, ps, s_sc)
-        T, L = where_rows(polished, pT, T), where_rows(polished, pL, L)
+        y, s_sc, T, L, polished = _polish_into(sys, ipm, undecided, y, s_sc, T, L, polished, opts)
+        retry = undecided & ~polished & ~ipm.infeasible & ~ipm.failed
+        left = opts.max_iter - int(ipm.iterations.max())
+        if early and left > 0 and bool(retry.any()):
+            rows = torch.nonzero(retry).flatten()
+            sub = sys.subset(rows)
+            ipm2 = _interior_point(sub, status[rows], opts, opts.tol, left,
+                                   start=(y[rows], s_sc[rows], T[rows], L[rows]))
+            for name in ("y", "s", "T", "L"):
+                getattr(ipm, name)[rows] = getattr(ipm2, name)
+            for name in ("converged", "infeasible", "failed", "stalled"):
+                flag = getattr(ipm, name)
+                flag[rows] = getattr(ipm2, name)
+            ipm.iterations[rows] += ipm2.iterations
+            y, s_sc, T, L = ipm.y, ipm.s, ipm.T, ipm.L
+            y, s_sc, T, L, polished = _polish_into(sys, ipm, retry, y, s_sc, T, L, polished, opts)
 
+    # The loop judged convergence on cached residuals; an unpolished sample must pass an exact check.
+    converged = ipm.converged & (_merit(sys, y, s_sc, T, L, ipm.hscale, ipm.qscale) <= opts.tol)
     code = status.clone()
-    code[undecided & (polished | ipm.converged)] = int(QPStatus.SOLVED)
+    code[undecided & (polished | converged)] = int(QPStatus.SOLVED)
     code[(code < 0) & ipm.infeasible] = int(QPStatus.INFEASIBLE)
     finite = torch.isfinite(y).all(-1) & torch.isfinite(L).all(-1) & torch.isfinite(s_sc).all(-1)
     code[(code < 0) & (ipm.failed | ipm.stalled | ~finite)] = int(QPStatus.NUMERICAL)

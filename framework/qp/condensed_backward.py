@@ -42,7 +42,7 @@ _GRAM_CHUNK = 96
 
 def amax(x: Tensor) -> Tensor:
     """``[B]`` ``‖x‖∞`` over the last dim (0 for an empty one)."""
-    return x.abs().amax(-1) if x.shape[-1] else x.new_zeros(x.shape[0])
+    return torch.linalg.vector_norm(x, float("inf"), dim=-1) if x.shape[-1] else x.new_zeros(x.shape[0])
 
 
 def where_rows(mask: Tensor, a: Tensor, b: Tensor | float) -> Tensor:
@@ -65,7 +65,7 @@ class RowBlock:
         if shared:
             self.M = M.reshape(self.m, self.k).contiguous()  # [m, k]
             self.Mt: Tensor | None = None
-            self.outer: Tensor | None = (self.M[:, :, None] * self.M[:, None, :]).reshape(self.m, -1)
+            self.outer: Tensor | None = (self.M[:, :, None] * self.M[:, None, :]).reshape(self.m, self.k**2)
         else:
             self.M = M.contiguous()  # [B, m, k]
             self.Mt = M.transpose(-1, -2).contiguous()  # [B, k, m], rows as a right operand of bmm
@@ -83,6 +83,15 @@ class RowBlock:
         if self.shared:
             return u @ self.M
         return torch.bmm(u.unsqueeze(1), self.M).squeeze(1)
+
+    def subset(self, rows: Tensor) -> RowBlock:
+        """The rows of the batch samples ``rows [b]`` (shared rows are kept as they are)."""
+        if self.shared:
+            return self
+        out = RowBlock.__new__(RowBlock)
+        out.shared, out.m, out.k, out.outer = False, self.m, self.k, None
+        out.M, out.Mt = self.M[rows], self.Mt[rows]
+        return out
 
     def add_gram(self, H: Tensor, d: Tensor) -> None:
         """``H [B, k, k] += Mᵀ diag(d) M`` in place, ``d [B, m]``."""
@@ -171,17 +180,40 @@ class ReducedSystem:
         self.soft.add_gram(H, Ds)
         return H
 
-    def factor(self, D: Tensor, reg: float = 0.0) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-        """Upper Cholesky ``U`` of ``H(D) + reg·I`` for row weights ``D [B, m]``, its ``[B]`` info, and
-        the soft-slack elimination terms ``D₁`` and ``1/(c₂ + D₁ + D₂)``."""
+    def factor(self, D: Tensor, reg: float = 0.0) -> Factor:
+        """Factorise ``H(D) + reg·I`` for row weights ``D [B, m]`` (see :class:`Factor`)."""
+        B, k = self.batch, self.QN.shape[-1]
         mh, ms = self.hard.m, self.soft.m
         D1, D2 = D[:, mh : mh + ms], D[:, mh + ms :]
-        Kinv = 1.0 / (self.c2s + D1 + D2).clamp_min(1e-300)
-        H = self.hessian(D[:, :mh], D1 * (self.c2s + D2) * Kinv)
+        Kinv = (self.c2s + D1 + D2).clamp_min_(1e-300).reciprocal_()
+        D1K = D1 * Kinv
+        Hh = D.new_zeros(B, k, k)
+        Hs = D.new_zeros(B, k, k)
+        self.hard.add_gram(Hh, D[:, :mh])
+        self.soft.add_gram(Hs, D1K * (self.c2s + D2))
+        H = Hh + Hs
+        H += self.QN
         if reg:
             H.diagonal(dim1=-2, dim2=-1).add_(reg)
-        U, info = torch.linalg.cholesky_ex(H, upper=True)
-        return U, info, D1, Kinv
+        U, info = cholesky_upper(H)
+        # A sample whose matrix is not positive definite gets I, so its (discarded) steps stay finite.
+        U = where_rows(info == 0, U, torch.eye(k, dtype=U.dtype, device=U.device))
+        return Factor(U=U, info=info, D=D, D1K=D1K, Kinv=Kinv, Hh=Hh, Hs=Hs)
+
+    def subset(self, rows: Tensor) -> ReducedSystem:
+        """The system of the batch samples ``rows [b]`` (shared tensors stay shared)."""
+        B = self.batch
+
+        def take(t: Tensor) -> Tensor:
+            if t.shape[0] == 1:
+                return t
+            if t.stride(0) == 0:
+                return t[:1].expand(len(rows), *t.shape[1:])
+            return t[rows] if t.shape[0] == B else t
+
+        kw = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        kw = {name: v.subset(rows) if isinstance(v, RowBlock) else take(v) for name, v in kw.items()}
+        return ReducedSystem(**kw)
 
     def null_mv(self, y: Tensor) -> Tensor:
         """``[B, n]`` ``N y``."""
@@ -200,30 +232,96 @@ class ReducedSystem:
         return torch.linalg.solve_triangular(self.R.expand(B, p, p), Yx.unsqueeze(-1), upper=True).squeeze(-1)
 
 
+# Up to this batch size (CPU), factorise with a loop of LAPACK calls: torch's batched Cholesky zeroes
+# the other triangle in a parallel region that, with a busy second core, costs a scheduler time slice
+# (~10 ms measured on 2 cores) however small the batch.
+_LOOP_CHOLESKY_MAX_BATCH = 64
+
+
+def cholesky_upper(H: Tensor) -> tuple[Tensor, Tensor]:
+    """``(U, info)``: upper Cholesky factors of ``H [B, k, k]`` (SPD), ``info [B]`` 0 where it worked.
+
+    Only the upper triangle of ``U`` is meaningful (the triangular solves below read nothing else).
+    """
+    if H.device.type != "cpu" or H.shape[0] > _LOOP_CHOLESKY_MAX_BATCH or H.shape[-1] == 0:
+        return torch.linalg.cholesky_ex(H, upper=True)
+    from scipy.linalg.lapack import dpotrf
+
+    Hn = H.detach().contiguous().numpy()
+    U = torch.empty_like(H)
+    Un = U.numpy()
+    info = torch.zeros(H.shape[0], dtype=torch.int32)
+    for i in range(Hn.shape[0]):
+        # H[i] is symmetric, so its transpose is the same matrix in the Fortran order LAPACK wants.
+        c, info[i] = dpotrf(Hn[i].T, lower=0, clean=0, overwrite_a=0)
+        Un[i] = c
+    return U, info
+
+
 def cholesky_solve(U: Tensor, rhs: Tensor) -> Tensor:
     """``[B, k]`` ``(UᵀU)⁻¹ rhs`` (two triangular solves: ~2x faster than ``cholesky_solve`` here)."""
     z = torch.linalg.solve_triangular(U.mT, rhs.unsqueeze(-1), upper=False)
     return torch.linalg.solve_triangular(U, z, upper=True).squeeze(-1)
 
 
+@dataclasses.dataclass
+class Factor:
+    """A factorised reduced matrix: upper Cholesky ``U [B,k,k]`` of ``H(D)``, ``info [B]`` (0 = ok),
+    the row weights ``D [B,m]``, the soft-slack terms ``1/K = 1/(c₂ + D₁ + D₂)`` and ``D₁/K`` ``[B,ms]``,
+    and the hard and soft parts ``Hh``, ``Hs [B,k,k]`` of ``H`` (to update ``G'ᵀλ``, ``F'ᵀλ`` cheaply)."""
+
+    U: Tensor
+    info: Tensor
+    D: Tensor
+    D1K: Tensor
+    Kinv: Tensor
+    Hh: Tensor
+    Hs: Tensor
+
+
+@dataclasses.dataclass
+class Step:
+    """A solution of the linearised KKT system: ``dy [B,k]``, ``ds [B,ms]``, the change of the row
+    values ``da [B,m]``, and the products ``G'dy``, ``F'dy``, ``G'ᵀv_h``, ``F'ᵀu₁`` computed on the way."""
+
+    dy: Tensor
+    ds: Tensor
+    da: Tensor
+    Gdy: Tensor
+    Fdy: Tensor
+    g_v: Tensor
+    f_u: Tensor
+
+    def dual_products(self, fac: Factor) -> tuple[Tensor, Tensor]:
+        """``(G'ᵀdλ_h, F'ᵀdλ₁)`` without touching the rows again: ``dλ_h = D_h G'dy + v_h`` and
+        ``dλ₁ = D_s F'dy + u₁``, so the products are ``H_h dy + G'ᵀv_h`` and ``H_s dy + F'ᵀu₁``."""
+        dy = self.dy.unsqueeze(1)
+        return (torch.bmm(dy, fac.Hh).squeeze(1) + self.g_v, torch.bmm(dy, fac.Hs).squeeze(1) + self.f_u)
+
+
 def eliminate(
-    sys: ReducedSystem, U: Tensor, D: Tensor, D1: Tensor, Kinv: Tensor, r: Tensor, rc_t: Tensor,
-    ry: Tensor, rs: Tensor,
-) -> tuple[Tensor, Tensor, Tensor]:
-    """Solve the linearised KKT system for ``(dy, ds, da)`` by eliminating rows and slacks.
+    sys: ReducedSystem, fac: Factor, r: Tensor, rc_t: Tensor, ry: Tensor, rs: Tensor, Dr: Tensor | None = None
+) -> Step:
+    """Solve the linearised KKT system by eliminating the rows and then each soft slack (1-D blocks).
 
     Equations: ``QN dy + G'ᵀdλ_h + F'ᵀdλ₁ = -r_y``, ``c₂ ds - dλ₁ - dλ₂ = -r_s``, and per row
-    ``dλ = D (a(dy, ds) + r) - rc_t``; ``da = a(dy, ds) [B, m]`` is the change of the row values.
+    ``dλ = D (a(dy, ds) + r) - rc_t`` with ``a(dy, ds) = [G'dy; F'dy - ds; -ds]``. ``Dr = D r`` may be
+    passed when it is shared by several solves.
     """
     mh, ms = sys.hard.m, sys.soft.m
     S1, S2 = slice(mh, mh + ms), slice(mh + ms, mh + 2 * ms)
-    vv = D * r - rc_t
+    vv = (fac.D * r if Dr is None else Dr) - rc_t
     e = vv[:, S1] + vv[:, S2] - rs
-    u1 = vv[:, S1] - D1 * e * Kinv
-    dy = cholesky_solve(U, -ry - sys.hard.rmv(vv[:, :mh]) - sys.soft.rmv(u1))
-    Fdy = sys.soft.mv(dy)
-    ds = (D1 * Fdy + e) * Kinv
-    return dy, ds, torch.cat([sys.hard.mv(dy), Fdy - ds, -ds], -1)
+    u1 = torch.addcmul(vv[:, S1], fac.D1K, e, value=-1.0)
+    g_v, f_u = sys.hard.rmv(vv[:, :mh]), sys.soft.rmv(u1)
+    dy = cholesky_solve(fac.U, (ry + g_v).add_(f_u).neg_())
+    Gdy, Fdy = sys.hard.mv(dy), sys.soft.mv(dy)
+    ds = torch.addcmul(e * fac.Kinv, fac.D1K, Fdy)
+    da = torch.empty_like(vv)
+    da[:, :mh] = Gdy
+    torch.sub(Fdy, ds, out=da[:, S1])
+    torch.neg(ds, out=da[:, S2])
+    return Step(dy=dy, ds=ds, da=da, Gdy=Gdy, Fdy=Fdy, g_v=g_v, f_u=f_u)
 
 
 def kkt_residuals(sys: ReducedSystem, y: Tensor, s: Tensor, L: Tensor) -> tuple[Tensor, Tensor, Tensor]:
@@ -264,18 +362,18 @@ def polish(
     out = (y, s, T, L)
     for rnd in range(rounds):
         D = torch.where(act, weight, 0.0)
-        U, info, D1, Kinv = sys.factor(D)
+        fac = sys.factor(D)
         zero = torch.zeros_like(D)
         for it in range(refine + 1):
             ry, rs, r = kkt_residuals(sys, y, s, lam)
             if it == refine:
                 break
             r = torch.where(act, r, 0.0)
-            dy, ds, da = eliminate(sys, U, D, D1, Kinv, r, zero, ry, rs)
-            y, s, lam = y + dy, s + ds, lam + D * (da + r)
+            st = eliminate(sys, fac, r, zero, ry, rs)
+            y, s, lam = y + st.dy, s + st.ds, lam + D * (st.da + r)
         t = -r
         ok = (
-            (info == 0)
+            (fac.info == 0)
             & (amax(t.clamp_max(0.0)) <= tol[:, 0])
             & (amax(lam.clamp_max(0.0)) <= tol[:, 1])
             & (torch.maximum(amax(ry), amax(rs)) <= tol[:, 2])
@@ -357,11 +455,12 @@ def reduce_softqp(qp: SoftQP, rank_tol: float) -> tuple[ReducedSystem, Tensor, l
         finite &= _finite(t, B)
     bad = ~finite
     if bool(bad.any()):
-        Q, q, G, F = where_rows(bad, Q, eye_n), where_rows(bad, q, 0.0), where_rows(bad, G, 0.0), \
-            where_rows(bad, F, 0.0)
-        h, g, c1, c2 = where_rows(bad, h, 1.0), where_rows(bad, g, 1.0), where_rows(bad, c1, 1.0), \
-            where_rows(bad, c2, 1.0)
-        A, b = where_rows(bad, A, eye_pn), where_rows(bad, b, 0.0)
+        ok = finite
+        Q, q, G, F = where_rows(ok, Q, eye_n), where_rows(ok, q, 0.0), where_rows(ok, G, 0.0), \
+            where_rows(ok, F, 0.0)
+        h, g, c1, c2 = where_rows(ok, h, 1.0), where_rows(ok, g, 1.0), where_rows(ok, c1, 1.0), \
+            where_rows(ok, c2, 1.0)
+        A, b = where_rows(ok, A, eye_pn), where_rows(ok, b, 0.0)
     _flag(status, messages, bad, QPStatus.INVALID_INPUT, "NaN or inf in the QP data")
 
     # Convexity: Q + tiny·I must factor and the slack curvatures must be ≥ 0.
@@ -369,11 +468,11 @@ def reduce_softqp(qp: SoftQP, rank_tol: float) -> tuple[ReducedSystem, Tensor, l
     Q_shared = _is_shared(Qs)
     Qc = Qs[:1] if Q_shared else Qs
     scale = Qc.diagonal(dim1=-2, dim2=-1).abs().amax(-1).clamp_min(1.0)
-    _, info = torch.linalg.cholesky_ex(Qc + (1e-11 * scale)[:, None, None] * eye_n)
+    _, info = cholesky_upper(Qc + (1e-11 * scale)[:, None, None] * eye_n)
     nonconvex = (info != 0).expand(B) | (c2 < 0).any(-1)
     _flag(status, messages, nonconvex, QPStatus.INVALID_INPUT, "non-convex objective (Q or slack curvature)")
     if bool(nonconvex.any()):
-        Qs, c2 = where_rows(nonconvex, Qs.expand(B, n, n), eye_n), where_rows(nonconvex, c2, 1.0)
+        Qs, c2 = where_rows(~nonconvex, Qs.expand(B, n, n), eye_n), where_rows(~nonconvex, c2, 1.0)
         Q_shared = _is_shared(Qs)
 
     # Equalities: Aᵀ = [Y N][R; 0]; N spans null(A) and w_p = Y R⁻ᵀ b is the least-norm point of Aw = b.
@@ -383,7 +482,7 @@ def reduce_softqp(qp: SoftQP, rank_tol: float) -> tuple[ReducedSystem, Tensor, l
     _flag(status, messages, rankdef, QPStatus.INVALID_INPUT,
           "rank-deficient equality constraints (A has dependent rows)")
     if bool(rankdef.any()):
-        A = where_rows(rankdef, A.expand(B, p, n), eye_pn)
+        A = where_rows(~rankdef, A.expand(B, p, n), eye_pn)
         A_shared = _is_shared(A)
         N, Y, R, _ = _null_space(A[:1] if A_shared else A, rank_tol)
     if 0 < p <= n:
@@ -458,22 +557,23 @@ def kkt_adjoint(
     """
     act = exact[:, None] & (L > 0)
     D = torch.where(act, _active_weight(sys)[:, None], torch.where(exact[:, None], 0.0, L / (T + damping)))
-    U, _, D1, Kinv = sys.factor(D)
+    fac = sys.factor(D)
     nu_s = sys.nu_s
     # Scaled problem: y, s' = s/ν_s, rows divided by their ν; its gradient input is (Nᵀg_w, ν_s g_s).
     gy, gs = sys.null_rmv(g_w), nu_s * g_s
     zero = torch.zeros_like(D)
-    a_y, a_s, da = eliminate(sys, U, D, D1, Kinv, zero, zero, -gy, -gs)
+    st = eliminate(sys, fac, zero, zero, -gy, -gs)
+    a_y, a_s, da = st.dy, st.ds, st.da
     at = D * da
     for _ in range(refine):
         # Residuals of the unregularised system: stationarity, and a(a) = 0 on exactly active rows.
         ey, es, _ = kkt_residuals(sys, a_y, a_s, at)
         ey, es = ey - sys.qN - gy, es - sys.c1s - gs
         r = torch.where(act, da, 0.0)
-        dy, ds, dda = eliminate(sys, U, D, D1, Kinv, r, zero, ey, es)
-        a_y, a_s = a_y + dy, a_s + ds
-        da = da + dda
-        at = at + D * (dda + r)
+        st = eliminate(sys, fac, r, zero, ey, es)
+        a_y, a_s = a_y + st.dy, a_s + st.ds
+        da = da + st.da
+        at = at + D * (st.da + r)
     mh, ms = sys.hard.m, sys.soft.m
     a_w = sys.null_mv(a_y)
     at_h = at[:, :mh] / sys.nu_h

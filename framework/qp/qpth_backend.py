@@ -24,6 +24,13 @@ the call it
 an expanded, shared argument). qpth returns no duals and no iteration count: ``ineq_dual`` and
 ``eq_dual`` are ``None``, ``dual_residual`` is NaN and ``iterations`` is ``-1``.
 
+Threads: this backend leaves torch's thread count alone. With torch 2.13 (CPU build, MKL), any
+call of ``torch.set_num_threads(k)`` with ``k > 1`` (even to the current value) makes the next
+*batched* ``torch.linalg.lu_factor``/``solve`` print "oneMKL ERROR: Parameter 6 was incorrect on
+entry to DLASWP" and hang; qpth factorises with exactly those calls. To run single-threaded, set
+``OMP_NUM_THREADS=1`` before starting Python, or call ``torch.set_num_threads(1)`` and never raise
+it again in that process.
+
 Example:
     >>> import torch
     >>> from swarmcast.qp.qpth_backend import solve_dense
@@ -36,9 +43,7 @@ Example:
 
 from __future__ import annotations
 
-import contextlib
-import io
-from collections.abc import Iterator
+from collections.abc import Callable
 
 import torch
 from qpth.qp import QPFunction
@@ -58,14 +63,12 @@ def solve_dense(
     not_improved_lim: int = 30,
     max_iter: int = 30,
     residual_tol: float = 1e-6,
-    threads: int | None = None,
 ) -> QPSolution:
     """Solve a batch of dense QPs with qpth in one batched call (shapes as in :mod:`swarmcast.qp.solve`).
 
     ``eps``, ``not_improved_lim`` and ``max_iter`` are qpth's ``eps``, ``notImprovedLim`` and
     ``maxIter`` (the whole batch stops on its worst member; running far past convergence turns
-    iterates NaN, so keep ``max_iter`` near 30). ``threads`` sets torch's intra-op threads for the
-    duration of the call (``None`` leaves them alone).
+    iterates NaN, so keep ``max_iter`` near 30).
     """
     Q, q, G, h, A, b = prepare(Q, q, G, h, A, b)
     checked = validate(Q, q, G, h, A, b)
@@ -96,19 +99,18 @@ def solve_dense(
         Gr, hr = Qr.new_zeros(B, 1, n), Qr.new_ones(B, 1)
 
     qp = QPFunction(eps=eps, verbose=-1, notImprovedLim=not_improved_lim, maxIter=max_iter, check_Q_spd=False)
-    with _threads(threads):
-        try:
-            x = _call(qp, Qr, qr, Gr, hr, Ar, br)
-        except RuntimeError:
-            rows = []
-            for i in range(B):
-                try:
-                    rows.append(_call(qp, *(t[i : i + 1] for t in (Qr, qr, Gr, hr, Ar, br))))
-                except RuntimeError as err:
-                    rows.append(qr.new_zeros(1, n))
-                    status[i] = int(QPStatus.NUMERICAL)
-                    details[i] = f"qpth raised: {str(err).strip().splitlines()[0][:100]}"
-            x = torch.cat(rows)
+    try:
+        x = _call(qp, Qr, qr, Gr, hr, Ar, br)
+    except RuntimeError:
+        rows = []
+        for i in range(B):
+            try:
+                rows.append(_call(qp, *(t[i : i + 1] for t in (Qr, qr, Gr, hr, Ar, br))))
+            except RuntimeError as err:
+                rows.append(qr.new_zeros(1, n))
+                status[i] = int(QPStatus.NUMERICAL)
+                details[i] = f"qpth raised: {str(err).strip().splitlines()[0][:100]}"
+        x = torch.cat(rows)
 
     sol = finalize(
         Qd, qd, Gd, hd, Ad, bd,
@@ -120,26 +122,20 @@ def solve_dense(
     return sol
 
 
-def _call(qp, Q: torch.Tensor, q: torch.Tensor, G: torch.Tensor, h: torch.Tensor, A: torch.Tensor,
-          b: torch.Tensor) -> torch.Tensor:
-    """One qpth call; its remaining prints (verbose=-1 silences the inaccuracy warning) are dropped."""
+def _call(
+    qp: Callable[..., torch.Tensor | None],
+    Q: torch.Tensor,
+    q: torch.Tensor,
+    G: torch.Tensor,
+    h: torch.Tensor,
+    A: torch.Tensor,
+    b: torch.Tensor,
+) -> torch.Tensor:
+    """One qpth call (``verbose=-1`` silences its only print, the "inaccurate solution" warning)."""
     if A.shape[1] == 0:
-        A, b = Q.new_empty(0), Q.new_empty(0)
-    with contextlib.redirect_stdout(io.StringIO()):
-        x = qp(Q, q, G, h, A, b)
+        A, b = Q.new_empty(0), Q.new_empty(0)  # qpth's spelling of "no equalities"
+    x = qp(Q, q, G, h, A, b)
     if x is None:  # qpth returns its (empty) best iterate when the first factorisation fails
         raise RuntimeError("qpth failed in its first iteration")
     return x
 
-
-@contextlib.contextmanager
-def _threads(threads: int | None) -> Iterator[None]:
-    if threads is None:
-        yield
-        return
-    before = torch.get_num_threads()
-    torch.set_num_threads(threads)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(before)

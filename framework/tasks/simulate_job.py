@@ -15,7 +15,6 @@ import os
 from pathlib import Path
 from typing import Any
 
-import torch
 import yaml
 
 from swarmcast import keys
@@ -187,5 +186,4 @@ def run_simulate(cfg: SimulateConfig, show_progress: bool = True) -> SimulateRes
     trainer.strategy.barrier()
     if not trainer.is_global_zero:
         return None
-    torch.set_num_threads(max(1, torch.get_num_threads()))
     return finalise(cfg, root, read_manifest(root))

@@ -1,6 +1,6 @@
 """``ConstantVelocity`` predictor: the floor every learned predictor must beat.
 
-Each neighbour keeps its sensed velocity: ``Ũ_j[h] = p̂_j + v_j (h + 1) ΔT``, h = 0..P-1::
+Each neighbour keeps its sensed velocity: ``Ũ_j[h] = p̂_j + v_j h ΔT``, h = 0..P-1 (sample 0 is now)::
 
     reads   ("agents","pos_measured") [S,N,3], ("agents","vel") [S,N,3], ("agents","neighbours") [S,N,K]
     writes  ("pred","mean") [S,N,K,P,3] m, ("pred","std") zeros
@@ -33,7 +33,7 @@ class ConstantVelocity(Predictor):
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         pos, vel = gather_neighbour_states(tensordict)  # [S,N,K,3]
-        steps = torch.arange(1, self.horizon + 1, dtype=pos.dtype, device=pos.device) * self.dt
+        steps = torch.arange(self.horizon, dtype=pos.dtype, device=pos.device) * self.dt
         mean = pos[..., None, :] + vel[..., None, :] * steps[:, None]
         valid = tensordict[keys.AGENT_NEIGHBOURS] >= 0
         mean = torch.where(valid[..., None, None], mean, 0.0)

@@ -6,7 +6,6 @@ import functools
 
 import pytest
 import torch
-
 from swarmcast.qp import QPStatus, SoftQP, solve
 from swarmcast.qp import qpth_backend as qpth_module
 from swarmcast.qp.solution import QPSolution
@@ -39,12 +38,16 @@ def constructed(batch: int = 3, seed: int = 0) -> tuple[tuple[torch.Tensor, ...]
     G = torch.randn(batch, m, n, generator=gen, dtype=F64)
     A = torch.randn(batch, p, n, generator=gen, dtype=F64)
     x = torch.randn(batch, n, generator=gen, dtype=F64)
-    lam = torch.cat([1 + torch.rand(batch, 2, generator=gen, dtype=F64), torch.zeros(batch, 2, dtype=F64)], -1)
+    zeros = torch.zeros(batch, 2, dtype=F64)
+    lam = torch.cat([1 + torch.rand(batch, 2, generator=gen, dtype=F64), zeros], -1)
     nu = torch.randn(batch, p, generator=gen, dtype=F64)
-    slack = torch.cat([torch.zeros(batch, 2, dtype=F64), 0.5 + torch.rand(batch, 2, generator=gen, dtype=F64)], -1)
-    mv = lambda M, v: (M @ v.unsqueeze(-1)).squeeze(-1)  # noqa: E731
-    q = -(mv(Q, x) + mv(G.mT, lam) + mv(A.mT, nu))
-    return (Q, q, G, mv(G, x) + slack, A, mv(A, x)), x, lam
+    slack = torch.cat([zeros, 0.5 + torch.rand(batch, 2, generator=gen, dtype=F64)], -1)
+    q = -(_mv(Q, x) + _mv(G.mT, lam) + _mv(A.mT, nu))
+    return (Q, q, G, _mv(G, x) + slack, A, _mv(A, x)), x, lam
+
+
+def _mv(M: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    return (M @ v.unsqueeze(-1)).squeeze(-1)
 
 
 @pytest.mark.parametrize("seed", SEEDS)
@@ -101,10 +104,11 @@ def test_bound_becomes_active(backend: str) -> None:
     q = torch.tensor([[-2.0, 0.5, 0.0]], dtype=F64)
     G = torch.tensor([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]], dtype=F64)
     h = torch.tensor([1.0, 5.0], dtype=F64)
+    assert float(G[0] @ torch.linalg.solve(Q, -q[0])) > float(h[0])  # the free minimiser violates row 0
     sol = solve(Q, q, G, h, backend=backend)  # no equalities
     assert sol.ok.all(), sol.message
+    assert abs(float(h[0] - G[0] @ sol.x[0])) <= 1e-6  # row 0 active
     torch.testing.assert_close(sol.x[0], torch.tensor([1.0, -0.5, 0.0], dtype=F64), atol=1e-6, rtol=0)
-    assert abs(float(sol.x[0, 0]) - 1.0) <= 1e-6
     if sol.ineq_dual is not None:
         torch.testing.assert_close(sol.ineq_dual[0], torch.tensor([1.0, 0.0], dtype=F64), atol=1e-6, rtol=0)
 
@@ -130,6 +134,12 @@ def test_infeasible_hard_rows(backend: str) -> None:
     assert int(sol.status[1]) == QPStatus.SOLVED
     assert torch.isfinite(sol.x).all()
     assert len(sol.message) == 1 and sol.message[0].startswith("sample 0:")
+
+
+def test_qpth_prints_nothing_on_a_failed_sample(capsys: pytest.CaptureFixture[str]) -> None:
+    sol = solve(*_infeasible_batch(), backend="qpth")
+    assert int(sol.status[0]) != QPStatus.SOLVED
+    assert capsys.readouterr().out == ""
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
