@@ -40,6 +40,10 @@ from tensordict import TensorDict, TensorDictBase
 from torch.utils.data import DataLoader, Dataset, get_worker_info
 
 
+# What the KKT loss reads besides the features: j's state, pinned reference and start position.
+KKT_EPISODE_KEYS = (keys.AGENT_VEL, keys.AGENT_REFERENCE, keys.AGENT_POS)
+
+
 class PredictionSamples(Dataset):
     """Map-style dataset of predictor samples; ``__getitems__`` returns one TensorDict ``[b]``.
 
@@ -60,9 +64,10 @@ class PredictionSamples(Dataset):
         config: FeatureConfig,
         features: TensorDictBase | None = None,
         augment: bool = False,
+        kkt: bool = False,
     ) -> None:
         self.episodes, self.index, self.config = episodes, index, config
-        self.features, self.augment = features, augment
+        self.features, self.augment, self.kkt = features, augment, kkt
         self._generator: torch.Generator | None = None
         self._generator_key: int | None = None
 
@@ -85,10 +90,39 @@ class PredictionSamples(Dataset):
             batch = build_features(self.episodes, self.index[rows], self.config)
         if self.augment:
             add_prev_pred_noise(batch, self.config, self._noise_generator())
+        if self.kkt:
+            batch.set("kkt", kkt_entries(self.episodes, self.index[rows], self.config))
         return batch
 
     def __getitem__(self, i: int) -> TensorDict:
         return self.__getitems__([i])[0]
+
+
+def kkt_entries(episodes: TensorDictBase, index: torch.Tensor, config: FeatureConfig) -> TensorDict:
+    """What the KKT loss needs for primary samples ``index [b,4] = (s,k,i,j)`` (predictors.md §4.1).
+
+    - ``slots`` ``[b,K]``: the predictor inputs of j's neighbours ``N_j(k)`` as observed by i
+      (invalid slots repeat j and are ignored through ``slot_valid``)
+    - ``slot_valid``, ``slot_is_ego`` ``[b,K]`` bool; ``ego_plan`` ``[b,P,3]`` (i knows its own plan)
+    - ``qp``: target j's DMPC QP inputs at k (``swarmcast.kkt.target_qp_inputs``) without neighbour plans
+    """
+    from swarmcast import keys
+    from swarmcast.kkt import target_qp_inputs
+
+    inputs, nbrs = target_qp_inputs(episodes, index)
+    b, K = nbrs.shape
+    valid = nbrs >= 0
+    slot_index = index[:, None, :].expand(b, K, 4).clone()
+    slot_index[..., 3] = torch.where(valid, nbrs, index[:, None, 3])
+    slots = build_features(episodes, slot_index.reshape(b * K, 4), config).reshape(b, K)
+    s, k, i = index[:, 0], index[:, 1], index[:, 2]
+    qp = TensorDict({name: getattr(inputs, name) for name in (
+        "pos", "vel", "reference", "own_plan", "neighbour_pos", "neighbour_vel", "neighbour_valid",
+        "obstacle_center", "obstacle_axes", "goal")}, batch_size=[b])
+    return TensorDict({
+        "slots": slots, "slot_valid": valid, "slot_is_ego": nbrs == i[:, None],
+        "ego_plan": episodes[keys.AGENT_PLAN][s, k, i].to(torch.float64), "qp": qp,
+    }, batch_size=[b])
 
 
 def collate_samples(batch: TensorDictBase | list[TensorDictBase]) -> TensorDictBase:
@@ -135,6 +169,7 @@ class PredictionDataModule(L.LightningDataModule):
         num_workers: DataLoader worker processes.
         prebuild_max_bytes: pre-build all selected features at ``setup`` if they take at most this
             many bytes, else build every batch from the index.
+        kkt: add the ``("kkt", ...)`` entries the KKT loss needs to every batch (:func:`kkt_entries`).
     """
 
     def __init__(
@@ -151,6 +186,7 @@ class PredictionDataModule(L.LightningDataModule):
         seed: int = 0,
         num_workers: int = 0,
         prebuild_max_bytes: int = 4 * 2**30,
+        kkt: bool = False,
     ) -> None:
         super().__init__()
         if batch_size < 1:
@@ -166,6 +202,7 @@ class PredictionDataModule(L.LightningDataModule):
         self.max_samples, self.seed, self.num_workers = max_samples, seed, num_workers
         self.expected_horizon, self.expected_history = expected_horizon, expected_history
         self.expected_max_agents, self.prebuild_max_bytes = expected_max_agents, prebuild_max_bytes
+        self.kkt = kkt
         self.features = self._feature_config(features)
         self.save_hyperparameters(ignore=["features"])
         self.hparams["features"] = dataclasses.asdict(self.features)  # plain mapping: YAML/MLflow friendly
@@ -192,7 +229,8 @@ class PredictionDataModule(L.LightningDataModule):
 
     def _load(self, split: str) -> TensorDict:
         episodes = load_episodes(self.dataset, split, successful_only=self.successful_only)
-        return episodes.select(*EPISODE_KEYS, keys.SCENARIO_SEED).to_tensordict()
+        extra = KKT_EPISODE_KEYS if self.kkt else ()
+        return episodes.select(*EPISODE_KEYS, *extra, keys.SCENARIO_SEED).to_tensordict()
 
     def _check(self, manifest: dict[str, Any], episodes: TensorDictBase) -> None:
         root = self.dataset
@@ -276,7 +314,7 @@ class PredictionDataModule(L.LightningDataModule):
             else:
                 features = build_features(sources[name], indices[name], self.features) if prebuilt else None
             self._sets[name] = PredictionSamples(sources[name], indices[name], self.features, features,
-                                                 augment=name == "train")
+                                                 augment=name == "train", kkt=self.kkt)
         counts = {n: len(s) for n, s in self._sets.items()}
         self.summary = SplitSummary(train_ids, val_ids, test_source, counts, available, prebuilt, per_sample)
 

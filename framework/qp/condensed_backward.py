@@ -399,6 +399,8 @@ def _is_shared(t: Tensor) -> bool:
     """True when every sample of ``t [B, ...]`` is the same (expanded view or equal values)."""
     if t.shape[0] <= 1 or t.stride(0) == 0 or t.numel() == 0:
         return True
+    if not torch.equal(t[0], t[1]):  # cheap early exit for per-sample data
+        return False
     return bool(torch.equal(t, t[:1].expand_as(t)))
 
 
@@ -406,7 +408,11 @@ def _finite(t: Tensor, batch: int) -> Tensor:
     """``[B]`` True where all of one sample's entries are finite."""
     if t.numel() == 0:
         return torch.ones(batch, dtype=torch.bool, device=t.device)
-    return t.isfinite().reshape(batch, -1).all(-1)
+    if t.shape[0] > 1 and t.stride(0) == 0:
+        return _finite(t[:1], 1).expand(batch)
+    # max/min propagate NaN and expose ±inf, without the temporaries of isfinite().
+    x = t.reshape(batch, -1)
+    return torch.isfinite(x.amax(-1)) & torch.isfinite(x.amin(-1))
 
 
 def _null_space(A: Tensor, rank_tol: float) -> tuple[Tensor, Tensor, Tensor, Tensor]:
@@ -464,9 +470,9 @@ def reduce_softqp(qp: SoftQP, rank_tol: float) -> tuple[ReducedSystem, Tensor, l
     _flag(status, messages, bad, QPStatus.INVALID_INPUT, "NaN or inf in the QP data")
 
     # Convexity: Q + tiny·I must factor and the slack curvatures must be ≥ 0.
-    Qs = 0.5 * (Q + Q.mT)
-    Q_shared = _is_shared(Qs)
-    Qc = Qs[:1] if Q_shared else Qs
+    Q_shared = _is_shared(Q)
+    Qc = 0.5 * (Q[:1] + Q[:1].mT) if Q_shared else 0.5 * (Q + Q.mT)
+    Qs = Qc.expand(B, n, n)
     scale = Qc.diagonal(dim1=-2, dim2=-1).abs().amax(-1).clamp_min(1.0)
     _, info = cholesky_upper(Qc + (1e-11 * scale)[:, None, None] * eye_n)
     nonconvex = (info != 0).expand(B) | (c2 < 0).any(-1)
@@ -492,11 +498,18 @@ def reduce_softqp(qp: SoftQP, rank_tol: float) -> tuple[ReducedSystem, Tensor, l
         w_p = q.new_zeros(B, n)
 
     QN = N.mT @ (Qs[:1] if Q_shared else Qs) @ N  # [1|B, k, k]
-    qN = batched_rmv(N.expand(B, *N.shape[-2:]), q + batched_mv(Qs.expand(B, n, n), w_p))
+    qN = batched_rmv(N.expand(B, *N.shape[-2:]), q + batched_mv(Qs, w_p))
     G_shared = _is_shared(G) and A_shared
     F_shared = _is_shared(F) and A_shared
-    GN = (G[:1] if G_shared else G) @ N
-    FN = (F[:1] if F_shared else F) @ N
+
+    def times_null(M: Tensor, shared: bool) -> Tensor:
+        if shared:
+            return M[:1] @ N
+        if N.shape[0] == 1:  # one GEMM over all rows of the batch instead of B small ones
+            return (M.reshape(-1, n) @ N[0]).view(B, M.shape[1], -1)
+        return M @ N
+
+    GN, FN = times_null(G, G_shared), times_null(F, F_shared)
 
     # Row normalisation in the reduced space; a row that loses all dependence on y keeps scale 1.
     nG = torch.linalg.vector_norm(G[:1] if G_shared else G, dim=-1)
@@ -514,7 +527,7 @@ def reduce_softqp(qp: SoftQP, rank_tol: float) -> tuple[ReducedSystem, Tensor, l
         hh=(h - batched_mv(G, w_p)) / nu_h,
         gg=(g - batched_mv(F, w_p)) / nu_s,
         c1s=c1 * nu_s, c2s=c2 * nu_s**2, w_p=w_p,
-        Q=Qs.expand(B, n, n), G=G.expand(B, *G.shape[-2:]), F=F.expand(B, *F.shape[-2:]), A=A.expand(B, p, n),
+        Q=Qs, G=G.expand(B, *G.shape[-2:]), F=F.expand(B, *F.shape[-2:]), A=A.expand(B, p, n),
     )
     return sys, status, messages
 

@@ -45,6 +45,19 @@ def preload_plugins() -> None:
 class ConfigToTracking(SaveConfigCallback):
     """Save the resolved config next to the checkpoints and as an MLflow artifact, with run tags."""
 
+    def setup(self, trainer, pl_module, stage: str) -> None:
+        if self.already_saved:
+            return
+        # MLflow has no local log_dir: keep a copy in the trainer's root folder instead.
+        folder = Path(trainer.log_dir or trainer.default_root_dir)
+        if trainer.is_global_zero:
+            folder.mkdir(parents=True, exist_ok=True)
+            self.parser.save(self.config, str(folder / self.config_filename), skip_none=False, overwrite=True,
+                             multifile=self.multifile)
+            self.save_config(trainer, pl_module, stage)
+            self.already_saved = True
+        self.already_saved = trainer.strategy.broadcast(self.already_saved)
+
     def save_config(self, trainer, pl_module, stage: str) -> None:
         logger = trainer.logger
         if logger is None or not hasattr(logger, "run_id") or not hasattr(logger, "experiment"):
@@ -90,6 +103,50 @@ class SwarmcastCLI(LightningCLI):
                 logger.setdefault("init_args", {})["run_id"] = run_id
 
 
+def expand_bases(argv: list[str], scratch: Path | None = None) -> list[str]:
+    """Expand ``--config X`` whose YAML has ``__base__: path`` into ``--config base --config X'``.
+
+    The base path is relative to X; bases may chain. ``X'`` (X without the ``__base__`` key) is
+    written next to the scratch folder so jsonargparse sees plain LightningCLI configs.
+    """
+    import tempfile
+
+    import yaml
+
+    out: list[str] = []
+    i = 0
+    while i < len(argv):
+        arg = argv[i]
+        value = None
+        if arg == "--config" and i + 1 < len(argv):
+            value, i = argv[i + 1], i + 2
+        elif arg.startswith("--config="):
+            value, i = arg.split("=", 1)[1], i + 1
+        else:
+            out.append(arg)
+            i += 1
+            continue
+        chain: list[str] = []
+        path = Path(value)
+        while path.is_file():
+            data = yaml.safe_load(path.read_text()) or {}
+            base = data.pop("__base__", None) if isinstance(data, dict) else None
+            if base is None:
+                chain.insert(0, str(path))
+                break
+            folder = Path(tempfile.mkdtemp(prefix="swarmcast-config-", dir=scratch))
+            stripped = folder / path.name
+            stripped.write_text(yaml.safe_dump(data, sort_keys=False))
+            chain.insert(0, str(stripped))
+            path = (path.parent / base).resolve()
+        else:
+            chain.insert(0, str(path))  # let jsonargparse report the missing file
+        for item in chain:
+            out += ["--config", item]
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
-    SwarmcastCLI(args=argv if argv is not None else sys.argv[1:])
+    args = expand_bases(list(argv if argv is not None else sys.argv[1:]))
+    SwarmcastCLI(args=args)
     return 0

@@ -1,0 +1,25 @@
+# Shared training defaults for every predictor recipe (predictors.md §0, §2.6): Adam 1e-4,
+# hidden 128, the losses' weights. A recipe names this file as `__base__` and overrides it.
+seed_everything: 0
+trainer:
+  accelerator: cpu
+  devices: 1
+  max_epochs: 20
+  log_every_n_steps: 10
+  enable_checkpointing: true
+  callbacks:
+    - class_path: lightning.pytorch.callbacks.ModelCheckpoint
+      init_args: {monitor: val/loss, mode: min, save_last: true, filename: "best-{epoch}"}
+model:
+  lr: 1.0e-4
+  l2_weight: 1.0
+  nll_weight: 1.0
+  kl_weight: 1.0e-3
+  kkt_alpha: 1.0
+  kkt_beta: 0.0
+  kkt_backend: condensed
+data:
+  batch_size: 256
+  val_fraction: 0.2
+  successful_only: true
+  seed: 0
