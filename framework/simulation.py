@@ -45,7 +45,7 @@ class SimulationSettings:
     steps: int = 150
     splits: dict[str, int] = dataclasses.field(default_factory=lambda: {"train": 300, "test": 50})
     shard_size: int = 5
-    backend: Backend = "piqp"
+    backend: Backend = "condensed"
     solver_options: dict[str, Any] = dataclasses.field(default_factory=dict)
 
     def validate(self) -> None:

@@ -21,6 +21,7 @@ Example:
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import lightning as L
@@ -49,22 +50,36 @@ class PredictionTask(L.LightningModule):
         kkt_alpha: float = 1.0,
         kkt_beta: float = 0.0,
         kkt_backend: Backend = "condensed",
-        init_from: str | None = None,
+        init_from: str | dict[str, str] | None = None,
     ) -> None:
         super().__init__()
         self.save_hyperparameters(ignore=["predictor"])
         self.predictor = predictor
         self._kkt_layer = None
         self._errors: dict[str, list[torch.Tensor]] = {"val": [], "test": []}
-        if init_from:
+        self._residuals: dict[tuple[str, ...], list[torch.Tensor]] = {}
+        if isinstance(init_from, str):
             self.load_predictor_weights(init_from)
+        elif init_from:
+            for name, path in init_from.items():
+                self.load_predictor_weights(path, submodule=name)
 
     # --- checkpoints -------------------------------------------------------------------------
-    def load_predictor_weights(self, path: str) -> None:
+    def load_predictor_weights(self, path: str, submodule: str | None = None) -> None:
+        """Load a checkpoint's predictor weights into the predictor (or into one of its sub-predictors,
+        e.g. ``prior``/``observation`` of ``BayesFusion``, trained separately as the paper does)."""
+        if not Path(path).is_file():
+            raise FileNotFoundError(f"model.init_from: checkpoint {path!r} does not exist; train that row first")
         ckpt = torch.load(path, map_location="cpu", weights_only=False)
-        self._check_predictor_class(ckpt)
+        target = self.predictor if submodule is None else getattr(self.predictor, submodule, None)
+        if target is None:
+            raise ValueError(f"model.init_from: {type(self.predictor).__name__} has no sub-predictor {submodule!r}")
+        saved = ckpt.get(PREDICTOR_TAG)
+        if saved is not None and saved != type(target).__name__:
+            raise ValueError(f"checkpoint {path} holds a {saved} predictor but {submodule or 'the recipe'} builds "
+                             f"{type(target).__name__}; point init_from to a {type(target).__name__} checkpoint")
         state = {k.removeprefix("predictor."): v for k, v in ckpt["state_dict"].items() if k.startswith("predictor.")}
-        self.predictor.load_state_dict(state)
+        target.load_state_dict(state)
 
     def _check_predictor_class(self, checkpoint: dict[str, Any]) -> None:
         saved = checkpoint.get(PREDICTOR_TAG)
@@ -111,6 +126,7 @@ class PredictionTask(L.LightningModule):
             loss = loss - self.hparams.l2_weight * terms["l2"] + terms["kkt"]
         terms["loss"] = loss
         terms["_mean"] = mean.detach()
+        terms["_outputs"] = {k: out[k].detach() for k in (keys.PRED_MEAN, keys.VAE_MEAN) if k in names}
         return terms
 
     def _kkt_plan(self, batch: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
@@ -152,6 +168,9 @@ class PredictionTask(L.LightningModule):
         self.log(f"{stage}/loss", terms["loss"], batch_size=size, prog_bar=True)
         self.log(f"{stage}/l2", terms["l2"], batch_size=size)
         self._errors[stage].append((terms["_mean"] - batch[keys.TARGET_PLAN]).norm(dim=-1).cpu())
+        if stage == "val":
+            for key, value in terms["_outputs"].items():
+                self._residuals.setdefault(key, []).append((value - batch[keys.TARGET_PLAN]).cpu())
 
     def validation_step(self, batch: TensorDictBase, batch_idx: int) -> None:
         self._eval_step(batch, "val", batch_idx)
@@ -179,6 +198,20 @@ class PredictionTask(L.LightningModule):
 
     def on_validation_epoch_end(self) -> None:
         self._end_epoch("val")
+        residuals = {k: torch.cat(v) for k, v in self._residuals.items()}
+        self._residuals = {}
+        if not self.trainer.sanity_checking and residuals:
+            self.calibrate(residuals)
+
+    def calibrate(self, residuals: dict[tuple[str, ...], torch.Tensor]) -> None:
+        """Set the empirical std buffers from validation residuals ``[n,16,3]``: Σ_VAE (VAE, also inside a
+        fusion) and LIA's per-step RMSE (predictors.md §2.1, §2.5). They are saved with the checkpoint."""
+        vae = residuals.get(keys.VAE_MEAN, residuals.get(keys.PRED_MEAN))
+        for module in (self.predictor, getattr(self.predictor, "observation", None)):
+            if module is not None and hasattr(module, "estimate_sigma") and vae is not None:
+                module.estimate_sigma(vae.to(self.device))
+        if hasattr(self.predictor, "estimate_std") and keys.PRED_MEAN in residuals:
+            self.predictor.estimate_std(residuals[keys.PRED_MEAN].to(self.device))
 
     def on_test_epoch_end(self) -> None:
         self._end_epoch("test")

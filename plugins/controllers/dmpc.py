@@ -64,7 +64,7 @@ class DMPC(Controller):
 
     def __init__(
         self,
-        backend: Backend = "piqp",
+        backend: Backend = "condensed",
         config: DMPCConfig | dict[str, Any] | None = None,
         model: ModelConfig | dict[str, Any] | None = None,
         solver_options: dict[str, Any] | None = None,

@@ -7,9 +7,6 @@ trainer:
   max_epochs: 20
   log_every_n_steps: 10
   enable_checkpointing: true
-  callbacks:
-    - class_path: lightning.pytorch.callbacks.ModelCheckpoint
-      init_args: {monitor: val/loss, mode: min, save_last: true, filename: "best-{epoch}"}
 model:
   lr: 1.0e-4
   l2_weight: 1.0

@@ -6,7 +6,7 @@ simulation:
   steps: 150
   splits: {train: 300, test: 50}
   shard_size: 5
-  backend: piqp
+  backend: condensed
 scenario:
   n_agents_range: [6, 14]
   init: bridson_compact

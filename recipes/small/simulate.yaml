@@ -4,7 +4,7 @@ simulation:
   steps: 150
   splits: {train: 24, test: 8}
   shard_size: 4
-  backend: piqp
+  backend: condensed
 scenario:
   n_agents_range: [6, 14]
 sensing:

@@ -1,16 +1,16 @@
-# EvolveGCN (the paper's "EG" row) on the tiny dataset: CI-sized, one short epoch.
-__base__: ../base/train.yaml
+# EG: EvolveGCN-O on the dynamic communication graph (the paper's predictor).
+__base__: train_base.yaml
 trainer:
-  max_epochs: 1
-  limit_train_batches: 4
-  limit_val_batches: 2
-  limit_test_batches: 2
+  callbacks:
+  - class_path: lightning.pytorch.callbacks.ModelCheckpoint
+    init_args:
+      dirpath: runs/checkpoints/tiny/eg
+      filename: best
+      monitor: val/loss
+      mode: min
+      save_last: true
 model:
   predictor:
     class_path: EvolveGCN
-    init_args: {hidden: 32}
-data:
-  dataset: datasets/tiny
-  batch_size: 32
-  max_samples: 2000
-  successful_only: false
+    init_args:
+      hidden: 32

@@ -1,9 +1,21 @@
-# EG + KKT: EvolveGCN fine-tuned with the KKT loss (tiny: a few batches, from scratch if no init_from).
-__base__: eg.yaml
-model:
-  kkt_alpha: 1.0
-  kkt_beta: 1.0
-  kkt_backend: condensed
+# EG + KKT: EG fine-tuned with the KKT loss through the target's DMPC QP.
+__base__: train_base.yaml
+trainer:
+  callbacks:
+  - class_path: lightning.pytorch.callbacks.ModelCheckpoint
+    init_args:
+      dirpath: runs/checkpoints/tiny/eg_kkt
+      filename: best
+      monitor: val/loss
+      mode: min
+      save_last: true
 data:
   kkt: true
   batch_size: 16
+model:
+  predictor:
+    class_path: EvolveGCN
+    init_args:
+      hidden: 32
+  kkt_alpha: 1.0
+  kkt_beta: 1.0

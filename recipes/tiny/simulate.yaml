@@ -4,7 +4,7 @@ simulation:
   steps: 150
   splits: {train: 2, test: 1}
   shard_size: 1
-  backend: piqp
+  backend: condensed
 scenario:
   n_agents_range: [6, 8]
 sensing:

@@ -1,0 +1,16 @@
+# LIA (Zhu et al.): LSTM encoder-decoder with max-pooled interaction.
+__base__: train_base.yaml
+trainer:
+  callbacks:
+  - class_path: lightning.pytorch.callbacks.ModelCheckpoint
+    init_args:
+      dirpath: runs/checkpoints/paper/lia
+      filename: best
+      monitor: val/loss
+      mode: min
+      save_last: true
+model:
+  predictor:
+    class_path: LIA
+    init_args:
+      hidden: 128

@@ -1,0 +1,28 @@
+# VAE + EG (Bayesian): EG prior fused with the VAE observation (MAP); the two are trained separately (eg, vae) and fused at test time: swarmcast test --config this.
+__base__: train_base.yaml
+trainer:
+  callbacks:
+  - class_path: lightning.pytorch.callbacks.ModelCheckpoint
+    init_args:
+      dirpath: runs/checkpoints/paper/vae_eg
+      filename: best
+      monitor: val/loss
+      mode: min
+      save_last: true
+  max_epochs: 0
+model:
+  predictor:
+    class_path: BayesFusion
+    init_args:
+      prior:
+        class_path: EvolveGCN
+        init_args:
+          hidden: 128
+      observation:
+        class_path: VAE
+        init_args:
+          latent_dim: 24
+          hidden: 128
+  init_from:
+    prior: runs/checkpoints/paper/eg/best.ckpt
+    observation: runs/checkpoints/paper/vae/best.ckpt

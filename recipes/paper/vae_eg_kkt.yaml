@@ -1,0 +1,35 @@
+# VAE + EG + KKT: the fusion fine-tuned end to end with the KKT loss.
+__base__: train_base.yaml
+trainer:
+  callbacks:
+  - class_path: lightning.pytorch.callbacks.ModelCheckpoint
+    init_args:
+      dirpath: runs/checkpoints/paper/vae_eg_kkt
+      filename: best
+      monitor: val/loss
+      mode: min
+      save_last: true
+  max_epochs: 5
+data:
+  kkt: true
+  batch_size: 256
+  max_samples: 20000
+model:
+  predictor:
+    class_path: BayesFusion
+    init_args:
+      prior:
+        class_path: EvolveGCN
+        init_args:
+          hidden: 128
+      observation:
+        class_path: VAE
+        init_args:
+          latent_dim: 24
+          hidden: 128
+      message_source: encode
+  kkt_alpha: 1.0
+  kkt_beta: 1.0
+  init_from:
+    prior: runs/checkpoints/paper/eg/best.ckpt
+    observation: runs/checkpoints/paper/vae/best.ckpt

@@ -1,0 +1,25 @@
+# VAE + KKT: the VAE fine-tuned with the KKT loss.
+__base__: train_base.yaml
+trainer:
+  callbacks:
+  - class_path: lightning.pytorch.callbacks.ModelCheckpoint
+    init_args:
+      dirpath: runs/checkpoints/small/vae_kkt
+      filename: best
+      monitor: val/loss
+      mode: min
+      save_last: true
+  max_epochs: 2
+data:
+  kkt: true
+  batch_size: 64
+  max_samples: 3000
+model:
+  predictor:
+    class_path: VAE
+    init_args:
+      latent_dim: 24
+      hidden: 128
+  kkt_alpha: 1.0
+  kkt_beta: 1.0
+  init_from: runs/checkpoints/small/vae/best.ckpt

@@ -1,0 +1,17 @@
+# VAE (L = 24): compressed messages decoded on the receiver.
+__base__: train_base.yaml
+trainer:
+  callbacks:
+  - class_path: lightning.pytorch.callbacks.ModelCheckpoint
+    init_args:
+      dirpath: runs/checkpoints/tiny/vae
+      filename: best
+      monitor: val/loss
+      mode: min
+      save_last: true
+model:
+  predictor:
+    class_path: VAE
+    init_args:
+      latent_dim: 24
+      hidden: 32

@@ -1,0 +1,22 @@
+# VAE + KKT: the VAE fine-tuned with the KKT loss.
+__base__: train_base.yaml
+trainer:
+  callbacks:
+  - class_path: lightning.pytorch.callbacks.ModelCheckpoint
+    init_args:
+      dirpath: runs/checkpoints/tiny/vae_kkt
+      filename: best
+      monitor: val/loss
+      mode: min
+      save_last: true
+data:
+  kkt: true
+  batch_size: 16
+model:
+  predictor:
+    class_path: VAE
+    init_args:
+      latent_dim: 24
+      hidden: 32
+  kkt_alpha: 1.0
+  kkt_beta: 1.0
