@@ -26,9 +26,10 @@ import dataclasses
 from collections.abc import Iterator, Sequence
 
 import torch
+from tensordict import TensorDict, TensorDictBase
+
 from swarmcast import keys
 from swarmcast.keys import S_P, S_V, NestedKey
-from tensordict import TensorDict, TensorDictBase
 
 #: Episode keys the builder reads (select them to drop the rest of a dataset from memory).
 EPISODE_KEYS: tuple[NestedKey, ...] = (

@@ -74,7 +74,7 @@ def run_episodes(
 def to_episodes(rollout: TensorDictBase, scenarios: TensorDictBase,
                 metrics_config: MetricsConfig | None = None) -> TensorDict:
     """Dataset layout ``[S]`` from a rollout ``[S, T]``, with ``("episode", ...)`` outcome keys."""
-    S, T = rollout.batch_size
+    S, _T = rollout.batch_size
     out = TensorDict({}, batch_size=[S])
     for key in EPISODE_STATIC_KEYS:
         out.set(key, scenarios.get(key).clone())

@@ -24,9 +24,10 @@ from typing import Literal, NamedTuple
 
 import numpy as np
 import torch
+from tensordict import TensorDict
+
 from swarmcast import keys
 from swarmcast.geometry import ellipsoid_closest_point, ellipsoid_distance
-from tensordict import TensorDict
 
 __all__ = ["InitMode", "ScenarioConfig", "noise_generator", "sample_one", "sample_scenarios"]
 

@@ -19,7 +19,6 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-import torch
 from tensordict import TensorDict
 
 from swarmcast.config import ConfigError, config_hash, from_mapping, load_yaml, to_mapping

@@ -91,7 +91,7 @@ def tiny_observation() -> TensorDictBase:
 def _build(cls: type, init_args: dict[str, Any] | None) -> Any:
     try:
         return cls(**(init_args or {}))
-    except Exception as err:  # noqa: BLE001 - report any failure as a contract violation
+    except Exception as err:
         raise AssertionError(f"{cls.__name__} cannot be built from its defaults: {err!r}") from err
 
 
@@ -176,7 +176,8 @@ def check_controller(cls: type, init_args: dict[str, Any] | None = None) -> None
     for key in env.full_action_spec.keys(True, True):
         assert key in out.keys(include_nested=True), f"{cls.__name__} did not write action key {key}"
         assert out[key].shape == env.full_action_spec[key].shape, (
-            f"{cls.__name__} {key} has shape {tuple(out[key].shape)}, expected {tuple(env.full_action_spec[key].shape)}")
+            f"{cls.__name__} {key} has shape {tuple(out[key].shape)}, "
+            f"expected {tuple(env.full_action_spec[key].shape)}")
     mask = obs[keys.AGENT_MASK]
     assert bool(torch.isfinite(out[keys.AGENT_PLAN][mask]).all()), f"{cls.__name__} planned NaN/inf"
     step_in = obs.clone().update(out.select(*env.full_action_spec.keys(True, True)))

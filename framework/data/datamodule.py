@@ -23,6 +23,9 @@ from typing import Any
 
 import lightning as L
 import torch
+from tensordict import TensorDict, TensorDictBase
+from torch.utils.data import DataLoader, Dataset, get_worker_info
+
 from swarmcast import keys
 from swarmcast.config import from_mapping
 from swarmcast.data.manifest import DatasetError, read_manifest
@@ -36,9 +39,6 @@ from swarmcast.features import (
     sample_index,
     sample_nbytes,
 )
-from tensordict import TensorDict, TensorDictBase
-from torch.utils.data import DataLoader, Dataset, get_worker_info
-
 
 # What the KKT loss reads besides the features: j's state, pinned reference and start position.
 KKT_EPISODE_KEYS = (keys.AGENT_VEL, keys.AGENT_REFERENCE, keys.AGENT_POS)

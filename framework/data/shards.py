@@ -61,7 +61,7 @@ def read_shard(root: str | Path, split: str, index: int) -> TensorDict:
                            "arguments to finish it")
     try:
         return TensorDict.load_memmap(path).to_tensordict()
-    except Exception as err:  # noqa: BLE001 - any failure to read is corruption to the user
+    except Exception as err:
         raise DatasetError(f"shard {path} is corrupt ({type(err).__name__}: {err}); delete that folder and "
                            "rerun `swarmcast simulate` with the same arguments to rebuild it") from err
 

@@ -30,6 +30,7 @@ from collections.abc import Mapping
 import numpy as np
 import scipy.sparse as sp
 import torch
+
 from swarmcast.qp import residuals
 from swarmcast.qp.solution import QPSolution, QPStatus
 

@@ -23,6 +23,7 @@ from typing import Literal
 import clarabel
 import numpy as np
 import torch
+
 from swarmcast.qp._common import csc_batch, finalize, initial_status, map_status, prepare, to_numpy, validate
 from swarmcast.qp.solution import QPSolution, QPStatus
 

@@ -91,7 +91,7 @@ class CondensedOptions:
     compact_fraction: float = 0.7
     polish: bool = True
     polish_at: float = 1e-7
-    chunk_size: int = 192
+    chunk_size: int = 96
     regularisation: float = 1e-10
     infeasible_tol: float = 1e-9
     rank_tol: float = 1e-10
@@ -212,12 +212,16 @@ def _interior_point(
         phi_best = torch.where(better, phi, phi_best)
         it_best = torch.where(better, it, it_best)
         done = active & (phi <= tol)
-        # Farkas certificate for the hard rows: λ ≥ 0 with G'ᵀλ ≈ 0 and h'ᵀλ < 0 (soft rows can always
-        # be met by their slack, so only hard multipliers diverge on an infeasible problem).
-        Lh = L[:, :mh]
-        lnorm = amax(Lh).clamp_min(1e-300)
-        cert = (active & ~done & (amax(cur.hard.rmv(Lh)) <= opts.infeasible_tol * lnorm)
-                & (-(cur.hh * Lh).sum(-1) > 1e3 * opts.infeasible_tol * lnorm * hscale))
+        checkpoint = bool(opts.check_every) and it % opts.check_every == 0 and it > 0
+        if checkpoint or it == max_iter or not opts.check_every:
+            # Farkas certificate for the hard rows: λ ≥ 0 with G'ᵀλ ≈ 0 and h'ᵀλ < 0 (soft rows can always
+            # be met by their slack, so only hard multipliers diverge on an infeasible problem).
+            Lh = L[:, :mh]
+            lnorm = amax(Lh).clamp_min(1e-300)
+            cert = (active & ~done & (amax(cur.hard.rmv(Lh)) <= opts.infeasible_tol * lnorm)
+                    & (-(cur.hh * Lh).sum(-1) > 1e3 * opts.infeasible_tol * lnorm * hscale))
+        else:
+            cert = torch.zeros_like(active)
         # Stalling only matters near the float64 floor; early on, slow phases are normal.
         stall = active & ~done & (phi_best <= 1e-6) & (it - it_best >= opts.stall_window)
         converged[idx] |= done
@@ -226,7 +230,7 @@ def _interior_point(
         active = active & ~(done | cert | stall)
         if it == max_iter:
             break
-        if opts.check_every and it % opts.check_every == 0 and it:
+        if checkpoint:
             n_active = int(active.sum())
             if n_active == 0:
                 break
@@ -263,13 +267,13 @@ def _interior_point(
         active = active & ~bad
         # Frozen samples take a zero step (their factor is I where it failed, so the step is finite).
         a = torch.where(active, alpha, 0.0)[:, None]
-        dglam, dflam = st.dual_products(fac)
+        dGL = st.dual_products(cur, fac, dL[:, :mh])
         y = y.addcmul(a, st.dy)
         s = s.addcmul(a, st.ds)
         T = T.addcmul(a, dT)
         L = L.addcmul(a, dL)
         AR = AR.addcmul(a, st.da)
-        GL = GL.addcmul(a, dglam.add_(dflam))
+        GL = GL.addcmul(a, dGL)
         iters[idx] += active.to(torch.int64)
 
     for buf, b in zip(out, best, strict=True):

@@ -41,8 +41,10 @@ _GRAM_CHUNK = 96
 
 
 def amax(x: Tensor) -> Tensor:
-    """``[B]`` ``‖x‖∞`` over the last dim (0 for an empty one)."""
-    return torch.linalg.vector_norm(x, float("inf"), dim=-1) if x.shape[-1] else x.new_zeros(x.shape[0])
+    """``[B]`` ``‖x‖∞`` over the last dim (0 for an empty one); two reductions, no ``|x|`` temporary."""
+    if not x.shape[-1]:
+        return x.new_zeros(x.shape[0])
+    return torch.maximum(x.amax(-1), x.amin(-1).neg_())
 
 
 def where_rows(mask: Tensor, a: Tensor, b: Tensor | float) -> Tensor:
@@ -93,17 +95,21 @@ class RowBlock:
         out.M, out.Mt = self.M[rows], self.Mt[rows]
         return out
 
-    def add_gram(self, H: Tensor, d: Tensor) -> None:
-        """``H [B, k, k] += Mᵀ diag(d) M`` in place, ``d [B, m]``."""
+    def gram(self, d: Tensor) -> Tensor:
+        """``[B, k, k]`` ``Mᵀ diag(d) M`` for ``d [B, m]``."""
+        B = d.shape[0]
         if self.m == 0:
-            return
+            return d.new_zeros(B, self.k, self.k)
         if self.shared:
-            H.view(H.shape[0], -1).addmm_(d, self.outer)
-            return
+            return torch.mm(d, self.outer).view(B, self.k, self.k)
         assert self.Mt is not None
-        for i in range(0, H.shape[0], _GRAM_CHUNK):
+        if B <= _GRAM_CHUNK:
+            return torch.bmm(self.Mt * d[:, None, :], self.M)
+        H = d.new_empty(B, self.k, self.k)
+        for i in range(0, B, _GRAM_CHUNK):
             j = i + _GRAM_CHUNK
-            H[i:j].baddbmm_(self.Mt[i:j] * d[i:j, None, :], self.M[i:j])
+            torch.bmm(self.Mt[i:j] * d[i:j, None, :], self.M[i:j], out=H[i:j])
+        return H
 
 
 def batched_mv(M: Tensor, x: Tensor) -> Tensor:
@@ -172,14 +178,6 @@ class ReducedSystem:
         QN = self.QN
         return y @ QN[0] if QN.shape[0] == 1 else torch.bmm(y.unsqueeze(1), QN).squeeze(1)
 
-    def hessian(self, Dh: Tensor, Ds: Tensor) -> Tensor:
-        """``[B, k, k]`` ``Nᵀ Q N + G'ᵀ diag(Dh) G' + F'ᵀ diag(Ds) F'``."""
-        B, k = self.batch, self.QN.shape[-1]
-        H = self.QN.expand(B, k, k).clone()
-        self.hard.add_gram(H, Dh)
-        self.soft.add_gram(H, Ds)
-        return H
-
     def factor(self, D: Tensor, reg: float = 0.0) -> Factor:
         """Factorise ``H(D) + reg·I`` for row weights ``D [B, m]`` (see :class:`Factor`)."""
         B, k = self.batch, self.QN.shape[-1]
@@ -187,17 +185,19 @@ class ReducedSystem:
         D1, D2 = D[:, mh : mh + ms], D[:, mh + ms :]
         Kinv = (self.c2s + D1 + D2).clamp_min_(1e-300).reciprocal_()
         D1K = D1 * Kinv
-        Hh = D.new_zeros(B, k, k)
-        Hs = D.new_zeros(B, k, k)
-        self.hard.add_gram(Hh, D[:, :mh])
-        self.soft.add_gram(Hs, D1K * (self.c2s + D2))
-        H = Hh + Hs
-        H += self.QN
+        Hs = self.soft.gram(D1K * (self.c2s + D2))
+        H = Hs + self.QN
+        if self.hard.shared:
+            # Shared hard rows: add their Gram in place and recompute G'ᵀdλ with one GEMM when needed.
+            H.view(B, -1).addmm_(D[:, :mh], self.hard.outer)
+            Hh = None
+        else:
+            Hh = self.hard.gram(D[:, :mh])
+            H += Hh
         if reg:
             H.diagonal(dim1=-2, dim2=-1).add_(reg)
+        # A sample whose matrix is not positive definite gets a garbage step; callers freeze it on info.
         U, info = cholesky_upper(H)
-        # A sample whose matrix is not positive definite gets I, so its (discarded) steps stay finite.
-        U = where_rows(info == 0, U, torch.eye(k, dtype=U.dtype, device=U.device))
         return Factor(U=U, info=info, D=D, D1K=D1K, Kinv=Kinv, Hh=Hh, Hs=Hs)
 
     def subset(self, rows: Tensor) -> ReducedSystem:
@@ -268,14 +268,15 @@ def cholesky_solve(U: Tensor, rhs: Tensor) -> Tensor:
 class Factor:
     """A factorised reduced matrix: upper Cholesky ``U [B,k,k]`` of ``H(D)``, ``info [B]`` (0 = ok),
     the row weights ``D [B,m]``, the soft-slack terms ``1/K = 1/(c₂ + D₁ + D₂)`` and ``D₁/K`` ``[B,ms]``,
-    and the hard and soft parts ``Hh``, ``Hs [B,k,k]`` of ``H`` (to update ``G'ᵀλ``, ``F'ᵀλ`` cheaply)."""
+    and the hard and soft parts ``Hh``, ``Hs [B,k,k]`` of ``H`` (to update ``G'ᵀλ``, ``F'ᵀλ`` cheaply;
+    ``Hh`` is ``None`` for shared hard rows, whose products are one GEMM anyway)."""
 
     U: Tensor
     info: Tensor
     D: Tensor
     D1K: Tensor
     Kinv: Tensor
-    Hh: Tensor
+    Hh: Tensor | None
     Hs: Tensor
 
 
@@ -292,11 +293,14 @@ class Step:
     g_v: Tensor
     f_u: Tensor
 
-    def dual_products(self, fac: Factor) -> tuple[Tensor, Tensor]:
-        """``(G'ᵀdλ_h, F'ᵀdλ₁)`` without touching the rows again: ``dλ_h = D_h G'dy + v_h`` and
-        ``dλ₁ = D_s F'dy + u₁``, so the products are ``H_h dy + G'ᵀv_h`` and ``H_s dy + F'ᵀu₁``."""
+    def dual_products(self, sys: ReducedSystem, fac: Factor, dL_h: Tensor) -> Tensor:
+        """``G'ᵀdλ_h + F'ᵀdλ₁`` without reading the per-sample rows again: ``dλ₁ = D_s F'dy + u₁``, so
+        ``F'ᵀdλ₁ = H_s dy + F'ᵀu₁`` (and likewise for batched hard rows; shared ones take ``G'ᵀdλ_h``)."""
         dy = self.dy.unsqueeze(1)
-        return (torch.bmm(dy, fac.Hh).squeeze(1) + self.g_v, torch.bmm(dy, fac.Hs).squeeze(1) + self.f_u)
+        out = torch.bmm(dy, fac.Hs).squeeze(1).add_(self.f_u)
+        if fac.Hh is None:
+            return out.add_(sys.hard.rmv(dL_h))
+        return out.add_(torch.bmm(dy, fac.Hh).squeeze(1)).add_(self.g_v)
 
 
 def eliminate(

@@ -47,6 +47,7 @@ from collections.abc import Callable
 
 import torch
 from qpth.qp import QPFunction
+
 from swarmcast.qp._common import finalize, initial_status, prepare, validate
 from swarmcast.qp.solution import QPSolution, QPStatus
 

@@ -22,6 +22,7 @@ from swarmcast.data.datamodule import PredictionDataModule
 from swarmcast.tasks.prediction import RUN_ID_TAG, PredictionTask
 from swarmcast.tracking import default_tracking_uri
 
+
 def default_logger(runs_dir: str = "runs", experiment: str = "swarmcast-train") -> dict[str, Any]:
     runs = Path(runs_dir).resolve()
     return {
@@ -87,7 +88,8 @@ class SwarmcastCLI(LightningCLI):
         super().__init__(
             PredictionTask, PredictionDataModule, args=args,
             save_config_callback=ConfigToTracking, save_config_kwargs={"overwrite": True},
-            trainer_defaults={"logger": default_logger(runs_dir), "default_root_dir": str(Path(runs_dir) / "lightning")},
+            trainer_defaults={"logger": default_logger(runs_dir),
+                              "default_root_dir": str(Path(runs_dir) / "lightning")},
             parser_kwargs={"prog": "swarmcast"}, auto_configure_optimizers=False,
         )
 

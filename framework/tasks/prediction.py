@@ -30,7 +30,7 @@ from tensordict import TensorDict, TensorDictBase
 
 from swarmcast import keys
 from swarmcast.interfaces import Predictor
-from swarmcast.losses import gaussian_nll, horizon_errors, kkt_loss, l2, vae_kl
+from swarmcast.losses import gaussian_nll, kkt_loss, l2, vae_kl
 from swarmcast.qp.solve import Backend
 
 PREDICTOR_TAG = "swarmcast_predictor"

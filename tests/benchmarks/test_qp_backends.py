@@ -23,6 +23,7 @@ from collections.abc import Callable, Iterator
 
 import pytest
 import torch
+
 from swarmcast.qp import QPSolution, SoftQP, solve, solve_soft
 
 F64 = torch.float64

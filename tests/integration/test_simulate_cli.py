@@ -172,7 +172,7 @@ def test_foreign_and_corrupt_datasets_are_refused(cli, tmp_path):
     res = cli("simulate", "--config", str(recipe), "--out", str(foreign))
     assert res.returncode == 2 and "not a swarmcast dataset" in res.stderr
     assert (foreign / "notes.txt").read_text() == "mine"  # nothing already there is lost
-    with pytest.raises(DatasetError, match="no manifest.json"):
+    with pytest.raises(DatasetError, match=r"no manifest\.json"):
         load_episodes(foreign)
     (foreign / "manifest.json").write_text(json.dumps({"format": "something-else"}))
     with pytest.raises(DatasetError, match="not a swarmcast dataset manifest"):

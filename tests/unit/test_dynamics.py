@@ -29,7 +29,7 @@ def test_euler_numbers_and_structure():
     assert abs(float(A[3, 0]) + 1.37417) < 1e-5
     assert abs(float(A[5, 5]) + 0.21373) < 1e-5
     assert abs(float(B[5, 2]) - 2.22222) < 1e-5
-    A0, Lam = prediction_matrices(A, B, 16)
+    _A0, Lam = prediction_matrices(A, B, 16)
     assert torch.count_nonzero(Lam[:3]) == 0  # p(k+1) does not depend on U
     assert torch.count_nonzero(Lam[:, -3:]) == 0  # u(k+15) affects no predicted position
     assert torch.linalg.matrix_rank(Lam) == 45

@@ -10,6 +10,8 @@ import dataclasses
 
 import pytest
 import torch
+from tensordict import TensorDict
+
 from swarmcast import keys
 from swarmcast.data import DatasetError, load_episodes
 from swarmcast.data.datamodule import PredictionDataModule
@@ -23,7 +25,6 @@ from swarmcast.features import (
     sample_index,
 )
 from swarmcast.keys import S_P, S_V
-from tensordict import TensorDict
 
 STEPS = 25
 CFG = FeatureConfig()

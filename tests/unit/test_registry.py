@@ -11,6 +11,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+
 from swarmcast import registry as registry_module
 from swarmcast.plugins_cli import COLUMNS, format_plugin_table, list_plugins
 from swarmcast.registry import (

@@ -8,10 +8,11 @@ import dataclasses
 import numpy as np
 import pytest
 import torch
+from tensordict import TensorDict
+
 from swarmcast import keys
 from swarmcast.geometry import ellipsoid_closest_point, ellipsoid_distance
 from swarmcast.scenario import ScenarioConfig, noise_generator, sample_one, sample_scenarios
-from tensordict import TensorDict
 
 SEEDS = list(range(50))
 

@@ -6,6 +6,7 @@ import functools
 
 import pytest
 import torch
+
 from swarmcast.qp import QPStatus, SoftQP, solve
 from swarmcast.qp import qpth_backend as qpth_module
 from swarmcast.qp.solution import QPSolution

@@ -28,13 +28,13 @@ def built():
 def test_sizes_match_the_paper_layout(built):
     _, qp, _, _ = built
     assert (qp.n_plan, qp.n_soft, qp.n_hard, qp.A.shape[1]) == (54, 130, 96, 27)
-    Q, q, G, h, A, b = qp.to_dense()
+    Q, _q, G, _h, _A, _b = qp.to_dense()
     assert Q.shape[-1] == 184 and G.shape[1] == 356
     assert torch.linalg.eigvalsh(MATS.Q).min() > 0.05  # strictly PD (qpth's Cholesky check)
 
 
 def test_solution_pins_reference_and_respects_dynamic_bounds(built):
-    inputs, qp, info, sol = built
+    inputs, _qp, info, sol = built
     assert bool(sol.ok.all())
     w, plan, next_ref = plan_from_solution(sol.x, info.origin, MATS)
     torch.testing.assert_close(plan[:, 0], inputs.reference[:, 0], atol=1e-7, rtol=0)
@@ -49,7 +49,7 @@ def test_solution_pins_reference_and_respects_dynamic_bounds(built):
 
 def test_safety_rows_are_conservative(built):
     """With its slack at zero, a safety row guarantees the true E-distance ≥ r_min (convexity)."""
-    inputs, qp, info, sol = built
+    inputs, _qp, info, sol = built
     c = MATS.config
     w_c = sol.x[:, :54]
     x = torch.cat([torch.zeros_like(inputs.vel), inputs.vel], -1)
