@@ -239,5 +239,6 @@ class PredictionTask(L.LightningModule):
             fig.savefig(f"{logger.log_dir}/error_vs_horizon.png", dpi=120)
         plt.close(fig)
 
-    def configure_optimizers(self) -> torch.optim.Optimizer:
-        return torch.optim.Adam(self.predictor.parameters(), lr=self.hparams.lr)
+    def configure_optimizers(self) -> torch.optim.Optimizer | None:
+        params = [p for p in self.predictor.parameters() if p.requires_grad]
+        return torch.optim.Adam(params, lr=self.hparams.lr) if params else None

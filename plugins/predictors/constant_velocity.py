@@ -1,9 +1,10 @@
 """``ConstantVelocity`` predictor: the floor every learned predictor must beat.
 
-Each neighbour keeps its sensed velocity: ``Ũ_j[h] = p̂_j + v_j h ΔT``, h = 0..P-1 (sample 0 is now)::
+The target keeps its last sensed velocity (finite difference of its last two sensed positions):
+``Ũ_j[h] = p̂_j(k) + v̂_j h ΔT``, h = 0..P-1 (sample 0 is now)::
 
-    reads   ("agents","pos_measured") [S,N,3], ("agents","vel") [S,N,3], ("agents","neighbours") [S,N,K]
-    writes  ("pred","mean") [S,N,K,P,3] m, ("pred","std") zeros
+    reads   ("target","pos_hist") [*B,H+1,3] (target frame, / S_P), ("frame","origin") [*B,3] m
+    writes  ("pred","mean") [*B,P,3] m (world), ("pred","std") zeros
 
 Example:
     >>> from swarmcast_plugins.predictors.constant_velocity import ConstantVelocity
@@ -17,14 +18,13 @@ import torch
 from tensordict import TensorDictBase
 
 from swarmcast import keys
-from swarmcast.comm import gather_neighbour_states
 from swarmcast.interfaces import Predictor
 
 
 class ConstantVelocity(Predictor):
-    """Straight-line extrapolation of each neighbour's sensed state."""
+    """Straight-line extrapolation of the target's sensed motion."""
 
-    in_keys = [keys.AGENT_POS_MEASURED, keys.AGENT_VEL, keys.AGENT_NEIGHBOURS]
+    in_keys = [keys.TARGET_POS_HIST, keys.FRAME_ORIGIN]
 
     def __init__(self, horizon: int = 16, dt: float = 0.2) -> None:
         super().__init__()
@@ -32,11 +32,11 @@ class ConstantVelocity(Predictor):
         self.dt = dt
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        pos, vel = gather_neighbour_states(tensordict)  # [S,N,K,3]
-        steps = torch.arange(self.horizon, dtype=pos.dtype, device=pos.device) * self.dt
-        mean = pos[..., None, :] + vel[..., None, :] * steps[:, None]
-        valid = tensordict[keys.AGENT_NEIGHBOURS] >= 0
-        mean = torch.where(valid[..., None, None], mean, 0.0)
+        hist = tensordict[keys.TARGET_POS_HIST] * keys.S_P  # [*B,H+1,3] m, origin at p̂_j(k)
+        vel = (hist[..., -1, :] - hist[..., -2, :]) / self.dt
+        steps = torch.arange(self.horizon, dtype=hist.dtype, device=hist.device) * self.dt
+        origin = tensordict[keys.FRAME_ORIGIN]
+        mean = origin[..., None, :] + hist[..., -1:, :] + vel[..., None, :] * steps[:, None]
         tensordict.set(keys.PRED_MEAN, mean)
         tensordict.set(keys.PRED_STD, torch.zeros_like(mean))
         return tensordict

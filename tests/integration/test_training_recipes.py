@@ -56,11 +56,15 @@ def test_tiny_recipe_trains_and_tests(recipe, tiny_workdir, monkeypatch):
 
     monkeypatch.chdir(tiny_workdir)
     common = ["--trainer.enable_progress_bar", "false"]
-    code, _ = run(["fit", "--config", str(recipe), *common])
-    assert code == 0
-    ckpt = tiny_workdir / "runs" / "checkpoints" / "tiny" / recipe.stem / "last.ckpt"
-    assert ckpt.is_file()
-    code, _ = run(["test", "--config", str(recipe), "--ckpt_path", str(ckpt), *common])
+    trains = yaml.safe_load(recipe.read_text()).get("trainer", {}).get("max_epochs", 1) != 0
+    ckpt_args = []
+    if trains:
+        code, _ = run(["fit", "--config", str(recipe), *common])
+        assert code == 0
+        ckpt = tiny_workdir / "runs" / "checkpoints" / "tiny" / recipe.stem / "last.ckpt"
+        assert ckpt.is_file()
+        ckpt_args = ["--ckpt_path", str(ckpt)]
+    code, _ = run(["test", "--config", str(recipe), *ckpt_args, *common])
     assert code == 0
     client = mlflow.MlflowClient(tracking_uri=f"sqlite:///{tiny_workdir / 'runs' / 'mlflow.db'}")
     exp = client.get_experiment_by_name("swarmcast-train")
