@@ -76,7 +76,8 @@ class CondensedOptions:
     - ``polish``: finish with an exact solve on the active set (accepted per sample if it validates).
     - ``polish_at``: merit at which the interior point stops to polish; samples whose polish is
       rejected resume the interior point down to ``tol`` and are polished again.
-    - ``chunk_size``: solve the batch in chunks of this many samples (0: all at once).
+    - ``chunk_size``: solve the batch in chunks of this many samples (0: all at once; ``None``:
+      96 per torch thread, which keeps one chunk's rows and vectors in cache).
     - ``regularisation``: added to the Newton matrix diagonal (does not move the solution).
     - ``infeasible_tol``: tolerance of the Farkas certificate for infeasible hard rows.
     - ``rank_tol``: relative pivot below which the equalities count as rank-deficient.
@@ -91,7 +92,7 @@ class CondensedOptions:
     compact_fraction: float = 0.7
     polish: bool = True
     polish_at: float = 1e-7
-    chunk_size: int = 96
+    chunk_size: int | None = None
     regularisation: float = 1e-10
     infeasible_tol: float = 1e-9
     rank_tol: float = 1e-10
@@ -265,7 +266,8 @@ def _interior_point(
         bad = active & ((fac.info != 0) | ~torch.isfinite(alpha))
         failed[idx] |= bad
         active = active & ~bad
-        # Frozen samples take a zero step (their factor is I where it failed, so the step is finite).
+        # Frozen samples take a zero step. A failed one may carry NaN from here on, confined to its own
+        # rows of every batched kernel; its best iterate (kept above) is what it returns.
         a = torch.where(active, alpha, 0.0)[:, None]
         dGL = st.dual_products(cur, fac, dL[:, :mh])
         y = y.addcmul(a, st.dy)
@@ -352,7 +354,8 @@ def _solve_core(fields: tuple[Tensor, ...], opts: CondensedOptions) -> _Core:
     qp = SoftQP(*(t.detach() for t in fields))
     sys, status, messages = reduce_softqp(qp, opts.rank_tol)
     undecided = status < 0
-    B, chunk = sys.batch, opts.chunk_size
+    B = sys.batch
+    chunk = 96 * torch.get_num_threads() if opts.chunk_size is None else opts.chunk_size
     if chunk and B > chunk:
         # Chunks keep each iteration's vectors and rows in cache (~30 % faster at batch 1400 here).
         parts = [_solve_reduced(sys.subset(torch.arange(i, min(B, i + chunk), device=qp.q.device)),
@@ -418,9 +421,10 @@ class _StructuredFn(torch.autograd.Function):
         n = core.w.shape[-1]
         adj = kkt_adjoint(core.sys, core.T, core.L, core.polished, grad_z[:, :n], grad_z[:, n:], ctx.damping)
         adj = adj.masked(core.status == int(QPStatus.SOLVED))
-        grads = structured_gradients(adj, core.w, core.s, core.lam_h, core.lam_1, core.nu)
         names = [f.name for f in dataclasses.fields(SoftQP)]
-        return (None, None, *(grads[nm] if ctx.needs_input_grad[i + 2] else None for i, nm in enumerate(names)))
+        needed = {nm for i, nm in enumerate(names) if ctx.needs_input_grad[i + 2]}
+        grads = structured_gradients(adj, core.w, core.s, core.lam_h, core.lam_1, core.nu, needed)
+        return (None, None, *(grads.get(nm) for nm in names))
 
 
 def _options(options: dict[str, Any]) -> CondensedOptions:
@@ -489,10 +493,10 @@ class _DenseFn(torch.autograd.Function):
         adj = adj.masked(core.status == int(QPStatus.SOLVED))
         a_x = st.scatter_x(adj.a_w, adj.a_s / ctx.c)
         at = st.scatter_rows(adj.at_h, adj.at_1, adj.at_2 * ctx.c / ctx.d)
-        grads = dense_gradients(a_x, at, adj.a_nu, ctx.x, ctx.lam, core.nu)
         names = ("Q", "q", "G", "h", "A", "b")
-        return (None, None, None, *(grads[nm] if ctx.needs_input_grad[i + 3] else None
-                                    for i, nm in enumerate(names)))
+        needed = {nm for i, nm in enumerate(names) if ctx.needs_input_grad[i + 3]}
+        grads = dense_gradients(a_x, at, adj.a_nu, ctx.x, ctx.lam, core.nu, needed)
+        return (None, None, None, *(grads.get(nm) for nm in names))
 
 
 def solve_dense(

@@ -180,8 +180,7 @@ class ReducedSystem:
 
     def factor(self, D: Tensor, reg: float = 0.0) -> Factor:
         """Factorise ``H(D) + reg·I`` for row weights ``D [B, m]`` (see :class:`Factor`)."""
-        B, k = self.batch, self.QN.shape[-1]
-        mh, ms = self.hard.m, self.soft.m
+        B, mh, ms = self.batch, self.hard.m, self.soft.m
         D1, D2 = D[:, mh : mh + ms], D[:, mh + ms :]
         Kinv = (self.c2s + D1 + D2).clamp_min_(1e-300).reciprocal_()
         D1K = D1 * Kinv
@@ -600,40 +599,45 @@ def kkt_adjoint(
     return Adjoint(a_w=a_w, a_s=a_s, at_h=at_h, at_1=at_1, at_2=at_2, a_nu=sys.range_solve(stat))
 
 
+def _outer(u: Tensor, v: Tensor) -> Tensor:
+    return u[:, :, None] * v[:, None, :]
+
+
 def structured_gradients(
-    adj: Adjoint, w: Tensor, s: Tensor, lam_h: Tensor, lam_1: Tensor, nu: Tensor
+    adj: Adjoint, w: Tensor, s: Tensor, lam_h: Tensor, lam_1: Tensor, nu: Tensor, needed: set[str]
 ) -> dict[str, Tensor]:
-    """Gradients of the loss w.r.t. the :class:`~swarmcast.qp.structured.SoftQP` fields.
+    """Gradients of the loss w.r.t. the :class:`~swarmcast.qp.structured.SoftQP` fields in ``needed``.
 
     Differentiating the KKT conditions (OptNet): ``dL = -aᵀ(dQ z + dq + dGᵀλ + dAᵀν) - ãᵀ(dG z - dh)
     - a_νᵀ(dA z - db)``; pass an already :meth:`Adjoint.masked` adjoint to zero failed samples.
     """
     a_w, a_s, at_h, at_1, a_nu = adj.a_w, adj.a_s, adj.at_h, adj.at_1, adj.a_nu
-    outer = a_w[:, :, None] * w[:, None, :]
-    return {
-        "Q": -0.5 * (outer + outer.mT),
-        "q": -a_w,
-        "G": -lam_h[:, :, None] * a_w[:, None, :] - at_h[:, :, None] * w[:, None, :],
-        "h": at_h,
-        "F": -lam_1[:, :, None] * a_w[:, None, :] - at_1[:, :, None] * w[:, None, :],
-        "g": at_1,
-        "slack_linear": -a_s,
-        "slack_quadratic": -a_s * s,
-        "A": -nu[:, :, None] * a_w[:, None, :] - a_nu[:, :, None] * w[:, None, :],
-        "b": a_nu,
+    make = {
+        "Q": lambda: -0.5 * (_outer(a_w, w) + _outer(w, a_w)),
+        "q": lambda: -a_w,
+        "G": lambda: -(_outer(lam_h, a_w) + _outer(at_h, w)),
+        "h": lambda: at_h,
+        "F": lambda: -(_outer(lam_1, a_w) + _outer(at_1, w)),
+        "g": lambda: at_1,
+        "slack_linear": lambda: -a_s,
+        "slack_quadratic": lambda: -a_s * s,
+        "A": lambda: -(_outer(nu, a_w) + _outer(a_nu, w)),
+        "b": lambda: a_nu,
     }
+    return {name: make[name]() for name in needed}
 
 
 def dense_gradients(
-    a_x: Tensor, at: Tensor, a_nu: Tensor, x: Tensor, lam: Tensor, nu: Tensor
+    a_x: Tensor, at: Tensor, a_nu: Tensor, x: Tensor, lam: Tensor, nu: Tensor, needed: set[str]
 ) -> dict[str, Tensor]:
-    """Gradients w.r.t. a dense ``(Q, q, G, h, A, b)`` from the dense adjoint ``a_x [B,nz]``, ``ã [B,m]``."""
-    outer = a_x[:, :, None] * x[:, None, :]
-    return {
-        "Q": -0.5 * (outer + outer.mT),
-        "q": -a_x,
-        "G": -lam[:, :, None] * a_x[:, None, :] - at[:, :, None] * x[:, None, :],
-        "h": at,
-        "A": -nu[:, :, None] * a_x[:, None, :] - a_nu[:, :, None] * x[:, None, :],
-        "b": a_nu,
+    """Gradients w.r.t. the dense ``(Q, q, G, h, A, b)`` in ``needed``, from the dense adjoint
+    ``a_x [B,nz]``, ``ã [B,m]``, ``a_ν [B,p]``."""
+    make = {
+        "Q": lambda: -0.5 * (_outer(a_x, x) + _outer(x, a_x)),
+        "q": lambda: -a_x,
+        "G": lambda: -(_outer(lam, a_x) + _outer(at, x)),
+        "h": lambda: at,
+        "A": lambda: -(_outer(nu, a_x) + _outer(a_nu, x)),
+        "b": lambda: a_nu,
     }
+    return {name: make[name]() for name in needed}

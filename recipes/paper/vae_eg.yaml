@@ -1,4 +1,5 @@
 # VAE + EG (Bayesian): EG prior fused with the VAE observation (MAP); the two are trained separately (eg, vae) and fused at test time: swarmcast test --config this.
+# Offline evaluation: every target's message is encoded from its plan (a fresh message each step, 5 Hz).
 __base__: train_base.yaml
 trainer:
   callbacks:
@@ -23,6 +24,7 @@ model:
         init_args:
           latent_dim: 24
           hidden: 128
+      message_source: encode
   init_from:
     prior: runs/checkpoints/paper/eg/best.ckpt
     observation: runs/checkpoints/paper/vae/best.ckpt

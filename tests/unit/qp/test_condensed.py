@@ -10,6 +10,7 @@ import importlib.util
 
 import pytest
 import torch
+
 from swarmcast.qp import QPStatus, SoftQP, solve, solve_soft
 from swarmcast.qp.condensed import from_dense, solve_dense, solve_structured
 from swarmcast.qp.condensed_detect import detect_structure
