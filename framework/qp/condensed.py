@@ -9,12 +9,18 @@ differentiably, in float64 torch. Per sample and iteration the work is one ``k �
 - equalities are eliminated once with an orthonormal null-space basis, ``w = w_p + N y``;
 - rows are normalised and each slack's Newton block is 1-D and eliminated analytically, so the
   Newton matrix is ``H = NᵀQN + G'ᵀD_hG' + F'ᵀD_sF'`` (see :mod:`.condensed_backward`);
-- all samples iterate together with per-sample masks; finished samples freeze; the only host
-  synchronisation is an early-exit test every ``check_every`` iterations;
-- the best iterate is polished on its active set (exact equality-QP solve, validated per sample);
-- failures become per-sample :class:`~swarmcast.qp.solution.QPStatus` values, never exceptions;
+- all samples iterate together with per-sample masks and finished samples freeze; the only host
+  synchronisation is a check every ``check_every`` iterations, which ends the batch when every sample
+  is done and otherwise compacts the batch to the samples still running;
+- the batch is solved in cache-sized chunks; within a chunk no value of one sample affects another;
+- at merit ``polish_at`` each sample's iterate is polished on its active set (an exact equality-QP
+  solve with refinement and primal–dual active-set corrections, validated per sample), which removes
+  the ``√μ`` error that nearly degenerate rows leave; rejected samples resume the interior point;
+- failures become per-sample :class:`~swarmcast.qp.solution.QPStatus` values, never exceptions, and
+  every ``SOLVED`` answer passes an exact residual check at the returned point;
 - gradients come from implicit differentiation of the KKT conditions at the solution
-  (``torch.autograd.Function``), and are zero for samples that did not solve.
+  (``torch.autograd.Function``; the active-set KKT system of a polished solution), zero for samples
+  that did not solve.
 
 ``solve_dense`` takes a qpth-style dense QP, recovers its slack structure
 (:func:`~swarmcast.qp.condensed_detect.from_dense`) and treats every row as hard when there is none.
@@ -72,7 +78,8 @@ class CondensedOptions:
     - ``step_fraction``: fraction of the step to the boundary of the positive orthant.
     - ``compact_fraction``: at a check, continue on the running samples only once they are at most
       this fraction of the current batch (gathers their data; 0 never compacts).
-    - ``stall_window``: a sample whose merit has not improved for this many iterations stops.
+    - ``stall_window``: a sample whose merit (once below 1e-6) has not improved for this many
+      iterations stops; rounding then dominates and its best iterate goes to the polish.
     - ``polish``: finish with an exact solve on the active set (accepted per sample if it validates).
     - ``polish_at``: merit at which the interior point stops to polish; samples whose polish is
       rejected resume the interior point down to ``tol`` and are polished again.

@@ -123,7 +123,8 @@ def test_condensed_forward(benchmark, qp: SoftQP, results) -> None:
     row = {"per_qp_ms": 1e3 * seconds / BATCH, "solved": float(sol.ok.double().mean()),
            "iterations_mean": float(sol.iterations.double().mean()), "iterations_max": float(sol.iterations.max()),
            "max_primal_residual": float(sol.primal_residual.max()), "max_dual_residual": float(sol.dual_residual.max())}
-    benchmark.extra_info.update(row, batch=BATCH, threads=torch.get_num_threads())
+    # Other jobs share this 2-core box; with their load, every parallel torch op waits for a core.
+    benchmark.extra_info.update(row, batch=BATCH, threads=torch.get_num_threads(), load_average=os.getloadavg())
     results["forward"] = row
     assert bool(sol.ok.all()), sol.message[:3]
 
@@ -202,7 +203,7 @@ def test_condensed_single_thread(benchmark, results) -> None:
     out = subprocess.run([sys.executable, __file__], capture_output=True, text=True, env=env, timeout=900,
                          check=True)
     row = json.loads(out.stdout.strip().splitlines()[-1])
-    benchmark.extra_info.update(row, batch=BATCH, wall_s=time.perf_counter() - start)
+    benchmark.extra_info.update(row, batch=BATCH, wall_s=time.perf_counter() - start, load_average=os.getloadavg())
     benchmark.pedantic(lambda: None, rounds=1, iterations=1)
     if "forward" in results:
         row["default_threads_over_one_thread"] = results["forward"]["per_qp_ms"] / row["forward_ms"]

@@ -136,8 +136,11 @@ def test_swarm_history_is_every_other_real_drone_in_id_order(episodes, samples, 
                 torch.testing.assert_close(swarm[h, slot], expected, atol=1e-6, rtol=0)
 
 
-def test_graph_nodes_are_the_targets_nearest_by_sensed_distance(episodes, samples, probe):
+def test_graph_nodes_are_the_targets_comm_neighbours(episodes, samples, probe):
+    """Nodes 1..4 are j's communication neighbours at each history step (the channel's rule, stored in
+    the dataset); with the default closest-approach rule they are all within the nearest few."""
     pm, n_agents = episodes[keys.AGENT_POS_MEASURED], episodes[keys.SCENARIO_N_AGENTS]
+    stored = episodes[keys.AGENT_NEIGHBOURS]
     ids = graph_node_ids(episodes, samples[keys.SAMPLE_INDEX], CFG)
     for b in probe:
         s, k, _i, j = samples[keys.SAMPLE_INDEX][b].tolist()
@@ -146,10 +149,9 @@ def test_graph_nodes_are_the_targets_nearest_by_sensed_distance(episodes, sample
         for g in range(CFG.history):
             t = _hist_time(k, g + 1)
             n = int(n_agents[s])
-            d = (pm[s, t, :n] - pm[s, t, j]).norm(dim=-1)
-            d[j] = float("inf")
-            nearest = torch.argsort(d)[:4]
+            nearest = stored[s, t, j]
             assert ids[b, g, 1:].tolist() == nearest.tolist()
+            assert j not in nearest.tolist() and int(nearest.max()) < n
             nodes = [j, *nearest.tolist()]
             expected = (pm[s, t, nodes] - pm[s, k, j]) / S_P
             torch.testing.assert_close(samples[keys.GRAPH_POS][b, g], expected, atol=1e-6, rtol=0)

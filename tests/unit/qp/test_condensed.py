@@ -173,6 +173,17 @@ def test_shared_and_materialised_data_agree() -> None:
     assert a.status.tolist() == b.status.tolist()
 
 
+def test_batching_chunking_and_retries_do_not_change_answers() -> None:
+    qp = dmpc_qps(batch=6, seed=6)
+    alone = torch.cat([solve_structured(take(qp, [i])).x for i in range(qp.batch)])
+    # Small chunks, a check every 2 iterations (compaction), and an early polish that is often
+    # rejected (so samples resume the interior point): every sample must still land on its optimum.
+    for options in ({}, {"chunk_size": 2, "check_every": 2}, {"polish_at": 0.1}, {"check_every": 0}):
+        sol = solve_structured(qp, **options)
+        assert bool(sol.ok.all()), (options, sol.message)
+        assert float((sol.x - alone).abs().max()) <= 1e-8, options
+
+
 # --------------------------------------------------------------------------------------------------
 # Gradients
 
