@@ -5,6 +5,8 @@ VENV ?= .venv
 TORCH_SPEC ?= torch==2.13.0
 PY := $(VENV)/bin/python
 PYTEST_ARGS ?=
+# One intra-op thread: the batched QP solvers are 2-5x slower with two threads on a 2-core machine.
+export OMP_NUM_THREADS ?= 1
 
 .PHONY: venv demo test bench lint clean
 

@@ -10,6 +10,7 @@ Example:
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Sequence
 
@@ -114,6 +115,9 @@ def _plugins(args: argparse.Namespace) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    # Small batched factorisations (the QP solvers) run several times slower with 2 intra-op threads
+    # than with 1 on small CPUs; scale out with ranks instead. Set OMP_NUM_THREADS to override.
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] in LIGHTNING_COMMANDS:
         from swarmcast.tasks.lightning_cli import main as lightning_main

@@ -599,8 +599,9 @@ def kkt_adjoint(
     return Adjoint(a_w=a_w, a_s=a_s, at_h=at_h, at_1=at_1, at_2=at_2, a_nu=sys.range_solve(stat))
 
 
-def _outer(u: Tensor, v: Tensor) -> Tensor:
-    return u[:, :, None] * v[:, None, :]
+def _outer2(u1: Tensor, v1: Tensor, u2: Tensor, v2: Tensor, scale: float = -1.0) -> Tensor:
+    """``[B, m, n]`` ``scale · (u₁v₁ᵀ + u₂v₂ᵀ)`` as one rank-2 ``bmm`` (writes the output once)."""
+    return torch.bmm(torch.stack([u1, u2], -1), torch.stack([v1, v2], 1)).mul_(scale)
 
 
 def structured_gradients(
@@ -613,15 +614,15 @@ def structured_gradients(
     """
     a_w, a_s, at_h, at_1, a_nu = adj.a_w, adj.a_s, adj.at_h, adj.at_1, adj.a_nu
     make = {
-        "Q": lambda: -0.5 * (_outer(a_w, w) + _outer(w, a_w)),
+        "Q": lambda: _outer2(a_w, w, w, a_w, -0.5),
         "q": lambda: -a_w,
-        "G": lambda: -(_outer(lam_h, a_w) + _outer(at_h, w)),
+        "G": lambda: _outer2(lam_h, a_w, at_h, w),
         "h": lambda: at_h,
-        "F": lambda: -(_outer(lam_1, a_w) + _outer(at_1, w)),
+        "F": lambda: _outer2(lam_1, a_w, at_1, w),
         "g": lambda: at_1,
         "slack_linear": lambda: -a_s,
         "slack_quadratic": lambda: -a_s * s,
-        "A": lambda: -(_outer(nu, a_w) + _outer(a_nu, w)),
+        "A": lambda: _outer2(nu, a_w, a_nu, w),
         "b": lambda: a_nu,
     }
     return {name: make[name]() for name in needed}
@@ -633,11 +634,11 @@ def dense_gradients(
     """Gradients w.r.t. the dense ``(Q, q, G, h, A, b)`` in ``needed``, from the dense adjoint
     ``a_x [B,nz]``, ``ã [B,m]``, ``a_ν [B,p]``."""
     make = {
-        "Q": lambda: -0.5 * (_outer(a_x, x) + _outer(x, a_x)),
+        "Q": lambda: _outer2(a_x, x, x, a_x, -0.5),
         "q": lambda: -a_x,
-        "G": lambda: -(_outer(lam, a_x) + _outer(at, x)),
+        "G": lambda: _outer2(lam, a_x, at, x),
         "h": lambda: at,
-        "A": lambda: -(_outer(nu, a_x) + _outer(a_nu, x)),
+        "A": lambda: _outer2(nu, a_x, a_nu, x),
         "b": lambda: a_nu,
     }
     return {name: make[name]() for name in needed}

@@ -84,13 +84,18 @@ def best_of(fn: Callable[[], object], rounds: int) -> float:
 
 
 def single_thread_timings(rounds: int = 3) -> dict[str, float]:
-    """Per-QP forward and forward+backward milliseconds at batch 1400 with one torch thread."""
+    """Per-QP milliseconds with one torch thread: forward and forward+backward at batch 1400, and PIQP
+    (single-threaded itself) on the 140-QP sub-batch in the same process."""
     torch.set_num_threads(1)
     qp = dmpc_batch(BATCH)
     solve_structured(take(qp, 96))  # warm-up
     fwd = best_of(lambda: solve_structured(qp), rounds)
     fwd_bwd = best_of(lambda: forward_backward(qp), rounds)
-    return {"threads": 1.0, "forward_ms": 1e3 * fwd / BATCH, "forward_backward_ms": 1e3 * fwd_bwd / BATCH}
+    dense = take(qp, PIQP_BATCH).to_dense()
+    piqp = best_of(lambda: solve(*dense, backend="piqp"), 2)
+    fwd_ms, piqp_ms = 1e3 * fwd / BATCH, 1e3 * piqp / PIQP_BATCH
+    return {"threads": 1.0, "forward_ms": fwd_ms, "forward_backward_ms": 1e3 * fwd_bwd / BATCH,
+            "forward_backward_over_forward": fwd_bwd / fwd, "piqp_ms": piqp_ms, "speedup_vs_piqp": piqp_ms / fwd_ms}
 
 
 @pytest.fixture(scope="module")

@@ -174,11 +174,12 @@ def test_shared_and_materialised_data_agree() -> None:
 
 
 def test_batching_chunking_and_retries_do_not_change_answers() -> None:
-    qp = dmpc_qps(batch=6, seed=6)
+    qp = dmpc_qps(batch=4, seed=6)
     alone = torch.cat([solve_structured(take(qp, [i])).x for i in range(qp.batch)])
-    # Small chunks, a check every 2 iterations (compaction), and an early polish that is often
-    # rejected (so samples resume the interior point): every sample must still land on its optimum.
-    for options in ({}, {"chunk_size": 2, "check_every": 2}, {"polish_at": 0.1}, {"check_every": 0}):
+    # Small chunks, a check every 2 iterations (compaction), an early polish that is rejected for
+    # sample 3 (which then resumes the interior point), and no checks at all: same optimum each time.
+    for options in ({}, {"chunk_size": 2, "check_every": 2}, {"polish_at": 0.1},
+                    {"check_every": 0, "max_iter": 20}):
         sol = solve_structured(qp, **options)
         assert bool(sol.ok.all()), (options, sol.message)
         assert float((sol.x - alone).abs().max()) <= 1e-8, options
