@@ -116,15 +116,16 @@ def results(request: pytest.FixtureRequest) -> Iterator[dict[str, dict[str, floa
         print("\n" + "\n".join(lines))
 
 
-def _median(benchmark, fallback: float) -> float:
-    return benchmark.stats.stats.median if benchmark.stats is not None else fallback
+def _best(benchmark, fallback: float) -> float:
+    """Fastest round: other jobs share the box and only ever add time (the median is in the stats)."""
+    return benchmark.stats.stats.min if benchmark.stats is not None else fallback
 
 
 @pytest.mark.bench
 def test_condensed_forward(benchmark, qp: SoftQP, results) -> None:
     start = time.perf_counter()
     sol = benchmark.pedantic(lambda: solve_structured(qp), rounds=3, iterations=1)
-    seconds = _median(benchmark, (time.perf_counter() - start) / 3)
+    seconds = _best(benchmark, (time.perf_counter() - start) / 3)
     row = {"per_qp_ms": 1e3 * seconds / BATCH, "solved": float(sol.ok.double().mean()),
            "iterations_mean": float(sol.iterations.double().mean()), "iterations_max": float(sol.iterations.max()),
            "max_primal_residual": float(sol.primal_residual.max()), "max_dual_residual": float(sol.dual_residual.max())}
@@ -138,7 +139,7 @@ def test_condensed_forward(benchmark, qp: SoftQP, results) -> None:
 def test_condensed_forward_backward(benchmark, qp: SoftQP, results) -> None:
     start = time.perf_counter()
     benchmark.pedantic(lambda: forward_backward(qp), rounds=3, iterations=1)
-    seconds = _median(benchmark, (time.perf_counter() - start) / 3)
+    seconds = _best(benchmark, (time.perf_counter() - start) / 3)
     row = {"per_qp_ms": 1e3 * seconds / BATCH}
     if "forward" in results:
         row["ratio_to_forward"] = row["per_qp_ms"] / results["forward"]["per_qp_ms"]
@@ -174,7 +175,7 @@ def test_condensed_versus_qpth(benchmark, qp: SoftQP, results) -> None:
         solve(*leaves, backend="qpth").x.sum().backward()
 
     seconds = benchmark.pedantic(qpth_forward_backward, rounds=1, iterations=1) or 0.0
-    seconds = _median(benchmark, seconds)
+    seconds = _best(benchmark, seconds)
     ours = best_of(lambda: forward_backward(sub), rounds=2)
     row = {"qpth_forward_backward_per_qp_ms": 1e3 * seconds / QPTH_BATCH,
            "condensed_forward_backward_per_qp_ms_at_14": 1e3 * ours / QPTH_BATCH}
