@@ -9,7 +9,7 @@ lands in ``benchmark.extra_info``; a summary table prints at the end of the modu
 
 The thread count of this process is never changed: with this torch build, raising it after lowering
 it hangs batched LU factorisations later in the session (see :mod:`swarmcast.qp.qpth_backend`).
-Running ``python tests/benchmarks/test_condensed.py`` prints the single-thread timings as JSON.
+Running ``python tests/benchmarks/test_condensed_bench.py`` prints the single-thread timings as JSON.
 """
 
 from __future__ import annotations
