@@ -9,6 +9,7 @@ trainer:
       monitor: val/loss
       mode: min
       save_last: true
+  max_epochs: 30
 model:
   predictor:
     class_path: VAE
