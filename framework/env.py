@@ -136,8 +136,8 @@ class SwarmEnv(EnvBase):
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         mask = self.scenarios[keys.AGENT_MASK]
         plan = tensordict[keys.AGENT_PLAN]
-        next_ref = tensordict["agents", "next_reference"]
-        for name, value in ((keys.AGENT_PLAN, plan), (("agents", "next_reference"), next_ref)):
+        next_ref = tensordict[keys.AGENT_NEXT_REFERENCE]
+        for name, value in ((keys.AGENT_PLAN, plan), (keys.AGENT_NEXT_REFERENCE, next_ref)):
             bad = ~torch.isfinite(value).flatten(2).all(-1) & mask
             if bad.any():
                 s, i = (int(v) for v in bad.nonzero()[0])

@@ -28,7 +28,7 @@ from swarmcast import keys
 
 CONTROLLER_OUT_KEYS = [
     keys.AGENT_PLAN,
-    ("agents", "next_reference"),
+    keys.AGENT_NEXT_REFERENCE,
     keys.AGENT_CONTROL_POINTS,
     keys.AGENT_QP_STATUS,
     keys.AGENT_FAIL_STREAK,

@@ -31,16 +31,15 @@ AGENT_VEL: NestedKey = ("agents", "vel")  # [S, N, 3] m/s, true velocity v_i(k)
 AGENT_POS_MEASURED: NestedKey = ("agents", "pos_measured")  # [S, N, 3] m, sensed p_hat_i(k)
 AGENT_REFERENCE: NestedKey = ("agents", "reference")  # [S, N, 3, 3] (rho_0, rho_1, rho_2): m, m/s, m/s^2
 AGENT_PLAN: NestedKey = ("agents", "plan")  # [S, N, P, 3] m, current plan U_i^k (reference positions)
+AGENT_NEXT_REFERENCE: NestedKey = ("agents", "next_reference")  # [S, N, 3, 3] pinned reference of step k+1
 AGENT_PREV_PLAN: NestedKey = ("agents", "prev_plan")  # [S, N, P, 3] m, U_i^{k-1}
 AGENT_CONTROL_POINTS: NestedKey = ("agents", "control_points")  # [S, N, C] m, Bezier control points w
 AGENT_NEIGHBOURS: NestedKey = ("agents", "neighbours")  # [S, N, K] int64, ids of nearest, -1 padded
 AGENT_QP_STATUS: NestedKey = ("agents", "qp_status")  # [S, N] int64, QPStatus (0 = solved)
 AGENT_FAIL_STREAK: NestedKey = ("agents", "fail_streak")  # [S, N] int64, consecutive QP failures
-AGENT_REF_ACCEL: NestedKey = ("agents", "ref_accel")  # [S, N, 3] m/s^2, executed reference accel f''(0)
 STEP_COUNT: NestedKey = ("step_count",)  # [S, 1] int64, steps taken
 
 # --- communication (channel transforms) --------------------------------------------------------
-MSG_PLAN: NestedKey = ("message", "plan")  # [S, N, P, 3] m, plan each drone broadcast last step
 MSG_RECEIVED: NestedKey = ("message", "received")  # [S, N, K, P, 3] m, latest plan received per slot
 MSG_AGE: NestedKey = ("message", "age")  # [S, N, K] int64, steps since that message was sent
 MSG_VALID: NestedKey = ("message", "valid")  # [S, N, K] bool, a message was ever received
@@ -52,24 +51,13 @@ PRED_STD: NestedKey = ("pred", "std")  # [S, N, K, P, 3] m, predictive std (prob
 # --- controller diagnostics --------------------------------------------------------------------
 QP_ITERATIONS: NestedKey = ("qp", "iterations")  # [S, N] int64
 QP_PRIMAL_RESIDUAL: NestedKey = ("qp", "primal_residual")  # [S, N] float64
-QP_Q: NestedKey = ("qp", "q")  # [S, N, 184] linear cost of the solved QP (centred frame)
-QP_SOLUTION: NestedKey = ("qp", "z")  # [S, N, 184] primal solution (centred frame)
-
-# --- per-step costs (incurred, world frame, see swarmcast.metrics) -------------------------------
-COST_MIGRATION: NestedKey = ("cost", "migration")  # [S, N]
-COST_EFFORT: NestedKey = ("cost", "effort")  # [S, N]
-COST_SAFE_AGENT: NestedKey = ("cost", "safe_agent")  # [S, N]
-COST_SAFE_OBSTACLE: NestedKey = ("cost", "safe_obstacle")  # [S, N]
-COST_COHESION: NestedKey = ("cost", "cohesion")  # [S, N]
+QP_PLANNED_COST: NestedKey = ("qp", "planned_cost")  # [S, N] float64, QP objective + dropped constant
 
 # --- dataset-only keys -------------------------------------------------------------------------
 EPISODE_SUCCESS: NestedKey = ("episode", "success")  # [S] bool
 EPISODE_COLLISIONS: NestedKey = ("episode", "collisions")  # [S] int64
 EPISODE_QP_FAILURES: NestedKey = ("episode", "qp_failures")  # [S] int64
 
-ACTION: NestedKey = ("action",)  # [S, N, P, 3] m, the plans chosen this step (policy output)
-DONE: NestedKey = ("done",)
-TERMINATED: NestedKey = ("terminated",)
 
 # --- per-sample predictor features (predictors.md §1) --------------------------------------------
 # A sample is (ego i, target j, step k); batch dims ``[*B]`` ([B] in training, [S, N, K] in closed

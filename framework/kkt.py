@@ -40,10 +40,12 @@ def target_qp_inputs(episodes: TensorDictBase, index: torch.Tensor) -> tuple[DMP
     km1 = (k - 1).clamp_min(0)
 
     def previous_plan(agent: torch.Tensor) -> torch.Tensor:
-        prev = plans[s[:, None] if agent.dim() == 2 else s, km1[:, None] if agent.dim() == 2 else km1, agent]
-        hover = start[s[:, None] if agent.dim() == 2 else s, agent][..., None, :].expand(*agent.shape, P, 3)
-        first = (k == 0).view(-1, *([1] * (prev.dim() - 1)))
-        return torch.where(first, hover, prev)
+        """``U^{k-1}`` of ``agent`` ([B] or [B,K] ids); the hover plan at the start before step 0."""
+        lead = (-1,) + (1,) * (agent.dim() - 1)
+        ss, kk = s.view(lead), km1.view(lead)
+        hover = start[ss, agent][..., None, :].expand(*agent.shape, P, 3)
+        first = (k == 0).view(*lead, 1, 1)
+        return torch.where(first, hover, plans[ss, kk, agent])
 
     safe = nbrs.clamp_min(0)
     inputs = DMPCInputs(

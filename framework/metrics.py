@@ -134,9 +134,8 @@ def episode_metrics(episodes: TensorDictBase, config: MetricsConfig | None = Non
         "min_distance_t": d_min_t, "avg_distance_t": d_avg_t, "max_distance_t": d_max_t,
         "min_obstacle_distance_t": obs_min_t,
     }
-    planned_key = ("qp", "planned_cost")
-    if planned_key in episodes.keys(include_nested=True):
-        planned = episodes[planned_key].to(torch.float64)
+    if keys.QP_PLANNED_COST in episodes.keys(include_nested=True):
+        planned = episodes[keys.QP_PLANNED_COST].to(torch.float64)
         out["planned_total"] = torch.where(mask[:, None], torch.nan_to_num(planned), 0.0).sum((1, 2))
     return TensorDict(out, batch_size=[S])
 

@@ -11,7 +11,6 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-import torch
 from tensordict import TensorDictBase
 
 from swarmcast import keys
@@ -79,6 +78,3 @@ def top_view(episodes: TensorDictBase, index: int = 0, title: str = "DMPC oracle
     fig.tight_layout()
     return fig
 
-
-def as_numpy(t: torch.Tensor) -> np.ndarray:
-    return t.detach().cpu().double().numpy()

@@ -35,7 +35,7 @@ EPISODE_STEP_KEYS: tuple[tuple[str, ...], ...] = (
     keys.AGENT_QP_STATUS,
     keys.QP_ITERATIONS,
     keys.QP_PRIMAL_RESIDUAL,
-    ("qp", "planned_cost"),
+    keys.QP_PLANNED_COST,
 )
 EPISODE_STATIC_KEYS: tuple[tuple[str, ...], ...] = (
     keys.SCENARIO_SEED, keys.SCENARIO_N_AGENTS, keys.SCENARIO_GOAL, keys.OBSTACLE_CENTER,

@@ -43,7 +43,7 @@ from swarmcast.qp.builder import (
 )
 
 HOVER_AFTER_FAILURES = 3
-PLANNED_COST = ("qp", "planned_cost")
+PLANNED_COST = keys.QP_PLANNED_COST
 
 
 class DMPC(Controller):
@@ -132,7 +132,7 @@ class DMPC(Controller):
         out_w[sel] = w
         planned = sol.objective.detach() + info.constant
         results = {
-            keys.AGENT_PLAN: out_plan, ("agents", "next_reference"): out_ref, keys.AGENT_CONTROL_POINTS: out_w,
+            keys.AGENT_PLAN: out_plan, keys.AGENT_NEXT_REFERENCE: out_ref, keys.AGENT_CONTROL_POINTS: out_w,
             keys.AGENT_QP_STATUS: (sol.status, torch.int64), keys.AGENT_FAIL_STREAK: (streak, torch.int64),
             keys.QP_ITERATIONS: (sol.iterations, torch.int64),
             keys.QP_PRIMAL_RESIDUAL: (sol.primal_residual.detach(), torch.float64),

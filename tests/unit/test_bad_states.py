@@ -13,7 +13,7 @@ def test_nan_plan_from_a_controller_is_refused_with_the_key_and_drone():
     td = env.reset()
     S, N = td[keys.AGENT_MASK].shape
     td.set(keys.AGENT_PLAN, torch.zeros(S, N, 16, 3))
-    td.set(("agents", "next_reference"), torch.zeros(S, N, 3, 3))
+    td.set(keys.AGENT_NEXT_REFERENCE, torch.zeros(S, N, 3, 3))
     td.set(keys.AGENT_CONTROL_POINTS, torch.zeros(S, N, 54, dtype=torch.float64))
     td.set(keys.AGENT_QP_STATUS, torch.zeros(S, N, dtype=torch.int64))
     td.set(keys.AGENT_FAIL_STREAK, torch.zeros(S, N, dtype=torch.int64))
