@@ -12,6 +12,16 @@ and its age, and exposes them per neighbour slot::
             (1 = sent at the end of the previous step), ("message","valid") [S,N,K] bool
 
 A message sent at the end of step k-1 has age 1 at step k; a stale one ages by one per step.
+Step indices count from the reset (k = 0); at reset the initial (hover) plan counts as received
+with age 1. Subclasses shape the link with three hooks, all optional:
+
+- :meth:`MessageChannel.delivered` ``[S, N(receiver), N(sender)]`` bool: which broadcasts arrive;
+- :meth:`MessageChannel.outgoing`: what arrives this step and how many extra steps old it is
+  (default: last step's broadcast, 0 extra; ``None`` = nothing arrives);
+- :meth:`MessageChannel.reset_state`: per-episode state (random streams, link states, queues).
+
+Random channels draw from their own per-scenario stream (:func:`channel_generator`), so a
+scenario's deliveries depend only on its seed, never on which scenarios share its batch.
 
 Neighbour selection (``neighbour_rule``): ``nearest`` is the paper's K nearest by sensed position;
 ``closest_approach`` (default) ranks drones by their constant-velocity closest approach within
@@ -27,10 +37,14 @@ Example:
 from __future__ import annotations
 
 import math
-from typing import Literal
+import zlib
+from collections.abc import Sequence
+from typing import ClassVar, Literal
 
+import numpy as np
 import torch
 from tensordict import TensorDictBase
+from tensordict.utils import NestedKey
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 
 from swarmcast import keys
@@ -38,10 +52,50 @@ from swarmcast.graph import gather_agents, nearest_neighbours
 from swarmcast.interfaces import Channel
 
 _MAX_AGE = 10_000
+# Root spawn key of the channel streams under a scenario seed: far from the scenario's own streams
+# (0, 1, 2 in swarmcast.scenario), one child per channel name.
+_CHANNEL_STREAM = zlib.crc32(b"swarmcast.channel")
+
+
+def channel_generator(seed: int, name: str) -> torch.Generator:
+    """The CPU random stream of channel ``name`` for scenario ``seed`` (independent of sensing noise).
+
+    ``SeedSequence(seed, spawn_key=(crc32("swarmcast.channel"), crc32(name)))``: deterministic across
+    processes (no salted ``hash``), distinct per name and from the geometry/starts/noise streams.
+    """
+    seed = int(seed)
+    if seed < 0:
+        raise ValueError(f"scenario seeds must be non-negative integers, got {seed}")
+    key = (_CHANNEL_STREAM, zlib.crc32(name.encode()))
+    state = np.random.SeedSequence(seed, spawn_key=key).generate_state(1, np.uint64)
+    return torch.Generator().manual_seed(int(state[0]))
+
+
+def link_uniforms(generators: Sequence[torch.Generator], mask: torch.Tensor, draws: int = 1) -> torch.Tensor:
+    """``[S, draws, N, N]`` float64 U[0,1) per directed link among real drones (padding gets 1.0).
+
+    Scenario ``s`` draws ``draws × n_s × n_s`` numbers from ``generators[s]`` (``n_s`` = its real
+    drones), so its pattern depends neither on the batch nor on the padded size ``N``.
+    """
+    S, N = mask.shape
+    out = torch.ones(S, draws, N, N, dtype=torch.float64)
+    cpu_mask = mask.cpu()
+    for s, generator in enumerate(generators):
+        real = cpu_mask[s].nonzero().squeeze(-1)
+        n = int(real.numel())
+        if n:
+            u = torch.rand(draws, n, n, generator=generator, dtype=torch.float64)
+            out[s, :, real[:, None], real[None, :]] = u
+    return out.to(mask.device)
 
 
 class MessageChannel(Channel):
-    """Perfect delivery on the K-nearest graph; subclasses override :meth:`delivered`."""
+    """Perfect delivery on the K-nearest graph; subclasses override :meth:`delivered`.
+
+    Subclasses that read more keys (e.g. ``("scenario","seed")``) list them in ``extra_in_keys``.
+    """
+
+    extra_in_keys: ClassVar[tuple[NestedKey, ...]] = ()
 
     def __init__(
         self,
@@ -50,7 +104,8 @@ class MessageChannel(Channel):
         neighbour_rule: Literal["nearest", "closest_approach"] = "closest_approach",
         lookahead: float = 1.6,
     ) -> None:
-        super().__init__(in_keys=[keys.AGENT_POS_MEASURED, keys.AGENT_VEL, keys.AGENT_MASK, keys.AGENT_PREV_PLAN],
+        super().__init__(in_keys=[keys.AGENT_POS_MEASURED, keys.AGENT_VEL, keys.AGENT_MASK, keys.AGENT_PREV_PLAN,
+                                  *self.extra_in_keys],
                          out_keys=[keys.AGENT_NEIGHBOURS, keys.MSG_RECEIVED, keys.MSG_AGE, keys.MSG_VALID])
         if n_neighbours < 0:
             raise ValueError(f"n_neighbours must be >= 0, got {n_neighbours}")
@@ -73,6 +128,16 @@ class MessageChannel(Channel):
         S, N = td[keys.AGENT_MASK].shape
         return torch.ones(S, N, N, dtype=torch.bool, device=td.device)
 
+    def outgoing(self, td: TensorDictBase, step_index: int) -> tuple[torch.Tensor, int] | None:
+        """What can arrive this step: ``(plans [S, N(sender), P, 3], extra_age)`` or ``None`` (nothing).
+
+        A plan that arrives gets age ``1 + extra_age``. Default: last step's broadcast, fresh.
+        """
+        return td[keys.AGENT_PREV_PLAN], 0
+
+    def reset_state(self, td: TensorDictBase) -> None:
+        """Start an episode (called on reset with the reset observation); no state here."""
+
     def _exchange(self, td: TensorDictBase, reset: bool) -> TensorDictBase:
         mask = td[keys.AGENT_MASK]
         sent = td[keys.AGENT_PREV_PLAN]
@@ -82,11 +147,19 @@ class MessageChannel(Channel):
             # Everyone starts hovering and knows it: the initial plan counts as received.
             self._buffer = sent[:, None].expand(S, N, N, P, 3).clone()
             self._age = torch.ones(S, N, N, dtype=torch.int64, device=sent.device)
+            self.reset_state(td)
         else:
             self._step_index += 1
+            aged = (self._age + 1).clamp(max=_MAX_AGE)
+            # delivered() runs every step (its random streams and link states advance uniformly).
             arrive = self.delivered(td, self._step_index) & mask[:, None, :] & mask[:, :, None]
-            self._buffer = torch.where(arrive[..., None, None], sent[:, None], self._buffer)
-            self._age = torch.where(arrive, 1, (self._age + 1).clamp(max=_MAX_AGE))
+            out = self.outgoing(td, self._step_index)
+            if out is None:
+                self._age = aged
+            else:
+                plans, extra_age = out
+                self._buffer = torch.where(arrive[..., None, None], plans[:, None], self._buffer)
+                self._age = torch.where(arrive, 1 + extra_age, aged)
         closest = self.neighbour_rule == "closest_approach"
         ids = nearest_neighbours(td[keys.AGENT_POS_MEASURED], mask, self.n_neighbours, self.comm_range,
                                  vel=td[keys.AGENT_VEL] if closest else None, lookahead=self.lookahead)
