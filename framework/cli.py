@@ -38,6 +38,23 @@ def build_parser() -> argparse.ArgumentParser:
     for name in LIGHTNING_COMMANDS:
         sub.add_parser(name, help=f"Lightning {name} of a predictor recipe (see `swarmcast {name} --help`)",
                        add_help=False)
+    sweep = sub.add_parser("sweep", help="closed-loop evaluation of every cell of a sweep recipe (MLflow parent + "
+                           "children)", description="Run (or resume) a sweep: one ClosedLoopEval per cell on the "
+                           "same test seeds, one MLflow parent run with a child per cell.")
+    sweep.add_argument("--config", required=True, help="sweep recipe, e.g. recipes/small/sweeps/table1.yaml")
+    sweep.add_argument("--devices", type=int, help="ranks to shard scenarios over (Lightning devices)")
+    sweep.add_argument("--strategy", help="Lightning strategy, e.g. ddp")
+    sweep.add_argument("--runs", help="runs folder holding mlflow.db (default: runs)")
+    tables = sub.add_parser("tables", help="rebuild the paper's tables from the MLflow runs of the sweeps")
+    tables.add_argument("--preset", default="tiny", help="preset whose sweeps to tabulate (tiny, small, paper)")
+    tables.add_argument("--runs", default="runs", help="runs folder holding mlflow.db")
+    tables.add_argument("--format", choices=["markdown", "latex"], default="markdown")
+    tables.add_argument("--out", help="folder for tables.md and tables.tex (default runs/report/<preset>)")
+    rep = sub.add_parser("reproduce", help="dataset → training of every row → closed loop → sweeps → tables",
+                         description="The whole paper pipeline for one preset, skipping work already done.")
+    rep.add_argument("--preset", choices=["tiny", "small", "paper"], default="tiny")
+    rep.add_argument("--sweeps", help="comma-separated subset of table1,latent,frequency,packet_loss,noise")
+    rep.add_argument("--runs", default="runs", help="runs folder holding mlflow.db")
     plugins = sub.add_parser("plugins", help="list registered plugins (predictors, controllers, channels)")
     plugins_sub = plugins.add_subparsers(dest="plugins_command", metavar="ACTION")
     lst = plugins_sub.add_parser("list", help="name, kind, distribution, version and load status")
@@ -107,6 +124,60 @@ def format_simulate_summary(result) -> str:
     return "\n".join(lines)
 
 
+def _sweep(args: argparse.Namespace) -> int:
+    from swarmcast.config import ConfigError
+    from swarmcast.sweeps import load_sweep, run_sweep
+
+    try:
+        cfg = load_sweep(args.config)
+    except ConfigError as err:
+        print(f"swarmcast sweep: config error: {err}", file=sys.stderr)
+        return 2
+    cfg.devices = args.devices or cfg.devices
+    cfg.strategy = args.strategy or cfg.strategy
+    cfg.runs_dir = args.runs or cfg.runs_dir
+    try:
+        results = run_sweep(cfg)
+    except (ConfigError, FileNotFoundError) as err:
+        print(f"swarmcast sweep: {err}", file=sys.stderr)
+        return 2
+    from swarmcast.tables import build_tables
+
+    print(build_tables(cfg.runs_dir, cfg.preset))
+    print(f"\n{len(results)} cells; reports in {cfg.output_dir}/{cfg.sweep}/report; MLflow UI: "
+          f"mlflow ui --backend-store-uri sqlite:///{os.path.abspath(cfg.runs_dir)}/mlflow.db")
+    return 0
+
+
+def _tables(args: argparse.Namespace) -> int:
+    from swarmcast.tables import build_tables
+
+    print(build_tables(args.runs, args.preset, args.out or os.path.join(args.runs, "report", args.preset),
+                       args.format))
+    return 0
+
+
+def _reproduce(args: argparse.Namespace) -> int:
+    from swarmcast.config import ConfigError
+    from swarmcast.reproduce import SWEEP_ORDER, reproduce
+
+    sweeps = tuple(s.strip() for s in args.sweeps.split(",")) if args.sweeps else SWEEP_ORDER
+    unknown = [s for s in sweeps if s not in SWEEP_ORDER]
+    if unknown:
+        print(f"swarmcast reproduce: unknown sweeps {unknown}; known: {', '.join(SWEEP_ORDER)}", file=sys.stderr)
+        return 2
+    try:
+        report = reproduce(args.preset, sweeps, args.runs)
+    except (ConfigError, FileNotFoundError) as err:
+        print(f"swarmcast reproduce: {err}", file=sys.stderr)
+        return 2
+    runs = os.path.abspath(args.runs)
+    print(report)
+    print(f"\nreport folder: {runs}/report/{args.preset}  (tables.md, tables.tex, figures, GIFs)")
+    print(f"MLflow UI:     mlflow ui --backend-store-uri sqlite:///{runs}/mlflow.db   then open http://127.0.0.1:5000")
+    return 0
+
+
 def _plugins(args: argparse.Namespace) -> int:
     from swarmcast.plugins_cli import list_plugins
 
@@ -127,6 +198,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.command == "simulate":
         return _simulate(args)
+    if args.command == "sweep":
+        return _sweep(args)
+    if args.command == "tables":
+        return _tables(args)
+    if args.command == "reproduce":
+        return _reproduce(args)
     if args.command == "plugins":
         if args.plugins_command != "list":
             parser.parse_args(["plugins", "--help"])

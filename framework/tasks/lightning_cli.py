@@ -133,8 +133,14 @@ def expand_bases(argv: list[str], scratch: Path | None = None) -> list[str]:
         while path.is_file():
             data = yaml.safe_load(path.read_text()) or {}
             base = data.pop("__base__", None) if isinstance(data, dict) else None
-            if base is None:
+            task = data.pop("__task__", None) if isinstance(data, dict) else None
+            if base is None and task is None:
                 chain.insert(0, str(path))
+                break
+            if base is None:  # only the task marker to strip
+                folder = Path(tempfile.mkdtemp(prefix="swarmcast-config-", dir=scratch))
+                (folder / path.name).write_text(yaml.safe_dump(data, sort_keys=False))
+                chain.insert(0, str(folder / path.name))
                 break
             folder = Path(tempfile.mkdtemp(prefix="swarmcast-config-", dir=scratch))
             stripped = folder / path.name
@@ -148,7 +154,51 @@ def expand_bases(argv: list[str], scratch: Path | None = None) -> list[str]:
     return out
 
 
+def recipe_task(argv: list[str]) -> str | None:
+    """The ``__task__`` marker of the recipes named by ``--config`` (or their bases), if any."""
+    import yaml
+
+    for n, arg in enumerate(argv):
+        value = argv[n + 1] if arg == "--config" and n + 1 < len(argv) else (
+            arg.split("=", 1)[1] if arg.startswith("--config=") else None)
+        path = Path(value) if value else None
+        while path is not None and path.is_file():
+            data = yaml.safe_load(path.read_text()) or {}
+            if not isinstance(data, dict):
+                break
+            if data.get("__task__"):
+                return str(data["__task__"])
+            base = data.get("__base__")
+            path = (path.parent / base) if base else None
+    return None
+
+
+class ClosedLoopCLI(LightningCLI):
+    """``swarmcast test --config <eval recipe>``: :class:`ClosedLoopEval` over a ``ScenarioDataModule``
+    (recipes marked ``__task__: closed_loop``)."""
+
+    def __init__(self, args: list[str] | None = None, runs_dir: str = "runs") -> None:
+        from swarmcast.tasks.closed_loop_eval import ClosedLoopEval, ScenarioDataModule
+
+        preload_plugins()
+        super().__init__(
+            ClosedLoopEval, ScenarioDataModule, args=args, save_config_callback=None,
+            trainer_defaults={"logger": default_logger(runs_dir, experiment="swarmcast-eval"),
+                              "default_root_dir": str(Path(runs_dir) / "lightning"), "enable_checkpointing": False},
+            parser_kwargs={"prog": "swarmcast"}, auto_configure_optimizers=False,
+        )
+
+
 def main(argv: list[str] | None = None) -> int:
-    args = expand_bases(list(argv if argv is not None else sys.argv[1:]))
+    raw = list(argv if argv is not None else sys.argv[1:])
+    task = recipe_task(raw)
+    args = expand_bases(raw)
+    if task == "closed_loop":
+        if args and args[0] != "test":
+            raise SystemExit(f"swarmcast {args[0]}: closed-loop recipes run with `swarmcast test`")
+        ClosedLoopCLI(args=args)
+        return 0
+    if task is not None:
+        raise SystemExit(f"unknown recipe __task__ {task!r} (known: closed_loop)")
     SwarmcastCLI(args=args)
     return 0

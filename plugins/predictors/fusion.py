@@ -169,6 +169,8 @@ class BayesFusion(Predictor):
         # Decode on a copy whose invalid slots are zeroed: they may hold garbage or NaN, and a NaN
         # would reach the decoder's weight gradients even though torch.where drops its output.
         sub = TensorDict({}, batch_size=tensordict.batch_size, device=tensordict.device)
+        if keys.MSG_AGE in tensordict.keys(include_nested=True):
+            sub.set(keys.MSG_AGE, tensordict.get(keys.MSG_AGE))  # the decoder re-aligns stale plans
         for key in self._obs_in_keys:
             x = tensordict.get(key)
             if x.is_floating_point():

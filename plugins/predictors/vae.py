@@ -6,7 +6,8 @@ end to end through the reparameterisation ``z = μ_z + σ_z ε``::
 
     encode  reads   ("sender","plan") [*B,P,3] (U_j^k - p_j(k)) / S_P
             writes  ("message","z") [*B,L], ("vae","mu_z") [*B,L], ("vae","logvar_z") [*B,L]
-    decode  reads   ("message","z") [*B,L], ("message","origin") [*B,3] m world
+    decode  reads   ("message","z") [*B,L], ("message","origin") [*B,3] m world,
+                    optional ("message","age") [*B] (closed loop: shift the plan by its age)
             writes  ("vae","mean") [*B,P,3] m world, ("vae","std") [*B,P,3] m = sqrt(Σ_VAE),
                     ("pred","mean"), ("pred","std") (copies)
 
@@ -39,6 +40,7 @@ from tensordict import TensorDictBase
 from torch import nn
 
 from swarmcast import keys
+from swarmcast.bezier import shift_plan
 from swarmcast.interfaces import Predictor
 from swarmcast.keys import NestedKey
 from swarmcast.nn.blocks import flat, unflat
@@ -130,11 +132,18 @@ class VAE(Predictor):
     # --- receiver -------------------------------------------------------------------------------
 
     def decode(self, tensordict: TensorDictBase) -> TensorDictBase:
-        """Receiver side: ``("message","z")`` + ``("message","origin")`` → world-frame reconstruction."""
+        """Receiver side: ``("message","z")`` + ``("message","origin")`` → world-frame reconstruction.
+
+        If the tensordict carries ``("message","age")`` (closed loop: the plan was made ``age`` steps
+        ago), the reconstruction is re-aligned to now with :func:`swarmcast.bezier.shift_plan`.
+        """
         origin = tensordict.get(keys.MSG_ORIGIN)
         batch_shape = origin.shape[:-1]
         offset = self.decoder(flat(tensordict, keys.MSG_Z, batch_shape)).reshape(-1, self.horizon, 3)
         mean = origin[..., None, :] + keys.S_P * unflat(offset, batch_shape)
+        age = tensordict.get(keys.MSG_AGE, None)
+        if age is not None:
+            mean = shift_plan(mean, age.clamp_min(0))
         std = self.sigma2.sqrt().to(mean.dtype).expand(*batch_shape, self.horizon, 3)
         tensordict.set(keys.VAE_MEAN, mean)
         tensordict.set(keys.VAE_STD, std)

@@ -6,7 +6,7 @@ trainer:
     init_args:
       dirpath: runs/checkpoints/small/vae_kkt
       filename: best
-      monitor: val/loss
+      monitor: val/l2
       mode: min
       save_last: true
   max_epochs: 2
@@ -15,6 +15,7 @@ data:
   batch_size: 64
   max_samples: 3000
 model:
+  lr: 1.0e-4  # fine-tuning: 10x below the pretraining lr (1e-3 degraded the pretrained weights)
   predictor:
     class_path: VAE
     init_args:

@@ -1,0 +1,28 @@
+# VAE + EG + KKT with latent size L = 18 (the compression sweep, Tables III/IV).
+__base__: vae_eg_kkt.yaml
+trainer:
+  callbacks:
+  - class_path: lightning.pytorch.callbacks.ModelCheckpoint
+    init_args:
+      dirpath: runs/checkpoints/paper/vae_eg_kkt_L18
+      filename: best
+      monitor: val/loss
+      mode: min
+      save_last: true
+model:
+  predictor:
+    class_path: BayesFusion
+    init_args:
+      prior:
+        class_path: EvolveGCN
+        init_args:
+          hidden: 128
+      observation:
+        class_path: VAE
+        init_args:
+          latent_dim: 18
+          hidden: 128
+      message_source: encode
+  init_from:
+    prior: runs/checkpoints/paper/eg/best.ckpt
+    observation: runs/checkpoints/paper/vae_L18/best.ckpt

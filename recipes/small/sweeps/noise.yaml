@@ -1,0 +1,21 @@
+# Tables IX/X: VAE + EG + KKT with sensing noise sigma (m) on every drone's position.
+sweep: noise
+preset: small
+dataset: datasets/small
+split: test
+scenarios_per_batch: 8
+output_dir: runs/eval/small
+defaults:
+  row: VAE + EG + KKT
+  recipe: recipes/small/vae_eg_kkt.yaml
+cells:
+- label: '0.032'
+  noise: 0.032
+- label: '0.024'
+  noise: 0.024
+- label: '0.016'
+  noise: 0.016
+- label: '0.008'
+  noise: 0.008
+- label: '0.004'
+  noise: 0.004

@@ -1,0 +1,17 @@
+# VAE with latent size L = 6 (the compression sweep, Tables III/IV).
+__base__: vae.yaml
+trainer:
+  callbacks:
+  - class_path: lightning.pytorch.callbacks.ModelCheckpoint
+    init_args:
+      dirpath: runs/checkpoints/small/vae_L6
+      filename: best
+      monitor: val/loss
+      mode: min
+      save_last: true
+model:
+  predictor:
+    class_path: VAE
+    init_args:
+      latent_dim: 6
+      hidden: 128

@@ -1,0 +1,25 @@
+# VAE + EG + KKT with latent size L = 6 (the compression sweep, Tables III/IV).
+__base__: vae_eg_kkt.yaml
+trainer:
+  callbacks:
+  - class_path: lightning.pytorch.callbacks.ModelCheckpoint
+    init_args:
+      dirpath: runs/checkpoints/tiny/vae_eg_kkt_L6
+      filename: best
+      monitor: val/loss
+      mode: min
+      save_last: true
+model:
+  predictor:
+    class_path: BayesFusion
+    init_args:
+      prior:
+        class_path: EvolveGCN
+        init_args:
+          hidden: 32
+      observation:
+        class_path: VAE
+        init_args:
+          latent_dim: 6
+          hidden: 32
+      message_source: encode
