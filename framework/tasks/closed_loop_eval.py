@@ -165,8 +165,8 @@ class ClosedLoopEval(L.LightningModule):
         from swarmcast.recipes import build_predictor, trained_predictor
 
         if self.hparams.recipe is not None:
+            self._check_dataset(self.hparams.recipe)
             predictor, info = trained_predictor(self.hparams.recipe, self.hparams.checkpoint)
-            self._check_dataset(info)
         else:
             predictor = build_predictor(self.hparams.predictor)
             info = {"predictor": type(predictor).__name__, "checkpoint": "", "features": {}}
@@ -180,11 +180,11 @@ class ClosedLoopEval(L.LightningModule):
         self._predictor, self._info = predictor, info
         return predictor
 
-    def _check_dataset(self, info: dict[str, Any]) -> None:
+    def _check_dataset(self, recipe: str) -> None:
         """The model must have been trained on scenarios like these (same scenario/DMPC/model config)."""
         from swarmcast.recipes import load_recipe
 
-        trained_on = (load_recipe(info["recipe"]).get("data") or {}).get("dataset")
+        trained_on = (load_recipe(recipe).get("data") or {}).get("dataset")
         if not trained_on or not Path(trained_on, "manifest.json").is_file():
             return
         theirs = read_manifest(trained_on)["config"]
@@ -192,7 +192,7 @@ class ClosedLoopEval(L.LightningModule):
         for section in ("scenario", "dmpc", "model"):
             if config_hash(theirs.get(section, {})) != config_hash(mine.get(section, {})):
                 raise DatasetError(
-                    f"{info['recipe']} was trained on {trained_on}, whose {section} settings differ from "
+                    f"{recipe} was trained on {trained_on}, whose {section} settings differ from "
                     f"{self._dm.dataset}'s; evaluate on a dataset of the same scenarios "
                     f"(or retrain): {section} = {theirs.get(section)} vs {mine.get(section)}")
 

@@ -1,0 +1,269 @@
+"""Closed-loop evaluation: the oracle reproduces the simulator, stale messages and bad predictions are
+handled, sweeps resume, tables are built from the MLflow runs, bad sweep input is refused."""
+
+from pathlib import Path
+
+import pytest
+import torch
+
+from swarmcast import keys
+
+REPO = Path(__file__).resolve().parents[2]
+STEPS = 30
+
+
+@pytest.fixture(scope="module")
+def workdir(tmp_path_factory):
+    """A folder with a real tiny dataset (1 train + 1 test scenario, 30 steps) and runs/."""
+    from swarmcast.simulation import load_simulate_config
+    from swarmcast.tasks.simulate_job import run_simulate
+
+    work = tmp_path_factory.mktemp("closed_loop")
+    cfg = load_simulate_config(REPO / "recipes/tiny/simulate.yaml", out=str(work / "datasets/tiny"), steps=STEPS)
+    cfg.simulation.splits = {"train": 1, "test": 2}
+    cfg.tracking.enabled = False
+    run_simulate(cfg, show_progress=False)
+    return work
+
+
+def _evaluate(workdir, **model_args):
+    import lightning as L
+
+    from swarmcast.tasks.closed_loop_eval import ClosedLoopEval, ScenarioDataModule
+
+    module = ClosedLoopEval(output_dir=str(workdir / "eval" / model_args["row"]), **model_args)
+    dm = ScenarioDataModule(str(workdir / "datasets/tiny"), scenarios_per_batch=2)
+    trainer = L.Trainer(accelerator="cpu", devices=1, logger=False, enable_checkpointing=False,
+                        enable_progress_bar=False, enable_model_summary=False)
+    trainer.test(module, datamodule=dm, verbose=False)
+    return module
+
+
+def test_oracle_closed_loop_equals_the_simulator(workdir):
+    from swarmcast.data.shards import load_episodes
+    from swarmcast.metrics import MetricsConfig, episode_metrics, summarise
+    from swarmcast.simulation import SimulateConfig
+
+    module = _evaluate(workdir, row="DMPC", predictor={"class_path": "Oracle"})
+    stored = load_episodes(workdir / "datasets/tiny", "test")
+    expected = summarise(episode_metrics(stored, MetricsConfig.from_dmpc(SimulateConfig().dmpc)))
+    for key, value in expected.items():
+        assert module.summary[key] == pytest.approx(value, rel=1e-9, abs=1e-12), key
+    # The oracle's prediction of a neighbour is its one-step-old plan shifted: exact at step 1 only
+    # up to the re-planning, and finite everywhere.
+    assert 0 <= module.summary["pred/error_step_1"] < module.summary["pred/error_step_16"]
+    assert module.summary["pred/fallbacks"] == 0
+
+
+def test_finished_episodes_are_not_simulated_again(workdir, monkeypatch):
+    from swarmcast.tasks.closed_loop_eval import ClosedLoopEval
+
+    _evaluate(workdir, row="CV", predictor={"class_path": "ConstantVelocity"})
+
+    def boom(self, seeds):
+        raise AssertionError(f"re-simulated {seeds}")
+
+    monkeypatch.setattr(ClosedLoopEval, "run_episodes", boom)
+    again = _evaluate(workdir, row="CV", predictor={"class_path": "ConstantVelocity"})
+    assert again.summary["episode/count"] == 2
+
+
+class _NaNPredictor(torch.nn.Module):
+    """Test-only predictor that fails: NaN for every second sample (exercises our containment path)."""
+
+    in_keys = [keys.TARGET_POS_HIST, keys.FRAME_ORIGIN]
+    out_keys = [keys.PRED_MEAN, keys.PRED_STD]
+
+    def forward(self, td):
+        B = td.batch_size[0]
+        mean = td[keys.FRAME_ORIGIN][:, None].expand(B, 16, 3).clone()
+        mean[::2] = float("nan")
+        td.set(keys.PRED_MEAN, mean)
+        td.set(keys.PRED_STD, torch.zeros_like(mean))
+        return td
+
+
+def test_nan_predictions_are_contained_and_counted():
+    from swarmcast.closed_loop import PRED_FALLBACK, ClosedLoopPredictor
+    from swarmcast.features import FeatureConfig
+    from swarmcast.testing import TINY_AGENTS, tiny_env
+
+    env = tiny_env()
+    wrapper = ClosedLoopPredictor(_NaNPredictor(), FeatureConfig(max_swarm=TINY_AGENTS - 1))
+    out = wrapper(env.reset())
+    valid = out[keys.AGENT_NEIGHBOURS] >= 0
+    assert torch.isfinite(out[keys.PRED_MEAN][valid]).all()
+    assert out[PRED_FALLBACK][valid].sum() == (valid.sum() + 1) // 2
+
+
+def _fusion_and_prior():
+    from swarmcast_plugins.predictors.fusion import BayesFusion
+
+    torch.manual_seed(0)
+    fusion = BayesFusion(message_source="received").eval()
+    return fusion, fusion.prior
+
+
+def test_stale_messages_are_not_fused_and_fresh_ones_are():
+    from swarmcast.closed_loop import ClosedLoopPredictor
+    from swarmcast.features import FeatureConfig
+    from swarmcast.testing import TINY_AGENTS, tiny_env
+
+    features = FeatureConfig(max_swarm=TINY_AGENTS - 1)
+    obs = tiny_env().reset()
+    fusion, prior = _fusion_and_prior()
+    with torch.no_grad():
+        prior_only = ClosedLoopPredictor(prior, features)(obs.clone())[keys.PRED_MEAN]
+        stale = obs.clone()
+        stale.set(keys.MSG_AGE, torch.full_like(stale[keys.MSG_AGE], 2))
+        fused_stale = ClosedLoopPredictor(fusion, features, fresh_age=1)(stale)[keys.PRED_MEAN]
+        fused_fresh = ClosedLoopPredictor(fusion, features, fresh_age=1)(obs.clone())[keys.PRED_MEAN]
+    valid = obs[keys.AGENT_NEIGHBOURS] >= 0
+    assert torch.equal(fused_stale[valid], prior_only[valid])
+    assert not torch.allclose(fused_fresh[valid], prior_only[valid])
+
+
+def test_vae_decoder_realigns_a_stale_message_by_its_age():
+    from tensordict import TensorDict
+
+    from swarmcast.bezier import shift_plan
+    from swarmcast_plugins.predictors.vae import VAE
+
+    torch.manual_seed(0)
+    vae = VAE(latent_dim=6).eval()
+    z, origin = torch.randn(5, 6), torch.randn(5, 3)
+    fresh = vae.decode(TensorDict({keys.MSG_Z: z, keys.MSG_ORIGIN: origin}, [5]))[keys.PRED_MEAN]
+    age = torch.tensor([0, 1, 2, 3, 20])
+    aged = vae.decode(TensorDict({keys.MSG_Z: z, keys.MSG_ORIGIN: origin, keys.MSG_AGE: age}, [5]))[keys.PRED_MEAN]
+    assert torch.equal(aged, shift_plan(fresh, age))
+    assert torch.equal(aged[0], fresh[0]) and not torch.equal(aged[2], fresh[2])
+
+
+def test_message_only_predictor_falls_back_without_a_message():
+    from swarmcast.closed_loop import PRED_FALLBACK, ClosedLoopPredictor
+    from swarmcast.features import FeatureConfig
+    from swarmcast.testing import TINY_AGENTS, tiny_env
+    from swarmcast_plugins.predictors.constant_velocity import ConstantVelocity
+    from swarmcast_plugins.predictors.vae import VAE
+
+    features = FeatureConfig(max_swarm=TINY_AGENTS - 1)
+    obs = tiny_env().reset()
+    obs.set(keys.MSG_VALID, torch.zeros_like(obs[keys.MSG_VALID]))
+    with torch.no_grad():
+        vae = ClosedLoopPredictor(VAE(message_source="received").eval(), features)(obs.clone())
+        cv = ClosedLoopPredictor(ConstantVelocity(), features)(obs.clone())
+    valid = obs[keys.AGENT_NEIGHBOURS] >= 0
+    assert torch.allclose(vae[keys.PRED_MEAN][valid], cv[keys.PRED_MEAN][valid])
+    assert vae[PRED_FALLBACK][valid].all()
+
+
+def _sweep_yaml(workdir, cells, name="table1"):
+    import yaml
+
+    path = workdir / f"{name}.yaml"
+    path.write_text(yaml.safe_dump({
+        "sweep": name, "preset": "test", "dataset": str(workdir / "datasets/tiny"), "scenarios_per_batch": 2,
+        "output_dir": str(workdir / "sweeps"), "runs_dir": str(workdir / "runs"), "cells": cells}))
+    return path
+
+
+def test_sweep_logs_parent_and_children_resumes_and_tables_are_rebuilt(workdir):
+    import mlflow
+
+    from swarmcast.sweeps import load_sweep, run_sweep
+    from swarmcast.tables import build_tables
+
+    cells = [{"label": "DMPC", "predictor": {"class_path": "Oracle"}},
+             {"label": "CV", "predictor": {"class_path": "ConstantVelocity"},
+              "channels": [{"class_path": "Lossy", "init_args": {"p_loss": 0.25}}]}]
+    cfg = load_sweep(_sweep_yaml(workdir, cells))
+    first = run_sweep(cfg, show_progress=False)
+    assert [r["skipped"] for r in first] == [False, False]
+    second = run_sweep(cfg, show_progress=False)
+    assert [r["skipped"] for r in second] == [True, True]
+    assert second[1]["metrics"] == first[1]["metrics"]
+
+    client = mlflow.tracking.MlflowClient(f"sqlite:///{workdir / 'runs' / 'mlflow.db'}")
+    exp = client.get_experiment_by_name("swarmcast-eval")
+    parents = client.search_runs([exp.experiment_id], "tags.job = 'sweep'")
+    assert len(parents) == 2
+    children = client.search_runs([exp.experiment_id], f"tags.mlflow.parentRunId = '{parents[0].info.run_id}'")
+    tags = {c.data.tags["cell"]: c.data.tags for c in children}
+    assert set(tags) == {"DMPC", "CV"}
+    assert tags["CV"]["p_loss"] == "0.25" and tags["CV"]["predictor"] == "ConstantVelocity"
+    assert tags["DMPC"]["dataset_hash"] and tags["DMPC"]["git_sha"]
+
+    markdown = build_tables(workdir / "runs", "test", workdir / "report")
+    oracle_row = next(line for line in markdown.splitlines() if line.startswith("| DMPC |"))
+    assert "| 1.00 |" in oracle_row  # the oracle's ratio to itself
+    assert "| CV |" in markdown and (workdir / "report" / "tables.tex").read_text().count("\\begin{tabular}") == 3
+    assert (workdir / "sweeps" / "table1" / "report" / "distance_comparison.png").is_file()
+    assert list((workdir / "sweeps" / "table1" / "report").glob("*.gif"))
+
+
+def test_sweep_with_an_unknown_channel_argument_is_refused(workdir):
+    from swarmcast.config import ConfigError
+    from swarmcast.sweeps import load_sweep, run_sweep
+
+    cells = [{"label": "bad", "predictor": {"class_path": "Oracle"},
+              "channels": [{"class_path": "Lossy", "init_args": {"p_los": 0.5}}]}]
+    with pytest.raises(ConfigError, match="p_los.*did you mean 'p_loss'"):
+        run_sweep(load_sweep(_sweep_yaml(workdir, cells, "bad")), show_progress=False)
+
+
+def test_checkpoint_of_another_predictor_is_refused(tmp_path):
+    from swarmcast.config import ConfigError
+    from swarmcast.recipes import trained_predictor
+    from swarmcast.tasks.prediction import PREDICTOR_TAG
+
+    ckpt = tmp_path / "vae.ckpt"
+    torch.save({PREDICTOR_TAG: "VAE", "state_dict": {}}, ckpt)
+    with pytest.raises(ConfigError, match="holds a VAE predictor but .* builds EvolveGCN"):
+        trained_predictor(REPO / "recipes/tiny/eg.yaml", checkpoint=ckpt)
+
+
+def test_evaluation_on_a_dataset_of_other_scenarios_is_refused(workdir, tmp_path):
+    import yaml
+
+    from swarmcast.data.manifest import DatasetError, read_manifest, write_manifest
+
+    other = tmp_path / "datasets" / "other"
+    other.mkdir(parents=True)
+    manifest = read_manifest(workdir / "datasets/tiny")
+    manifest["config"]["scenario"]["n_agents_range"] = [10, 14]
+    write_manifest(other, manifest)
+    recipe = tmp_path / "eg.yaml"
+    recipe.write_text(yaml.safe_dump({"__base__": str(REPO / "recipes/tiny/eg.yaml"),
+                                      "data": {"dataset": str(other)}}))
+    from swarmcast.tasks.closed_loop_eval import ClosedLoopEval, ScenarioDataModule
+
+    module = ClosedLoopEval(row="EG", recipe=str(recipe), checkpoint=None)
+    dm = ScenarioDataModule(str(workdir / "datasets/tiny"))
+    with pytest.raises(DatasetError, match="scenario settings differ"):
+        module.prepare(dm)
+
+
+SWEEP_RECIPES = sorted((REPO / "recipes").glob("*/sweeps/*.yaml"))
+
+
+@pytest.mark.parametrize("path", SWEEP_RECIPES, ids=[f"{p.parts[-3]}/{p.stem}" for p in SWEEP_RECIPES])
+def test_sweep_recipe_parses_and_names_existing_recipes_and_channel_arguments(path):
+    from swarmcast.comm import MessageChannel
+    from swarmcast.paper import SWEEPS
+    from swarmcast.recipes import load_recipe
+    from swarmcast.registry import resolve_class_path
+    from swarmcast.sweeps import cell_args, load_sweep
+    from swarmcast.tasks.closed_loop_eval import ClosedLoopEval, _check_init_args
+
+    cfg = load_sweep(path)
+    assert cfg.sweep in SWEEPS and cfg.preset == path.parts[-3]
+    for cell in cfg.cells:
+        args = cell_args(cfg, cell)
+        ClosedLoopEval(**args)  # the arguments exist and exactly one predictor source is given
+        if args.get("recipe"):
+            assert (REPO / args["recipe"]).is_file(), args["recipe"]
+            assert load_recipe(REPO / args["recipe"])["model"]["predictor"]["class_path"]
+        for n, spec in enumerate(args.get("channels") or []):
+            cls = resolve_class_path("channels", spec["class_path"])
+            assert issubclass(cls, MessageChannel)
+            _check_init_args("channels", cls, spec.get("init_args") or {}, f"channels[{n}]")
