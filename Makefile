@@ -18,8 +18,10 @@ $(VENV)/.installed: pyproject.toml
 
 venv: $(VENV)/.installed
 
+# The whole pipeline on the tiny preset: dataset, every training row, closed-loop Table I, the four
+# sweeps, tables and figures; prints Table I, the report folder and how to open the MLflow UI.
 demo: venv
-	$(VENV)/bin/swarmcast simulate --config recipes/tiny/simulate.yaml
+	$(VENV)/bin/swarmcast reproduce --preset tiny
 
 # pytest exits 5 when it collects no test: that is not a failure of the suite itself.
 test: venv

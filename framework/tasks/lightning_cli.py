@@ -190,6 +190,10 @@ class ClosedLoopCLI(LightningCLI):
 
 
 def main(argv: list[str] | None = None) -> int:
+    import warnings
+
+    # We pass the expanded argv ourselves (``__base__`` chains), which LightningCLI warns about.
+    warnings.filterwarnings("ignore", message=".*LightningCLI's args parameter.*")
     raw = list(argv if argv is not None else sys.argv[1:])
     task = recipe_task(raw)
     args = expand_bases(raw)

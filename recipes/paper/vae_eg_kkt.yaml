@@ -29,7 +29,7 @@ model:
           hidden: 128
       message_source: encode
   kkt_alpha: 1.0
-  kkt_beta: 1.0
+  kkt_beta: 0.1  # chosen on validation (small): beta 1 degraded accuracy, 0.1 improved it (issue 3 note)
   init_from:
     prior: runs/checkpoints/paper/eg/best.ckpt
     observation: runs/checkpoints/paper/vae/best.ckpt

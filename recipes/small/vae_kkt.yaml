@@ -22,5 +22,5 @@ model:
       latent_dim: 24
       hidden: 128
   kkt_alpha: 1.0
-  kkt_beta: 1.0
+  kkt_beta: 0.1  # chosen on validation (small): beta 1 degraded accuracy, 0.1 improved it (issue 3 note)
   init_from: runs/checkpoints/small/vae/best.ckpt

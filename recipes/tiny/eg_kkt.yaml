@@ -18,4 +18,4 @@ model:
     init_args:
       hidden: 32
   kkt_alpha: 1.0
-  kkt_beta: 1.0
+  kkt_beta: 0.1  # chosen on validation (small): beta 1 degraded accuracy, 0.1 improved it (issue 3 note)

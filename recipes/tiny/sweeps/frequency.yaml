@@ -19,7 +19,3 @@ cells:
 - label: '5'
   tags:
     period: '1'
-  channels:
-  - class_path: Periodic
-    init_args:
-      period: 1

@@ -19,7 +19,3 @@ cells:
 - label: '0'
   tags:
     p_loss: '0.0'
-  channels:
-  - class_path: Lossy
-    init_args:
-      p_loss: 0.0
