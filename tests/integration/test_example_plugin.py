@@ -1,0 +1,127 @@
+"""The example plugin package (``examples/swarmcast-example-plugins``) installs for real and swarmcast
+finds it through its entry points: ``swarmcast plugins list``, the registry, the contract checks, a
+training recipe naming it by short ``class_path``, and every Python snippet of ``docs/plugins.md``.
+
+The package is built from a copy of its folder (a setuptools build writes ``build/`` and
+``*.egg-info`` next to the sources) and installed with ``pip --target`` into a temporary folder;
+the checks run in subprocesses with that folder on ``PYTHONPATH``, so the project venv is untouched.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import re
+import shutil
+import subprocess
+import sys
+import textwrap
+import zipfile
+from pathlib import Path
+
+import pytest
+import yaml
+
+pytestmark = pytest.mark.slow
+
+REPO = Path(__file__).resolve().parents[2]
+EXAMPLE = REPO / "examples" / "swarmcast-example-plugins"
+DOCS = REPO / "docs" / "plugins.md"
+DIST = "swarmcast-example-plugins"
+PLUGINS = {"DampedVelocity": ("predictors", "damped_velocity"), "RangeLimited": ("channels", "range_limited")}
+
+
+def _install(source: Path, target: Path) -> None:
+    """``pip install --no-deps --target``; without pip, build the wheel with setuptools and unpack it."""
+    if importlib.util.find_spec("setuptools") is None:
+        pytest.skip("setuptools is not installed in this environment (needed to build the example)")
+    if importlib.util.find_spec("pip") is not None:
+        cmd = [sys.executable, "-m", "pip", "install", "--no-deps", "--no-build-isolation", "--no-index",
+               "--disable-pip-version-check", "--no-cache-dir", "--quiet", "--target", str(target), str(source)]
+        done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+        assert done.returncode == 0, f"pip install of the example failed:\n{done.stdout}\n{done.stderr}"
+        return
+    wheels = source / "dist"
+    build = "import sys, setuptools.build_meta as b; print(b.build_wheel(sys.argv[1]))"
+    done = subprocess.run([sys.executable, "-c", build, str(wheels)], cwd=source, capture_output=True, text=True,
+                          timeout=300)
+    assert done.returncode == 0, f"building the example wheel failed:\n{done.stdout}\n{done.stderr}"
+    with zipfile.ZipFile(wheels / done.stdout.strip().splitlines()[-1]) as wheel:
+        wheel.extractall(target)  # a pure-Python wheel unpacked is an installed distribution
+
+
+@pytest.fixture(scope="module")
+def site(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = tmp_path_factory.mktemp("example_plugins")
+    source = root / "source"
+    shutil.copytree(EXAMPLE, source, ignore=shutil.ignore_patterns("build", "dist", "*.egg-info", "__pycache__"))
+    target = root / "site"
+    _install(source, target)
+    assert (target / "swarmcast_example_plugins").is_dir()
+    assert any(target.glob("swarmcast_example_plugins-*.dist-info/entry_points.txt"))
+    return target
+
+
+def _run(site: Path, args: list[str], cwd: Path, timeout: int = 300) -> str:
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [str(site), os.environ.get("PYTHONPATH")])),
+               OMP_NUM_THREADS="1", MPLBACKEND="Agg")
+    done = subprocess.run(args, cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout)
+    assert done.returncode == 0, f"{' '.join(args[:4])} ... failed ({done.returncode}):\n{done.stdout}\n{done.stderr}"
+    return done.stdout
+
+
+def _swarmcast() -> list[str]:
+    script = Path(sys.executable).with_name("swarmcast")
+    return [str(script)] if script.is_file() else [sys.executable, "-m", "swarmcast.cli"]
+
+
+def test_plugins_list_shows_the_example(site: Path, tmp_path: Path) -> None:
+    table = _run(site, [*_swarmcast(), "plugins", "list"], cwd=tmp_path)
+    rows = {line.split()[0]: line.split() for line in table.splitlines()[2:] if line.strip()}
+    for name, (kind, _) in PLUGINS.items():
+        assert name in rows, f"{name} missing from `swarmcast plugins list`:\n{table}"
+        assert rows[name][1:5] == [kind, DIST, "0.1.0", "ok"], rows[name]
+    assert rows["Oracle"][2] == "swarmcast"  # the first-party plugins are still there
+
+
+def test_registry_resolves_and_contract_checks_pass(site: Path, tmp_path: Path) -> None:
+    script = textwrap.dedent(f"""
+        from swarmcast.registry import registry, resolve_class_path
+        from swarmcast.testing import check_channel, check_predictor
+
+        for name, (kind, module) in {PLUGINS!r}.items():
+            cls = registry(kind).get(name)
+            assert cls.__module__ == f"swarmcast_example_plugins.{{module}}", cls.__module__
+            assert resolve_class_path(kind, name) is cls
+            record = next(r for r in registry(kind).records() if r.name == name)
+            assert (record.distribution, record.version, record.status) == ({DIST!r}, "0.1.0", "ok"), record
+        check_predictor(registry("predictors").get("DampedVelocity"))
+        check_predictor(registry("predictors").get("DampedVelocity"), {{"learn_tau": False}})
+        check_channel(registry("channels").get("RangeLimited"))
+        print("contract ok")
+    """)
+    assert "contract ok" in _run(site, [sys.executable, "-c", script], cwd=tmp_path)
+
+
+def test_training_recipe_resolves_the_short_class_path(site: Path, tmp_path: Path) -> None:
+    recipe = EXAMPLE / "recipes" / "damped_velocity.yaml"
+    printed = _run(site, [*_swarmcast(), "fit", "--config", str(recipe), "--print_config"], cwd=tmp_path)
+    config = yaml.safe_load(printed)
+    predictor = config["model"]["predictor"]
+    assert predictor["class_path"].startswith("swarmcast_example_plugins.")
+    assert predictor["class_path"].endswith("DampedVelocity")
+    assert predictor["init_args"]["tau"] == 2.0
+
+
+def test_docs_python_snippets_run(site: Path, tmp_path: Path) -> None:
+    blocks = re.findall(r"```python\n(.*?)```", DOCS.read_text(), flags=re.S)
+    assert len(blocks) >= 5, "docs/plugins.md lost its Python examples"
+    # One namespace, in order, like a reader pasting them into a session.
+    script = textwrap.dedent("""
+        import sys
+        namespace = {"__name__": "docs_plugins"}
+        for i, code in enumerate(sys.argv[1:]):
+            exec(compile(code, f"docs/plugins.md python block {i + 1}", "exec"), namespace)
+        print("docs ok")
+    """)
+    assert "docs ok" in _run(site, [sys.executable, "-c", script, *blocks], cwd=tmp_path)
