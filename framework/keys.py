@@ -90,3 +90,9 @@ VAE_MEAN: NestedKey = ("vae", "mean")  # [*B, P, 3] VAE reconstruction
 VAE_STD: NestedKey = ("vae", "std")  # [*B, P, 3] sqrt(Sigma_VAE) from validation residuals
 VAE_MU_Z: NestedKey = ("vae", "mu_z")  # [*B, L] encoder mean
 VAE_LOGVAR_Z: NestedKey = ("vae", "logvar_z")  # [*B, L] encoder log variance
+
+# --- Y-Net voxel volumes (predictors.md §2.2; written only when ("target","plan") is present) ----
+# D, H, W = voxels along z, y, x of the box around p_hat_j(k) (default 16 x 32 x 32 of 0.2 m, centred).
+YNET_GOAL_LOGITS: NestedKey = ("ynet", "goal_logits")  # [*B, P, D, H, W] goal/waypoint decoder logits
+YNET_TRAJ_LOGITS: NestedKey = ("ynet", "traj_logits")  # [*B, P, D, H, W] trajectory decoder logits
+YNET_TARGET_HEATMAP: NestedKey = ("ynet", "target_heatmap")  # [*B, P, D, H, W] Gaussian of the plan, peak 1

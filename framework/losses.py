@@ -1,7 +1,7 @@
 """Training losses of the predictors (predictors.md §2): L2, Gaussian NLL for the std head (mean
-detached), the VAE's KL term, and the paper's KKT loss α‖Ũ−U‖² + β‖Ũ−U*‖².
+detached), the VAE's KL term, the paper's KKT loss α‖Ũ−U‖² + β‖Ũ−U*‖², and Y-Net's heatmap BCE.
 
-All take world-frame metres; means are over every element (samples × 16 × 3).
+All but the heatmap BCE take world-frame metres; means are over every element (samples × 16 × 3).
 
 Example:
     >>> import torch
@@ -39,6 +39,20 @@ def kkt_loss(
 ) -> torch.Tensor:
     """``α mean‖Ũ−U‖² + β mean‖Ũ−U*_QP‖²`` with QP-failed samples (``ok`` False) masked out of the β term."""
     return alpha * l2(pred, target) + beta * l2(pred, qp_plan.to(pred.dtype), ok)
+
+
+def ynet_bce(
+    goal_logits: torch.Tensor, traj_logits: torch.Tensor, target: torch.Tensor, loss_scale: float = 1000.0
+) -> torch.Tensor:
+    """Y-Net's loss (§2.2): ``loss_scale · (BCEWithLogits(goal, target) + BCEWithLogits(traj, target))``.
+
+    All three are voxel volumes ``[*B, P, D, H, W]``; ``target`` holds the Gaussian heatmaps of the
+    ground-truth plan (peak 1). Each BCE is the mean over every voxel, as the reference's
+    ``nn.BCEWithLogitsLoss()``; ``loss_scale`` is its ``loss_scale`` (1000).
+    """
+    target = target.to(goal_logits.dtype)
+    bce = torch.nn.functional.binary_cross_entropy_with_logits
+    return loss_scale * (bce(goal_logits, target) + bce(traj_logits, target))
 
 
 def horizon_errors(pred: torch.Tensor, target: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

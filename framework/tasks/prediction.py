@@ -1,6 +1,6 @@
 """``PredictionTask``: a predictor plugin trained with the paper's losses (Lightning).
 
-Loss = ``l2_weight·L2(Ũ, U) + nll_weight·NLL(σ_EG) + kl_weight·KL(VAE)`` and, when
+Loss = ``l2_weight·L2(Ũ, U) + nll_weight·NLL(σ_EG) + kl_weight·KL(VAE) + bce_weight·BCE(Y-Net)`` and, when
 ``kkt_beta > 0``, the KKT loss ``kkt_alpha·‖Ũ−U‖² + kkt_beta·‖Ũ−U*_QP‖²`` where ``U*_QP`` solves
 the target's DMPC QP rebuilt with the *predicted* plans of the target's neighbours (the batch must
 then carry the ``("kkt", ...)`` entries built by ``PredictionDataModule(kkt=True)``)::
@@ -8,7 +8,7 @@ then carry the ``("kkt", ...)`` entries built by ``PredictionDataModule(kkt=True
     reads   the predictor's in_keys [b], ("target","plan") [b,16,3] (m, world)
             optionally ("kkt","slots") TensorDict [b,K] of the neighbours' predictor inputs,
             ("kkt","slot_valid"|"slot_is_ego") [b,K], ("kkt","ego_plan") [b,16,3], ("kkt","qp",·) [b,...]
-    logs    train/loss, train/l2, train/nll, train/kl, train/kkt, train/qp_fail_rate,
+    logs    train/loss, train/l2, train/nll, train/kl, train/bce, train/kkt, train/qp_fail_rate,
             val/loss, val/error_step_{1..16} (mean Euclidean error, m), val/rmse_step_{h}, val/ade,
             and the same under test/; a plot of error against horizon step at test time
 
@@ -30,7 +30,7 @@ from tensordict import TensorDict, TensorDictBase
 
 from swarmcast import keys
 from swarmcast.interfaces import Predictor
-from swarmcast.losses import gaussian_nll, kkt_loss, l2, vae_kl
+from swarmcast.losses import gaussian_nll, kkt_loss, l2, vae_kl, ynet_bce
 from swarmcast.qp.solve import Backend
 
 PREDICTOR_TAG = "swarmcast_predictor"
@@ -47,6 +47,7 @@ class PredictionTask(L.LightningModule):
         l2_weight: float = 1.0,
         nll_weight: float = 1.0,
         kl_weight: float = 1e-3,
+        bce_weight: float = 1.0,
         kkt_alpha: float = 1.0,
         kkt_beta: float = 0.0,
         kkt_backend: Backend = "condensed",
@@ -117,8 +118,12 @@ class PredictionTask(L.LightningModule):
             terms["nll"] = gaussian_nll(out[keys.EG_MEAN], out[keys.EG_STD], target)
         if keys.VAE_MU_Z in names and self.hparams.kl_weight > 0:
             terms["kl"] = vae_kl(out[keys.VAE_MU_Z], out[keys.VAE_LOGVAR_Z])
+        if keys.YNET_GOAL_LOGITS in names and self.hparams.bce_weight > 0:
+            # Y-Net's heatmap BCE on both decoders, × the predictor's loss_scale (predictors.md §2.2).
+            terms["bce"] = ynet_bce(out[keys.YNET_GOAL_LOGITS], out[keys.YNET_TRAJ_LOGITS],
+                                    out[keys.YNET_TARGET_HEATMAP], getattr(self.predictor, "loss_scale", 1.0))
         loss = self.hparams.l2_weight * terms["l2"] + self.hparams.nll_weight * terms.get("nll", 0.0) + \
-            self.hparams.kl_weight * terms.get("kl", 0.0)
+            self.hparams.kl_weight * terms.get("kl", 0.0) + self.hparams.bce_weight * terms.get("bce", 0.0)
         if self.hparams.kkt_beta > 0:
             qp_plan, ok = self._kkt_plan(batch)
             terms["kkt"] = kkt_loss(mean, target, qp_plan, ok, self.hparams.kkt_alpha, self.hparams.kkt_beta)

@@ -23,6 +23,7 @@ from swarmcast_plugins.predictors.evolvegcn import EvolveGCN
 from swarmcast_plugins.predictors.fusion import BayesFusion, fuse_gaussians
 from swarmcast_plugins.predictors.lia import LIA
 from swarmcast_plugins.predictors.vae import VAE
+from swarmcast_plugins.predictors.ynet import YNet3D
 
 H, P, NODES, OTHERS, L = 20, 16, 5, 13, 24
 DT = 0.2
@@ -108,10 +109,14 @@ def build(name: str, seed: int = 0, hidden: int = 128) -> Predictor:
         return BayesFusion(prior=EvolveGCN(hidden=hidden), observation=VAE(latent_dim=L, hidden=hidden))
     if name == "LIA":
         return LIA(hidden=hidden)
+    if name == "YNet3D":
+        # A 4×8×8 grid of 1.6 m voxels (the box covers make_td's plans) and narrow channels keep it
+        # to seconds; the code path is the default one (full-size checks: tests/unit/test_ynet.py).
+        return YNet3D(grid=(4, 8, 8), voxel=1.6, encoder_channels=(8, 16), decoder_channels=(16, 8))
     raise ValueError(name)
 
 
-NAMES = ["EvolveGCN", "VAE", "BayesFusion", "LIA"]
+NAMES = ["EvolveGCN", "VAE", "BayesFusion", "LIA", "YNet3D"]
 
 
 def run(model: Predictor, td: TensorDictBase, seed: int = 0) -> TensorDictBase:
@@ -445,7 +450,7 @@ def test_fuse_gaussians_edge_cases():
 # Width 32 instead of 128 keeps the four runs within a few seconds on the shared 2-core box
 # (at 128 one EG step takes ≈160 ms there); the architecture and the code path are the same.
 OVERFIT_HIDDEN = 32
-OVERFIT_STEPS = {"EvolveGCN": 150, "VAE": 300, "BayesFusion": 150, "LIA": 150}
+OVERFIT_STEPS = {"EvolveGCN": 150, "VAE": 300, "BayesFusion": 150, "LIA": 150, "YNet3D": 200}
 
 
 def overfit(name: str, steps: int, hidden: int = OVERFIT_HIDDEN) -> tuple[float, float]:

@@ -1,0 +1,24 @@
+# Y-Net extended to 3-D (predictors.md §2.2): voxel U-Net with goal and waypoint-conditioned trajectory
+# decoders, trained on heatmap BCE only (l2_weight 0, as the reference). CI-sized grid and channels.
+__base__: train_base.yaml
+trainer:
+  callbacks:
+  - class_path: lightning.pytorch.callbacks.ModelCheckpoint
+    init_args:
+      dirpath: runs/checkpoints/tiny/ynet
+      filename: best
+      monitor: val/ade  # the BCE is no position error
+      mode: min
+      save_last: true
+model:
+  l2_weight: 0.0
+  bce_weight: 1.0
+  predictor:
+    class_path: YNet3D
+    init_args:
+      grid: [4, 8, 8]
+      voxel: 1.6
+      box_offset: [1.2, 0.0, 0.0]
+      encoder_channels: [8, 16]
+      decoder_channels: [16, 8]
+      loss_scale: 1000.0
