@@ -206,7 +206,7 @@ class PredictionErrorProbe(Predictor):
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         nbr = tensordict[keys.AGENT_NEIGHBOURS]
         plan = tensordict[keys.AGENT_PLAN].to(torch.float32)
-        S, N, K = nbr.shape
+        S = nbr.shape[0]
         ok = (nbr >= 0) & tensordict[keys.AGENT_MASK][..., None]
         truth = plan[torch.arange(S, device=nbr.device)[:, None, None], nbr.clamp_min(0)]  # [S,N,K,P,3]
         dist = (tensordict[keys.PRED_MEAN].to(torch.float32) - truth).norm(dim=-1) * ok[..., None]
@@ -218,8 +218,8 @@ class PredictionErrorProbe(Predictor):
         self.error += dist.sum((1, 2)).double().cpu()
         self.squared += dist.square().sum((1, 2)).double().cpu()
         self.count += ok.sum((1, 2)).double().cpu()
-        for key in (keys.PRED_MEAN, keys.PRED_STD, PRED_FALLBACK):
-            if key in tensordict.keys(include_nested=True) and key != PRED_FALLBACK:
+        for key in (keys.PRED_MEAN, keys.PRED_STD):
+            if key in tensordict.keys(include_nested=True):
                 tensordict.del_(key)  # not stored in the rollout: [S,N,K,P,3] per step adds up
         return tensordict
 

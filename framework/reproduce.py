@@ -75,8 +75,11 @@ def train_row(recipe: Path, log: list[str]) -> None:
     lightning_main(["fit", "--config", str(recipe)])
     if not (folder / "best.ckpt").is_file():
         raise RuntimeError(f"{recipe}: training finished without {folder / 'best.ckpt'}")
+    trained = time.time() - start
+    # Offline prediction metrics of the held-out scenarios (test/error_step_h, the error plot) in MLflow.
+    lightning_main(["test", "--config", str(recipe), "--ckpt_path", str(folder / "best.ckpt")])
     stamp.write_text(json.dumps({"hash": digest, "recipe": str(recipe)}))
-    log.append(f"{recipe}: trained in {time.time() - start:.0f} s")
+    log.append(f"{recipe}: trained in {trained:.0f} s, tested in {time.time() - start - trained:.0f} s")
 
 
 def reproduce(preset: Preset, sweeps: tuple[str, ...] = SWEEP_ORDER, runs_dir: str = "runs") -> str:

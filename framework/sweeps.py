@@ -176,9 +176,9 @@ def _log_child(ml: Any, cfg: SweepConfig, label: str, tags: dict[str, str], metr
     run = client.create_run(experiment.experiment_id, tags={**tags, "resumed_from": str(summary_path)},
                             run_name=f"{cfg.sweep}/{label}")
     clean = {k: v for k, v in metrics.items() if v == v and abs(v) != float("inf")}
-    from mlflow.entities import Metric
-
     import time
+
+    from mlflow.entities import Metric
 
     now = int(time.time() * 1000)
     client.log_batch(run.info.run_id, metrics=[Metric(k, float(v), now, 0) for k, v in clean.items()])

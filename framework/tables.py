@@ -120,7 +120,7 @@ def safety_table(sweep: str, cells: dict[str, list[dict[str, float]]], fmt: Form
 def error_table(cells: dict[str, list[dict[str, float]]], fmt: Format = "markdown") -> str:
     """Table II: closed-loop prediction error per horizon step, ours (paper)."""
     labels = [label for label in cells if label not in ORACLE_LABELS]
-    header = ["step"] + labels
+    header = ["step", *labels]
     rows = []
     for h in range(1, 17):
         row = [str(h)]

@@ -99,3 +99,14 @@ class SeqDecoder(nn.Module):
         if self.std_head is None:
             return mean, None
         return mean, F.softplus(self.std_head(h)) + self.std_floor
+
+
+@torch.no_grad()
+def set_rmse_buffer(buffer: torch.Tensor, residuals: torch.Tensor, floor: float = 1e-3) -> torch.Tensor:
+    """Set a ``[P, 3]`` std buffer in place to the per-step, per-axis RMSE of residuals ``[n, P, 3]`` (m),
+    floored at ``floor``; returns a copy (the calibrated std of LIA and Y-Net)."""
+    if residuals.shape[-2:] != buffer.shape:
+        raise ValueError(f"residuals must be [n, {buffer.shape[0]}, {buffer.shape[1]}], got {tuple(residuals.shape)}")
+    rmse = residuals.reshape(-1, *buffer.shape).to(buffer.dtype).pow(2).mean(0).sqrt()
+    buffer.copy_(rmse.clamp_min(floor))
+    return buffer.clone()

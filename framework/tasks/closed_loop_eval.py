@@ -66,7 +66,8 @@ class ScenarioDataModule(L.LightningDataModule):
             raise DatasetError(f"{self.dataset} is not complete; finish it with swarmcast simulate first")
         seeds = manifest.get("seeds", {}).get(self.split)
         if not seeds:
-            raise DatasetError(f"{self.dataset} has no {self.split!r} split (splits: {sorted(manifest.get('seeds', {}))}); "
+            known = sorted(manifest.get("seeds", {}))
+            raise DatasetError(f"{self.dataset} has no {self.split!r} split (splits: {known}); "
                                "set data.split to one of them")
         self.manifest = manifest
         self.sim_config = from_mapping(SimulateConfig, manifest["config"])
@@ -352,7 +353,7 @@ class ClosedLoopEval(L.LightningModule):
         series = {k: torch.stack([r["metrics"][k] for r in records]) for k in
                   ("min_distance_t", "avg_distance_t", "max_distance_t", "min_obstacle_distance_t")}
         metrics = TensorDict(series, batch_size=[len(records)])
-        mean, rmse = prediction_errors(records)
+        mean, _ = prediction_errors(records)
         return [(distance_over_time(metrics, cfg.model.dt, cfg.dmpc.r_min, self.row), "plots/distance_over_time.png"),
                 (error_vs_horizon({self.row: mean}, "closed-loop prediction error"), "plots/error_vs_horizon.png")]
 

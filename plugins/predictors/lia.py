@@ -29,7 +29,7 @@ from torch import nn
 from swarmcast import keys
 from swarmcast.interfaces import Predictor
 from swarmcast.keys import NestedKey
-from swarmcast.nn.blocks import SeqDecoder, flat, unflat
+from swarmcast.nn.blocks import SeqDecoder, flat, set_rmse_buffer, unflat
 
 _BASE_IN_KEYS: tuple[NestedKey, ...] = (
     keys.FRAME_ORIGIN,
@@ -123,11 +123,6 @@ class LIA(Predictor):
         tensordict.set(keys.PRED_STD, std)
         return tensordict
 
-    @torch.no_grad()
     def estimate_std(self, residuals: torch.Tensor, floor: float = 1e-3) -> torch.Tensor:
         """Set the std buffer to the per-step, per-axis RMSE of residuals ``[n, P, 3]`` (m); returns it."""
-        if residuals.shape[-2:] != self.rmse.shape:
-            raise ValueError(f"residuals must be [n, {self.horizon}, 3], got {tuple(residuals.shape)}")
-        rmse = residuals.reshape(-1, self.horizon, 3).to(self.rmse.dtype).pow(2).mean(0).sqrt()
-        self.rmse.copy_(rmse.clamp_min(floor))
-        return self.rmse.clone()
+        return set_rmse_buffer(self.rmse, residuals, floor)

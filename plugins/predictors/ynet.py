@@ -54,7 +54,7 @@ from tensordict import TensorDictBase
 from swarmcast import keys
 from swarmcast.interfaces import Predictor
 from swarmcast.keys import NestedKey
-from swarmcast.nn.blocks import flat, unflat
+from swarmcast.nn.blocks import flat, set_rmse_buffer, unflat
 from swarmcast.nn.unet import UNetDecoder3d, UNetEncoder3d, pool_to, soft_argmax3d
 
 _IN_KEYS: tuple[NestedKey, ...] = (keys.FRAME_ORIGIN, keys.TARGET_POS_HIST, keys.OBSTACLE_PARAMS)
@@ -220,11 +220,6 @@ class YNet3D(Predictor):
             tensordict.set(keys.YNET_TARGET_HEATMAP, unflat(target, batch_shape))
         return tensordict
 
-    @torch.no_grad()
     def estimate_std(self, residuals: torch.Tensor, floor: float = 1e-3) -> torch.Tensor:
         """Set the std buffer to the per-step, per-axis RMSE of residuals ``[n, P, 3]`` (m); returns it."""
-        if residuals.shape[-2:] != self.rmse.shape:
-            raise ValueError(f"residuals must be [n, {self.horizon}, 3], got {tuple(residuals.shape)}")
-        rmse = residuals.reshape(-1, self.horizon, 3).to(self.rmse.dtype).pow(2).mean(0).sqrt()
-        self.rmse.copy_(rmse.clamp_min(floor))
-        return self.rmse.clone()
+        return set_rmse_buffer(self.rmse, residuals, floor)

@@ -16,7 +16,8 @@ def report():
     if "oracle" in RESULTS:
         print("\nclosed loop (10 scenarios, DMPC condensed): steps per second and ratio to the oracle:")
         for name, t in RESULTS.items():
-            print(f"  {name:10s} {1 / t:7.2f} steps/s  {t * 1e3:8.1f} ms/step   x{t / RESULTS['oracle']:5.2f} oracle's time")
+            ratio = t / RESULTS["oracle"]
+            print(f"  {name:10s} {1 / t:7.2f} steps/s  {t * 1e3:8.1f} ms/step   x{ratio:5.2f} the oracle's time")
 
 
 def _predictor(name):

@@ -207,7 +207,7 @@ def test_sweep_with_an_unknown_channel_argument_is_refused(workdir):
 
     cells = [{"label": "bad", "predictor": {"class_path": "Oracle"},
               "channels": [{"class_path": "Lossy", "init_args": {"p_los": 0.5}}]}]
-    with pytest.raises(ConfigError, match="p_los.*did you mean 'p_loss'"):
+    with pytest.raises(ConfigError, match=r"p_los.*did you mean 'p_loss'"):
         run_sweep(load_sweep(_sweep_yaml(workdir, cells, "bad")), show_progress=False)
 
 
@@ -218,7 +218,7 @@ def test_checkpoint_of_another_predictor_is_refused(tmp_path):
 
     ckpt = tmp_path / "vae.ckpt"
     torch.save({PREDICTOR_TAG: "VAE", "state_dict": {}}, ckpt)
-    with pytest.raises(ConfigError, match="holds a VAE predictor but .* builds EvolveGCN"):
+    with pytest.raises(ConfigError, match=r"holds a VAE predictor but .* builds EvolveGCN"):
         trained_predictor(REPO / "recipes/tiny/eg.yaml", checkpoint=ckpt)
 
 
