@@ -267,3 +267,31 @@ def test_sweep_recipe_parses_and_names_existing_recipes_and_channel_arguments(pa
             cls = resolve_class_path("channels", spec["class_path"])
             assert issubclass(cls, MessageChannel)
             _check_init_args("channels", cls, spec.get("init_args") or {}, f"channels[{n}]")
+
+
+@pytest.mark.slow
+def test_two_ddp_ranks_give_the_single_process_result(workdir):
+    """`swarmcast test` on a closed-loop recipe, scenarios sharded over 2 ddp ranks (Lightning's
+    distributed sampler), rank 0 aggregating: the same summary as one process."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    import yaml
+
+    single = _evaluate(workdir, row="DMPC", predictor={"class_path": "Oracle"}).summary
+    recipe = workdir / "oracle_eval.yaml"
+    recipe.write_text(yaml.safe_dump({
+        "__task__": "closed_loop", "trainer": {"accelerator": "cpu", "devices": 2, "strategy": "ddp", "logger": False},
+        "model": {"row": "DMPC", "predictor": {"class_path": "Oracle"}, "output_dir": str(workdir / "eval_ddp")},
+        "data": {"dataset": str(workdir / "datasets/tiny"), "scenarios_per_batch": 1}}))
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    done = subprocess.run([sys.executable, "-m", "swarmcast.cli", "test", "--config", str(recipe)], cwd=workdir,
+                          env=env, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+    ddp = json.loads((workdir / "eval_ddp" / "summary.json").read_text())["metrics"]
+    assert sorted(p.name for p in (workdir / "eval_ddp" / "episodes").glob("*.pt")) == sorted(
+        p.name for p in (workdir / "eval" / "DMPC" / "episodes").glob("*.pt"))
+    for key, value in single.items():
+        assert ddp[key] == pytest.approx(value, rel=1e-9, abs=1e-12), key
