@@ -115,12 +115,14 @@ def reproduce(preset: Preset, sweeps: tuple[str, ...] = SWEEP_ORDER, runs_dir: s
         run_sweep(sweep)
     timings["closed loop"] = time.time() - t2
     report = Path(runs_dir) / "report" / preset
-    tables = build_tables(runs_dir, preset, report)
+    build_tables(runs_dir, preset, report)  # every table, to tables.md / tables.tex
+    tables = build_tables(runs_dir, preset, only=("table1",))  # the console shows Table I
     for name in sweeps:
         folder = Path("runs/eval") / preset / name / "report"
         if folder.is_dir():
             shutil.copytree(folder, report / name, dirs_exist_ok=True)
-    lines = [tables, "", *log, "", "time: " + ", ".join(f"{k} {v / 60:.1f} min" for k, v in timings.items())
+    lines = [*log, "", tables, "", f"all tables (I–X): {report / 'tables.md'} (LaTeX: {report / 'tables.tex'})",
+             "time: " + ", ".join(f"{k} {v / 60:.1f} min" for k, v in timings.items())
              + f", total {(time.time() - t0) / 60:.1f} min"]
     (report / "log.txt").write_text("\n".join(lines) + "\n")
     return "\n".join(lines)

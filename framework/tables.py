@@ -134,10 +134,11 @@ def error_table(cells: dict[str, list[dict[str, float]]], fmt: Format = "markdow
 
 
 def build_tables(runs_dir: str | Path, preset: str, out_dir: str | Path | None = None,
-                 fmt: Format = "markdown") -> str:
-    """All tables of the sweeps found for ``preset``; also written to ``out_dir/tables.{md,tex}``."""
-    found = {sweep: collect(runs_dir, preset, sweep) for sweep in SWEEPS}
-    oracle = found.get("table1", {}).get("DMPC")
+                 fmt: Format = "markdown", only: tuple[str, ...] | None = None) -> str:
+    """All tables of the sweeps found for ``preset`` (or of the sweeps ``only``); also written to
+    ``out_dir/tables.{md,tex}``."""
+    found = {sweep: collect(runs_dir, preset, sweep) for sweep in SWEEPS if only is None or sweep in only}
+    oracle = (found["table1"] if "table1" in found else collect(runs_dir, preset, "table1")).get("DMPC")
     parts: dict[Format, list[str]] = {"markdown": [], "latex": []}
     for sweep, cells in found.items():
         if not cells:
