@@ -188,10 +188,12 @@ class PredictionErrorProbe(Predictor):
 
     reads ``("pred","mean")`` [S,N,K,P,3], ``("agents","plan")`` [S,N,P,3] (this step's, after the
     controller), ``("agents","neighbours")``, ``("agents","mask")``; writes nothing. Results:
-    :meth:`summary` → per-scenario sums (``error`` Σ‖·‖, ``squared`` Σ‖·‖², ``count``) ``[S,P]``.
+    :meth:`summary` → per-scenario sums (``error`` Σ‖·‖, ``squared`` Σ‖·‖² ``[S,P]``, ``count``
+    predictions, ``inside`` predictions entering an obstacle ``[S]``).
     """
 
-    in_keys = [keys.PRED_MEAN, keys.AGENT_PLAN, keys.AGENT_NEIGHBOURS, keys.AGENT_MASK]
+    in_keys = [keys.PRED_MEAN, keys.AGENT_PLAN, keys.AGENT_NEIGHBOURS, keys.AGENT_MASK, keys.OBSTACLE_CENTER,
+               keys.OBSTACLE_AXES]
     out_keys: list = []
 
     def __init__(self) -> None:
@@ -202,6 +204,7 @@ class PredictionErrorProbe(Predictor):
         self.error: torch.Tensor | None = None
         self.squared: torch.Tensor | None = None
         self.count: torch.Tensor | None = None
+        self.inside: torch.Tensor | None = None
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         nbr = tensordict[keys.AGENT_NEIGHBOURS]
@@ -215,6 +218,13 @@ class PredictionErrorProbe(Predictor):
             self.error = torch.zeros(S, P, dtype=torch.float64)
             self.squared = torch.zeros(S, P, dtype=torch.float64)
             self.count = torch.zeros(S, dtype=torch.float64)
+            self.inside = torch.zeros(S, dtype=torch.float64)
+        # Predicted plans through an obstacle (inside an ellipsoid): counted, the DMPC still runs.
+        centre, axes = tensordict[keys.OBSTACLE_CENTER], tensordict[keys.OBSTACLE_AXES]  # [S,M,3]
+        pred = tensordict[keys.PRED_MEAN].to(centre.dtype)[..., None, :]  # [S,N,K,P,1,3]
+        radius = ((pred - centre[:, None, None, None]) / axes[:, None, None, None]).norm(dim=-1)  # [S,N,K,P,M]
+        inside = (radius < 1).any(-1).any(-1) & ok  # [S,N,K] a prediction entering an obstacle
+        self.inside += inside.sum((1, 2)).double().cpu()
         self.error += dist.sum((1, 2)).double().cpu()
         self.squared += dist.square().sum((1, 2)).double().cpu()
         self.count += ok.sum((1, 2)).double().cpu()
@@ -226,4 +236,4 @@ class PredictionErrorProbe(Predictor):
     def summary(self) -> dict[str, torch.Tensor]:
         if self.error is None:
             raise RuntimeError("PredictionErrorProbe saw no step")
-        return {"error": self.error, "squared": self.squared, "count": self.count}
+        return {"error": self.error, "squared": self.squared, "count": self.count, "inside": self.inside}

@@ -99,11 +99,16 @@ def _cell_tags(args: dict[str, Any], module: Any, dataset_hash: str, seed: int) 
                 return str(value)
         return ""
 
+    from swarmcast.recipes import load_recipe
+
     predictor = module.build_predictor()
+    recipe = load_recipe(args["recipe"]) if args.get("recipe") else {}
+    trained_with = "kkt" if float((recipe.get("model") or {}).get("kkt_beta", 0) or 0) > 0 else (
+        "l2" if recipe else "none")
     inner = getattr(predictor, "predictor", predictor)
     latent = getattr(getattr(inner, "observation", inner), "latent_dim", "")
     return {**{k: str(v) for k, v in (args.get("tags") or {}).items()},
-            "row": str(args["row"]), "predictor": type(inner).__name__, "latent_dim": str(latent),
+            "row": str(args["row"]), "predictor": type(inner).__name__, "latent_dim": str(latent), "loss": trained_with,
             "period": find("period") or "1", "p_loss": find("p_loss") or "0",
             "noise": str(args.get("noise") if args.get("noise") is not None else module._sim_config().sensing.sigma),
             "channel": "+".join(str(c.get("class_path")) for c in channels) or "dataset",

@@ -164,9 +164,10 @@ def build_tables(runs_dir: str | Path, preset: str, out_dir: str | Path | None =
 def safety_table_i(cells: dict[str, list[dict[str, float]]], fmt: Format = "markdown") -> str:
     """Fig. 4 as a table: distances per algorithm (the paper gives them only as a figure)."""
     header = ["algorithm", "min agent–agent", "avg agent–agent", "max agent–agent", "min agent–obstacle",
-              "QP failures", "prediction fallbacks"]
+              "QP failures", "prediction fallbacks", "predictions through an obstacle"]
     rows = [[label] + [format_value([m.get(f"distance/{k}", math.nan) for m in runs]) for k in SAFETY]
             + [format_value([m.get("qp/failures", math.nan) for m in runs], 0),
-               format_value([m.get("pred/fallbacks", math.nan) for m in runs], 0)]
+               format_value([m.get("pred/fallbacks", math.nan) for m in runs], 0),
+               format_value([m.get("pred/through_obstacle", math.nan) for m in runs], 0)]
             for label, runs in cells.items()]
     return _table(header, rows, fmt, "Table I (safety) — agent–agent and agent–obstacle distances (m), cf. Fig. 4")

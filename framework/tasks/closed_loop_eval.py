@@ -11,7 +11,8 @@ evaluation resumes where it stopped; rank 0 aggregates at the end::
 
     logs    cost/{migration,effort,safe_agent,safe_obstacle,cohesion,total} (units of 1e5, scenario mean),
             distance/{min,avg,max}_distance, distance/min_obstacle_distance (m), safety/collisions,
-            episode/success_rate, qp/failures, pred/fallbacks, pred/error_step_{1..16}, pred/rmse_step_{h}
+            episode/success_rate, qp/failures, pred/fallbacks, pred/through_obstacle (predictions entering an
+            obstacle, counted, never passed on as such a failure), pred/error_step_{1..16}, pred/rmse_step_{h}
             (m, against the plans the neighbours really computed), pred/ade; plots; summary.json
 
 Example:
@@ -302,7 +303,7 @@ class ClosedLoopEval(L.LightningModule):
                 "qp_failures": int(episodes[keys.EPISODE_QP_FAILURES][n]),
                 "fallbacks": int(fallbacks[n]),
                 "error_sum": errors["error"][n].clone(), "squared_sum": errors["squared"][n].clone(),
-                "error_count": float(errors["count"][n]),
+                "error_count": float(errors["count"][n]), "inside_obstacle": float(errors["inside"][n]),
                 "pos": episodes[keys.AGENT_POS][n].clone(), "mask": episodes[keys.AGENT_MASK][n].clone(),
                 "obstacle_center": episodes[keys.OBSTACLE_CENTER][n].clone(),
                 "obstacle_axes": episodes[keys.OBSTACLE_AXES][n].clone(),
@@ -395,6 +396,7 @@ def summarise_records(records: list[dict[str, Any]]) -> dict[str, float]:
     out = summarise(metrics)
     out["qp/failures"] = float(sum(r["qp_failures"] for r in records))
     out["pred/fallbacks"] = float(sum(r["fallbacks"] for r in records))
+    out["pred/through_obstacle"] = float(sum(r.get("inside_obstacle", 0.0) for r in records))
     mean, rmse = prediction_errors(records)
     for h in range(mean.shape[0]):
         out[f"pred/error_step_{h + 1}"] = float(mean[h])

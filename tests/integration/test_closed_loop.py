@@ -53,6 +53,7 @@ def test_oracle_closed_loop_equals_the_simulator(workdir):
     # up to the re-planning, and finite everywhere.
     assert 0 <= module.summary["pred/error_step_1"] < module.summary["pred/error_step_16"]
     assert module.summary["pred/fallbacks"] == 0
+    assert module.summary["pred/through_obstacle"] == 0  # the oracle's plans keep clear of obstacles
 
 
 def test_finished_episodes_are_not_simulated_again(workdir, monkeypatch):
@@ -295,3 +296,23 @@ def test_two_ddp_ranks_give_the_single_process_result(workdir):
         p.name for p in (workdir / "eval" / "DMPC" / "episodes").glob("*.pt"))
     for key, value in single.items():
         assert ddp[key] == pytest.approx(value, rel=1e-9, abs=1e-12), key
+
+
+def test_predictions_through_an_obstacle_are_counted():
+    from swarmcast.closed_loop import PredictionErrorProbe
+    from swarmcast.testing import tiny_observation
+
+    td = tiny_observation()
+    td.set(keys.AGENT_PLAN, td[keys.AGENT_PREV_PLAN])
+    valid = (td[keys.AGENT_NEIGHBOURS] >= 0) & td[keys.AGENT_MASK][..., None]
+    probe = PredictionErrorProbe()
+    probe(td.clone())
+    assert probe.summary()["inside"].sum() == 0  # hovering drones' plans are clear of the funnel
+    through = td.clone()
+    centre = td[keys.OBSTACLE_CENTER][:, 0]  # [S,3]: every prediction passes the first obstacle's centre
+    mean = through[keys.PRED_MEAN].clone()
+    mean[..., 8, :] = centre[:, None, None, :].expand_as(mean[..., 8, :])
+    through.set(keys.PRED_MEAN, mean)
+    probe = PredictionErrorProbe()
+    probe(through)
+    assert probe.summary()["inside"].sum() == valid.sum()
