@@ -24,3 +24,15 @@ def oracle_episodes(oracle_config):
     from swarmcast.simulation import simulate_shard
 
     return simulate_shard(oracle_config, [11, 12])
+
+
+@pytest.fixture(scope="module")
+def one_thread():
+    """One intra-op thread: the box's 2 cores are shared, and two threads on small LSTMs/convs
+    oversubscribe them (~30x slower than one)."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)

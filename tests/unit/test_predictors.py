@@ -29,14 +29,7 @@ H, P, NODES, OTHERS, L = 20, 16, 5, 13, 24
 DT = 0.2
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    # The box's 2 cores are shared: two intra-op threads on small LSTMs oversubscribe them and
-    # run ~30x slower than one.
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def make_td(batch: tuple[int, ...], seed: int = 0, latent: int = L) -> TensorDict:

@@ -24,12 +24,7 @@ SMALL = {"grid": (4, 8, 8), "voxel": 0.8, "encoder_channels": (8, 16), "decoder_
 YNET_KEYS = (keys.YNET_GOAL_LOGITS, keys.YNET_TRAJ_LOGITS, keys.YNET_TARGET_HEATMAP)
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 @pytest.fixture(scope="module")
