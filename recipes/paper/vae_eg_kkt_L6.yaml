@@ -23,6 +23,7 @@ model:
           latent_dim: 6
           hidden: 128
       message_source: encode
+      detach_prior_std: true
   init_from:
     prior: runs/checkpoints/paper/eg/best.ckpt
     observation: runs/checkpoints/paper/vae_L6/best.ckpt

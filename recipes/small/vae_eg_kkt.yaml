@@ -29,6 +29,9 @@ model:
           latent_dim: 24
           hidden: 128
       message_source: encode
+      # Fine-tuning through the fusion would otherwise push sigma_EG up (so the fusion leans on the
+      # VAE) and wreck the prior, which stale and lost messages leave alone (small: prior ADE 0.28 -> 0.99).
+      detach_prior_std: true
   kkt_alpha: 1.0
   kkt_beta: 0.1  # chosen on validation (small): beta 1 degraded accuracy, 0.1 improved it (issue 3 note)
   init_from:

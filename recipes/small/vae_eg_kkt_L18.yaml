@@ -23,6 +23,7 @@ model:
           latent_dim: 18
           hidden: 128
       message_source: encode
+      detach_prior_std: true
   init_from:
     prior: runs/checkpoints/small/eg/best.ckpt
     observation: runs/checkpoints/small/vae_L18/best.ckpt

@@ -23,3 +23,4 @@ model:
           latent_dim: 6
           hidden: 32
       message_source: encode
+      detach_prior_std: true
