@@ -1,6 +1,7 @@
 """``PredictionTask``: a predictor plugin trained with the paper's losses (Lightning).
 
-Loss = ``l2_weight·L2(Ũ, U) + nll_weight·NLL(σ_EG) + kl_weight·KL(VAE) + bce_weight·BCE(Y-Net)`` and, when
+Loss = ``l2_weight·L2(Ũ, U) + nll_weight·NLL(σ_EG) + kl_weight·KL(VAE) + bce_weight·BCE(Y-Net)``
+(+ ``prior_weight·L2(μ_EG, U)`` for a fused predictor: its prior keeps its own loss) and, when
 ``kkt_beta > 0``, the KKT loss ``kkt_alpha·‖Ũ−U‖² + kkt_beta·‖Ũ−U*_QP‖²`` where ``U*_QP`` solves
 the target's DMPC QP rebuilt with the *predicted* plans of the target's neighbours (the batch must
 then carry the ``("kkt", ...)`` entries built by ``PredictionDataModule(kkt=True)``)::
@@ -8,7 +9,7 @@ then carry the ``("kkt", ...)`` entries built by ``PredictionDataModule(kkt=True
     reads   the predictor's in_keys [b], ("target","plan") [b,16,3] (m, world)
             optionally ("kkt","slots") TensorDict [b,K] of the neighbours' predictor inputs,
             ("kkt","slot_valid"|"slot_is_ego") [b,K], ("kkt","ego_plan") [b,16,3], ("kkt","qp",·) [b,...]
-    logs    train/loss, train/l2, train/nll, train/kl, train/bce, train/kkt, train/qp_fail_rate,
+    logs    train/loss, train/l2, train/nll, train/kl, train/bce, train/prior_l2, train/kkt, train/qp_fail_rate,
             val/loss, val/error_step_{1..16} (mean Euclidean error, m), val/rmse_step_{h}, val/ade,
             and the same under test/; a plot of error against horizon step at test time
 
@@ -51,6 +52,7 @@ class PredictionTask(L.LightningModule):
         kkt_alpha: float = 1.0,
         kkt_beta: float = 0.0,
         kkt_backend: Backend = "condensed",
+        prior_weight: float = 1.0,
         init_from: str | dict[str, str] | None = None,
     ) -> None:
         super().__init__()
@@ -122,8 +124,16 @@ class PredictionTask(L.LightningModule):
             # Y-Net's heatmap BCE on both decoders, × the predictor's loss_scale (predictors.md §2.2).
             terms["bce"] = ynet_bce(out[keys.YNET_GOAL_LOGITS], out[keys.YNET_TRAJ_LOGITS],
                                     out[keys.YNET_TARGET_HEATMAP], getattr(self.predictor, "loss_scale", 1.0))
+        fused = getattr(self.predictor, "prior", None) is not None
+        if keys.EG_MEAN in names and fused and self.hparams.prior_weight > 0:
+            # A fused predictor keeps its prior's own L2: through the fusion the prior's mean gets a
+            # gradient scaled by (1 - Kalman gain) ≈ 0.03, which Adam renormalises to full-size steps
+            # in the direction of the *observation's* residual — the prior drifts (small: ADE 0.28 -> 0.99)
+            # and stale or lost messages, which leave the prior alone, then fail.
+            terms["prior_l2"] = l2(out[keys.EG_MEAN], target)
         loss = self.hparams.l2_weight * terms["l2"] + self.hparams.nll_weight * terms.get("nll", 0.0) + \
-            self.hparams.kl_weight * terms.get("kl", 0.0) + self.hparams.bce_weight * terms.get("bce", 0.0)
+            self.hparams.kl_weight * terms.get("kl", 0.0) + self.hparams.bce_weight * terms.get("bce", 0.0) + \
+            self.hparams.prior_weight * terms.get("prior_l2", 0.0)
         if self.hparams.kkt_beta > 0:
             qp_plan, ok = self._kkt_plan(batch)
             terms["kkt"] = kkt_loss(mean, target, qp_plan, ok, self.hparams.kkt_alpha, self.hparams.kkt_beta)
