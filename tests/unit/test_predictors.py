@@ -428,6 +428,30 @@ def test_fusion_encode_mode_trains_both_halves_end_to_end():
     assert all(p.grad is not None and bool(p.grad.abs().sum() > 0) for p in fusion.parameters())
 
 
+def test_a_fused_predictor_keeps_its_priors_own_l2():
+    """The task adds L2(μ_EG, U) for a fusion: the prior's mean head gets the prior's own error, not
+    only the (1 − gain)-scaled share of the fused error; prior_weight = 0 removes it."""
+    from swarmcast.tasks.prediction import PredictionTask
+
+    torch.manual_seed(0)
+    td = make_td((8,), seed=19)
+    td.set(keys.TARGET_PLAN, td[keys.FRAME_ORIGIN][:, None] + torch.randn(8, 16, 3))
+    grads = {}
+    for weight in (0.0, 1.0):
+        torch.manual_seed(0)
+        task = PredictionTask(BayesFusion(message_source="encode"), prior_weight=weight)
+        terms = task._losses(td.clone())
+        assert ("prior_l2" in terms) == (weight > 0)
+        terms["loss"].backward()
+        grads[weight] = torch.cat([p.grad.flatten() for p in task.predictor.prior.parameters() if p.grad is not None])
+        if weight:
+            expected = ((task.predictor.prior(td.clone())[keys.EG_MEAN] - td[keys.TARGET_PLAN]) ** 2).mean()
+            torch.testing.assert_close(terms["prior_l2"], expected)
+    assert (grads[1.0] - grads[0.0]).abs().max() > 1e-3 * grads[0.0].abs().max()
+    plain = PredictionTask(EvolveGCN())._losses(td.clone())
+    assert "prior_l2" not in plain  # a single EG trains on its own L2 already
+
+
 def test_fuse_gaussians_edge_cases():
     a, b = torch.tensor([1.0, 1.0, 1.0]), torch.tensor([3.0, 3.0, 3.0])
     std_p, std_o = torch.tensor([0.0, 1.0, 0.0]), torch.tensor([1.0, 0.0, 0.0])
