@@ -46,6 +46,7 @@ from swarmcast import keys
 from swarmcast.bezier import shift_plan
 from swarmcast.features import FeatureConfig, build_features
 from swarmcast.interfaces import Predictor
+from swarmcast.nn.blocks import constant_velocity_offsets
 
 PRED_FALLBACK = ("pred", "fallback")  # [S,N,K] bool, closed loop only
 
@@ -84,6 +85,8 @@ class ClosedLoopPredictor(Predictor):
         self.features = features or FeatureConfig()
         self.fresh_age = fresh_age
         self.max_message_age = max_message_age
+        self._encoder = message_encoder(predictor)  # sender side of the messages, if any
+        self._has_prior = getattr(predictor, "prior", None) is not None  # falls back on sensing
         self._window: TensorDict | None = None
         self._prev: torch.Tensor | None = None  # [S,N,N,P,3] i's last prediction of j (world)
         self._prev_valid: torch.Tensor | None = None  # [S,N,N] bool, made at the previous step
@@ -115,8 +118,7 @@ class ClosedLoopPredictor(Predictor):
     # --- messages --------------------------------------------------------------------------------
     def _add_messages(self, samples: TensorDict, td: TensorDictBase, rows: tuple[torch.Tensor, ...],
                       window: TensorDict) -> None:
-        encoder = message_encoder(self.predictor)
-        if encoder is None:
+        if self._encoder is None:
             return
         s, i, slot = rows
         H = self.features.history
@@ -125,10 +127,10 @@ class ClosedLoopPredictor(Predictor):
         j = td[keys.AGENT_NEIGHBOURS][s, i, slot]
         sent_at = (H - age).clamp(0, H)  # window row of step k - age
         origin = window.get(keys.AGENT_POS_MEASURED)[s, sent_at, j]  # p̂_j when it planned that
-        limit = self.fresh_age if getattr(self.predictor, "prior", None) is not None else self.max_message_age
+        limit = self.fresh_age if self._has_prior else self.max_message_age
         valid = td[keys.MSG_VALID][s, i, slot] & (age <= limit)
         message = TensorDict({keys.SENDER_PLAN: (plan - origin[:, None]) / keys.S_P}, batch_size=samples.batch_size)
-        encoder.encode(message)
+        self._encoder.encode(message)
         samples.set(keys.MSG_Z, message.get(keys.MSG_Z))
         samples.set(keys.MSG_ORIGIN, origin)
         samples.set(keys.MSG_AGE, age)
@@ -152,10 +154,7 @@ class ClosedLoopPredictor(Predictor):
             for key in (keys.TARGET_PLAN, keys.SENDER_PLAN):
                 samples.del_(key)
             origin = samples.get(keys.FRAME_ORIGIN)
-            hist = samples.get(keys.TARGET_POS_HIST) * keys.S_P
-            vel = (hist[:, -1] - hist[:, -2]) / self.features.dt
-            cv = origin[:, None] + hist[:, -1:] + vel[:, None] * (
-                torch.arange(P, dtype=hist.dtype, device=hist.device) * self.features.dt)[:, None]
+            cv = origin[:, None] + keys.S_P * constant_velocity_offsets(samples.get(keys.TARGET_POS_HIST), P)
             prev_valid = self._prev_valid[s, i, j]
             prev = shift_plan(self._prev[s, i, j], 1)
             prev_mean = torch.where(prev_valid[:, None, None], prev, cv)
@@ -165,15 +164,15 @@ class ClosedLoopPredictor(Predictor):
             out = self.predictor(samples)
             mean, std = out.get(keys.PRED_MEAN), out.get(keys.PRED_STD)
             bad = ~torch.isfinite(mean).all(-1).all(-1) | ~torch.isfinite(std).all(-1).all(-1)
-            if message_encoder(self.predictor) is not None and getattr(self.predictor, "prior", None) is None:
+            if self._encoder is not None and not self._has_prior:
                 bad = bad | ~samples.get(keys.MSG_VALID)  # no usable message: constant velocity
             mean = torch.where(bad[:, None, None], cv, mean)
             std = torch.where(bad[:, None, None], torch.zeros_like(std), std)
             mean_out[s, i, slot] = mean.to(mean_out.dtype)
             std_out[s, i, slot] = std.to(std_out.dtype)
             fallback[s, i, slot] = bad
-            self._prev = torch.zeros_like(self._prev)
-            self._prev_valid = torch.zeros_like(self._prev_valid)
+            self._prev.zero_()
+            self._prev_valid.zero_()
             self._prev[s, i, j] = mean.detach().to(self._prev.dtype)
             self._prev_valid[s, i, j] = True
         tensordict.set(keys.PRED_MEAN, mean_out)

@@ -77,7 +77,8 @@ def slug(label: str) -> str:
 
 
 def cell_args(cfg: SweepConfig, cell: dict[str, Any]) -> dict[str, Any]:
-    """The ``ClosedLoopEval`` arguments of one cell (``defaults`` ⊕ cell), with its output folder and tags."""
+    """The ``ClosedLoopEval`` arguments of one cell (``defaults`` ⊕ cell) with its tags; the output
+    folder is set by :func:`run_sweep` from the cell hash."""
     from swarmcast.recipes import deep_merge
 
     body = {k: v for k, v in cell.items() if k != "label"}

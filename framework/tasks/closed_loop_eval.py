@@ -135,6 +135,7 @@ class ClosedLoopEval(L.LightningModule):
         self._predictor = None
         self._info: dict[str, Any] = {}
         self._dm: ScenarioDataModule | None = None
+        self._cell_hash: str | None = None
 
     # --- building ----------------------------------------------------------------------------
     @property
@@ -146,6 +147,7 @@ class ClosedLoopEval(L.LightningModule):
         if getattr(datamodule, "sim_config", None) is None:
             datamodule.setup("test")
         self._dm = datamodule
+        self._cell_hash = None
         self.build_predictor()
         self.build_transforms(self._sim_config())
 
@@ -220,6 +222,11 @@ class ClosedLoopEval(L.LightningModule):
 
     def cell_hash(self) -> str:
         """What determines this cell's episodes (recipe content, weights' files, channel, noise …)."""
+        if self._cell_hash is None:
+            self._cell_hash = self._compute_cell_hash()
+        return self._cell_hash
+
+    def _compute_cell_hash(self) -> str:
         from swarmcast.recipes import load_recipe
 
         hp = dict(self.hparams)

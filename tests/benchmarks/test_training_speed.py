@@ -60,18 +60,9 @@ def _lia():
 
 
 def _ynet():
-    from swarmcast.registry import PluginError, registry, resolve_class_path
+    from swarmcast_plugins.predictors.ynet import YNet3D
 
-    if "YNet3D" in registry("predictors"):
-        try:
-            return registry("predictors").get("YNet3D")()
-        except PluginError as err:
-            pytest.skip(f"YNet3D is registered but cannot be loaded: {err}")
-    try:  # declared in pyproject.toml but the venv's entry points not reinstalled yet
-        cls = resolve_class_path("predictors", "swarmcast_plugins.predictors.ynet.YNet3D")
-    except PluginError as err:
-        pytest.skip(f"YNet3D is not registered in this checkout ({err})")
-    return cls()
+    return YNet3D()
 
 
 BUILDERS: dict[str, Callable[[], torch.nn.Module]] = {

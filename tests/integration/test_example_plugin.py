@@ -9,14 +9,12 @@ the checks run in subprocesses with that folder on ``PYTHONPATH``, so the projec
 
 from __future__ import annotations
 
-import importlib.util
 import os
 import re
 import shutil
 import subprocess
 import sys
 import textwrap
-import zipfile
 from pathlib import Path
 
 import pytest
@@ -32,22 +30,12 @@ PLUGINS = {"DampedVelocity": ("predictors", "damped_velocity"), "RangeLimited": 
 
 
 def _install(source: Path, target: Path) -> None:
-    """``pip install --no-deps --target``; without pip, build the wheel with setuptools and unpack it."""
-    if importlib.util.find_spec("setuptools") is None:
-        pytest.skip("setuptools is not installed in this environment (needed to build the example)")
-    if importlib.util.find_spec("pip") is not None:
-        cmd = [sys.executable, "-m", "pip", "install", "--no-deps", "--no-build-isolation", "--no-index",
-               "--disable-pip-version-check", "--no-cache-dir", "--quiet", "--target", str(target), str(source)]
-        done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
-        assert done.returncode == 0, f"pip install of the example failed:\n{done.stdout}\n{done.stderr}"
-        return
-    wheels = source / "dist"
-    build = "import sys, setuptools.build_meta as b; print(b.build_wheel(sys.argv[1]))"
-    done = subprocess.run([sys.executable, "-c", build, str(wheels)], cwd=source, capture_output=True, text=True,
-                          timeout=300)
-    assert done.returncode == 0, f"building the example wheel failed:\n{done.stdout}\n{done.stderr}"
-    with zipfile.ZipFile(wheels / done.stdout.strip().splitlines()[-1]) as wheel:
-        wheel.extractall(target)  # a pure-Python wheel unpacked is an installed distribution
+    """``pip install --no-deps --no-build-isolation --target``: a real install, outside the project venv
+    (setuptools, the example's build backend, is a dev dependency of swarmcast)."""
+    cmd = [sys.executable, "-m", "pip", "install", "--no-deps", "--no-build-isolation", "--no-index",
+           "--disable-pip-version-check", "--no-cache-dir", "--quiet", "--target", str(target), str(source)]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, f"pip install of the example failed:\n{done.stdout}\n{done.stderr}"
 
 
 @pytest.fixture(scope="module")
