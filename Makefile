@@ -33,7 +33,7 @@ bench: venv
 	rc=$$?; if [ $$rc -eq 5 ]; then echo "pytest: no benchmarks collected"; exit 0; fi; exit $$rc
 
 lint: venv
-	$(VENV)/bin/ruff check framework plugins tests
+	$(VENV)/bin/ruff check src tests
 
 clean:
 	rm -rf runs datasets .pytest_cache .benchmarks

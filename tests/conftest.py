@@ -9,7 +9,7 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 
 @pytest.fixture(scope="session")
 def oracle_config():
-    from swarmcast.simulation import SimulateConfig
+    from swarmcast.data.simulate import SimulateConfig
 
     cfg = SimulateConfig()
     cfg.scenario = type(cfg.scenario)(n_agents_range=(6, 8))
@@ -21,7 +21,7 @@ def oracle_config():
 @pytest.fixture(scope="session")
 def oracle_episodes(oracle_config):
     """Two full 30 s oracle episodes through the funnel (seeds 11 and 12)."""
-    from swarmcast.simulation import simulate_shard
+    from swarmcast.data.simulate import simulate_shard
 
     return simulate_shard(oracle_config, [11, 12])
 

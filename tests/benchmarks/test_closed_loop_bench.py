@@ -21,7 +21,7 @@ def report():
 
 
 def _predictor(name):
-    from swarmcast.closed_loop import ClosedLoopPredictor
+    from swarmcast.eval.closed_loop import ClosedLoopPredictor
     from swarmcast_plugins.predictors.evolvegcn import EvolveGCN
     from swarmcast_plugins.predictors.fusion import BayesFusion
     from swarmcast_plugins.predictors.oracle import Oracle
@@ -38,8 +38,8 @@ def _predictor(name):
 def test_closed_loop_steps_per_second_10_scenarios(benchmark, name):
     import torch
 
-    from swarmcast.rollout import make_env, make_policy
-    from swarmcast.scenario import ScenarioConfig, sample_scenarios
+    from swarmcast.sim.rollout import make_env, make_policy
+    from swarmcast.sim.scenario import ScenarioConfig, sample_scenarios
     from swarmcast_plugins.channels.ideal import Ideal
     from swarmcast_plugins.channels.measurement_noise import MeasurementNoise
     from swarmcast_plugins.controllers.dmpc import DMPC

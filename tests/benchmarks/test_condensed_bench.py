@@ -1,6 +1,6 @@
 """Speed and accuracy of the condensed QP backend on a batch of 1400 real DMPC QPs (``make bench``).
 
-Problems: the builder's DMPC QP (:mod:`swarmcast.qp.builder`; ``n = 54``, ``ms = 130``, ``mh = 96``,
+Problems: the builder's DMPC QP (:mod:`swarmcast.dmpc.problem`; ``n = 54``, ``ms = 130``, ``mh = 96``,
 ``p = 27``) for 1400 drones with varied speeds, pinned accelerations, goals and empty neighbour slots.
 Measured in one run: the forward and forward+backward time per QP at batch 1400 (torch threads left at
 their default, and in a subprocess with one thread), PIQP on a 140-QP sub-batch (the per-QP ratio is
@@ -27,7 +27,7 @@ import pytest
 import torch
 
 from swarmcast.qp import SoftQP, solve, solve_soft
-from swarmcast.qp.condensed import solve_structured
+from swarmcast.qp.condensed.solver import solve_structured
 
 F64 = torch.float64
 BATCH, PIQP_BATCH, QPTH_BATCH, ACCURACY_BATCH = 1400, 140, 14, 20
@@ -36,7 +36,7 @@ GRAD_FIELDS = ("q", "h", "g", "F", "b")
 
 def dmpc_batch(batch: int, seed: int = 0) -> SoftQP:
     """``batch`` DMPC QPs from the builder, diversified like a swarm mid-flight."""
-    from swarmcast.qp.builder import DMPCConfig, DMPCMatrices, build_dmpc_qp, example_inputs
+    from swarmcast.dmpc.problem import DMPCConfig, DMPCMatrices, build_dmpc_qp, example_inputs
 
     inputs = example_inputs(batch=batch, seed=seed)
     gen = torch.Generator().manual_seed(1000 + seed)

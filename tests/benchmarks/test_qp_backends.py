@@ -28,7 +28,7 @@ from swarmcast.qp import QPSolution, SoftQP, solve, solve_soft
 
 F64 = torch.float64
 BACKENDS = ["piqp", "clarabel", "qpth"]
-if importlib.util.find_spec("swarmcast.qp.condensed") is not None:
+if importlib.util.find_spec("swarmcast.qp.condensed.solver") is not None:
     BACKENDS.append("condensed")
 BATCHES = [14, 140]
 ROUNDS = {"qpth": {14: 2, 140: 1}}  # qpth is ~0.4 s per QP: one round at batch 140

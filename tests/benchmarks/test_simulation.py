@@ -12,7 +12,7 @@ from swarmcast.qp.solve import BACKENDS
 
 RESULTS: dict[str, float] = {}
 STEP_BACKENDS = [b for b in ("piqp", "clarabel", "condensed") if b in BACKENDS and (
-    b != "condensed" or importlib.util.find_spec("swarmcast.qp.condensed") is not None)]
+    b != "condensed" or importlib.util.find_spec("swarmcast.qp.condensed.solver") is not None)]
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -27,8 +27,8 @@ def report():
 @pytest.mark.bench
 @pytest.mark.parametrize("backend", STEP_BACKENDS)
 def test_env_step_with_dmpc_10_scenarios(benchmark, backend):
-    from swarmcast.rollout import make_env, make_policy
-    from swarmcast.scenario import ScenarioConfig, sample_scenarios
+    from swarmcast.sim.rollout import make_env, make_policy
+    from swarmcast.sim.scenario import ScenarioConfig, sample_scenarios
     from swarmcast_plugins.channels.ideal import Ideal
     from swarmcast_plugins.channels.measurement_noise import MeasurementNoise
     from swarmcast_plugins.controllers.dmpc import DMPC
@@ -52,8 +52,8 @@ def test_env_step_with_dmpc_10_scenarios(benchmark, backend):
 
 @pytest.mark.bench
 def test_tiny_simulate_end_to_end(benchmark, tmp_path):
-    from swarmcast.simulation import load_simulate_config
-    from swarmcast.tasks.simulate_job import run_simulate
+    from swarmcast.data.simulate import load_simulate_config
+    from swarmcast.data.simulate_job import run_simulate
 
     def run():
         out = tmp_path / f"ds{len(list(tmp_path.iterdir()))}"

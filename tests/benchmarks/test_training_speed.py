@@ -1,6 +1,6 @@
 """Training throughput of every learned predictor, with and without the KKT term (``make bench``).
 
-One measured round is one optimizer step of :class:`~swarmcast.tasks.prediction.PredictionTask`
+One measured round is one optimizer step of :class:`~swarmcast.train.task.PredictionTask`
 (``training_step`` + backward + Adam) on a fixed batch of 64 samples. The batch comes from a real
 tiny dataset simulated once per module into a temporary folder (``recipes/tiny/simulate.yaml``, 25
 steps, like the integration tests) and carries the ``("kkt", ...)`` entries of
@@ -75,8 +75,8 @@ CASES = [(name, kkt) for name in BUILDERS for kkt in (False, True)]  # no-KKT fi
 def batch(tmp_path_factory: pytest.TempPathFactory):
     """64 training samples with KKT entries from a real tiny dataset (2 train scenarios, 25 steps)."""
     from swarmcast.data.datamodule import PredictionDataModule
-    from swarmcast.simulation import load_simulate_config
-    from swarmcast.tasks.simulate_job import run_simulate
+    from swarmcast.data.simulate import load_simulate_config
+    from swarmcast.data.simulate_job import run_simulate
 
     folder = tmp_path_factory.mktemp("training_speed") / "datasets" / "tiny"
     cfg = load_simulate_config(REPO / "recipes/tiny/simulate.yaml", out=str(folder), steps=25)
@@ -117,7 +117,7 @@ def _rate(row: dict[str, float] | None) -> str:
 @pytest.mark.bench
 @pytest.mark.parametrize(("name", "kkt"), CASES, ids=[f"{n}-{'kkt' if k else 'l2'}" for n, k in CASES])
 def test_training_step_speed(benchmark, name: str, kkt: bool, batch, results) -> None:
-    from swarmcast.tasks.prediction import PredictionTask
+    from swarmcast.train.task import PredictionTask
 
     torch.manual_seed(0)
     task = PredictionTask(BUILDERS[name](), kkt_beta=KKT_BETA if kkt else 0.0, kkt_backend="condensed")

@@ -2,7 +2,7 @@
 
 import pytest
 
-from swarmcast.registry import KINDS, registry
+from swarmcast.core.registry import KINDS, registry
 from swarmcast.testing import CHECKS
 
 RECORDS = [(kind, record.name) for kind in KINDS for record in registry(kind).records()]

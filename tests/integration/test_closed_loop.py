@@ -6,7 +6,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from swarmcast import keys
+from swarmcast.core import keys
 
 REPO = Path(__file__).resolve().parents[2]
 STEPS = 30
@@ -15,8 +15,8 @@ STEPS = 30
 @pytest.fixture(scope="module")
 def workdir(tmp_path_factory):
     """A folder with a real tiny dataset (1 train + 1 test scenario, 30 steps) and runs/."""
-    from swarmcast.simulation import load_simulate_config
-    from swarmcast.tasks.simulate_job import run_simulate
+    from swarmcast.data.simulate import load_simulate_config
+    from swarmcast.data.simulate_job import run_simulate
 
     work = tmp_path_factory.mktemp("closed_loop")
     cfg = load_simulate_config(REPO / "recipes/tiny/simulate.yaml", out=str(work / "datasets/tiny"), steps=STEPS)
@@ -29,7 +29,7 @@ def workdir(tmp_path_factory):
 def _evaluate(workdir, **model_args):
     import lightning as L
 
-    from swarmcast.tasks.closed_loop_eval import ClosedLoopEval, ScenarioDataModule
+    from swarmcast.eval.task import ClosedLoopEval, ScenarioDataModule
 
     module = ClosedLoopEval(output_dir=str(workdir / "eval" / model_args["row"]), **model_args)
     dm = ScenarioDataModule(str(workdir / "datasets/tiny"), scenarios_per_batch=2)
@@ -41,8 +41,8 @@ def _evaluate(workdir, **model_args):
 
 def test_oracle_closed_loop_equals_the_simulator(workdir):
     from swarmcast.data.shards import load_episodes
-    from swarmcast.metrics import MetricsConfig, episode_metrics, summarise
-    from swarmcast.simulation import SimulateConfig
+    from swarmcast.sim.metrics import MetricsConfig, episode_metrics, summarise
+    from swarmcast.data.simulate import SimulateConfig
 
     module = _evaluate(workdir, row="DMPC", predictor={"class_path": "Oracle"})
     stored = load_episodes(workdir / "datasets/tiny", "test")
@@ -57,7 +57,7 @@ def test_oracle_closed_loop_equals_the_simulator(workdir):
 
 
 def test_finished_episodes_are_not_simulated_again(workdir, monkeypatch):
-    from swarmcast.tasks.closed_loop_eval import ClosedLoopEval
+    from swarmcast.eval.task import ClosedLoopEval
 
     _evaluate(workdir, row="CV", predictor={"class_path": "ConstantVelocity"})
 
@@ -85,8 +85,8 @@ class _NaNPredictor(torch.nn.Module):
 
 
 def test_nan_predictions_are_contained_and_counted():
-    from swarmcast.closed_loop import PRED_FALLBACK, ClosedLoopPredictor
-    from swarmcast.features import FeatureConfig
+    from swarmcast.eval.closed_loop import PRED_FALLBACK, ClosedLoopPredictor
+    from swarmcast.data.features import FeatureConfig
     from swarmcast.testing import TINY_AGENTS, tiny_env
 
     env = tiny_env()
@@ -106,8 +106,8 @@ def _fusion_and_prior():
 
 
 def test_stale_messages_are_not_fused_and_fresh_ones_are():
-    from swarmcast.closed_loop import ClosedLoopPredictor
-    from swarmcast.features import FeatureConfig
+    from swarmcast.eval.closed_loop import ClosedLoopPredictor
+    from swarmcast.data.features import FeatureConfig
     from swarmcast.testing import TINY_AGENTS, tiny_env
 
     features = FeatureConfig(max_swarm=TINY_AGENTS - 1)
@@ -127,7 +127,7 @@ def test_stale_messages_are_not_fused_and_fresh_ones_are():
 def test_vae_decoder_realigns_a_stale_message_by_its_age():
     from tensordict import TensorDict
 
-    from swarmcast.bezier import shift_plan
+    from swarmcast.sim.bezier import shift_plan
     from swarmcast_plugins.predictors.vae import VAE
 
     torch.manual_seed(0)
@@ -141,8 +141,8 @@ def test_vae_decoder_realigns_a_stale_message_by_its_age():
 
 
 def test_message_only_predictor_falls_back_without_a_message():
-    from swarmcast.closed_loop import PRED_FALLBACK, ClosedLoopPredictor
-    from swarmcast.features import FeatureConfig
+    from swarmcast.eval.closed_loop import PRED_FALLBACK, ClosedLoopPredictor
+    from swarmcast.data.features import FeatureConfig
     from swarmcast.testing import TINY_AGENTS, tiny_env
     from swarmcast_plugins.predictors.constant_velocity import ConstantVelocity
     from swarmcast_plugins.predictors.vae import VAE
@@ -171,8 +171,8 @@ def _sweep_yaml(workdir, cells, name="table1"):
 def test_sweep_logs_parent_and_children_resumes_and_tables_are_rebuilt(workdir):
     import mlflow
 
-    from swarmcast.sweeps import load_sweep, run_sweep
-    from swarmcast.tables import build_tables
+    from swarmcast.experiments.sweeps import load_sweep, run_sweep
+    from swarmcast.experiments.tables import build_tables
 
     cells = [{"label": "DMPC", "predictor": {"class_path": "Oracle"}},
              {"label": "CV", "predictor": {"class_path": "ConstantVelocity"},
@@ -203,8 +203,8 @@ def test_sweep_logs_parent_and_children_resumes_and_tables_are_rebuilt(workdir):
 
 
 def test_sweep_with_an_unknown_channel_argument_is_refused(workdir):
-    from swarmcast.config import ConfigError
-    from swarmcast.sweeps import load_sweep, run_sweep
+    from swarmcast.core.config import ConfigError
+    from swarmcast.experiments.sweeps import load_sweep, run_sweep
 
     cells = [{"label": "bad", "predictor": {"class_path": "Oracle"},
               "channels": [{"class_path": "Lossy", "init_args": {"p_los": 0.5}}]}]
@@ -213,9 +213,9 @@ def test_sweep_with_an_unknown_channel_argument_is_refused(workdir):
 
 
 def test_checkpoint_of_another_predictor_is_refused(tmp_path):
-    from swarmcast.config import ConfigError
-    from swarmcast.recipes import trained_predictor
-    from swarmcast.tasks.prediction import PREDICTOR_TAG
+    from swarmcast.core.config import ConfigError
+    from swarmcast.core.recipes import trained_predictor
+    from swarmcast.train.task import PREDICTOR_TAG
 
     ckpt = tmp_path / "vae.ckpt"
     torch.save({PREDICTOR_TAG: "VAE", "state_dict": {}}, ckpt)
@@ -236,7 +236,7 @@ def test_evaluation_on_a_dataset_of_other_scenarios_is_refused(workdir, tmp_path
     recipe = tmp_path / "eg.yaml"
     recipe.write_text(yaml.safe_dump({"__base__": str(REPO / "recipes/tiny/eg.yaml"),
                                       "data": {"dataset": str(other)}}))
-    from swarmcast.tasks.closed_loop_eval import ClosedLoopEval, ScenarioDataModule
+    from swarmcast.eval.task import ClosedLoopEval, ScenarioDataModule
 
     module = ClosedLoopEval(row="EG", recipe=str(recipe), checkpoint=None)
     dm = ScenarioDataModule(str(workdir / "datasets/tiny"))
@@ -249,12 +249,12 @@ SWEEP_RECIPES = sorted((REPO / "recipes").glob("*/sweeps/*.yaml"))
 
 @pytest.mark.parametrize("path", SWEEP_RECIPES, ids=[f"{p.parts[-3]}/{p.stem}" for p in SWEEP_RECIPES])
 def test_sweep_recipe_parses_and_names_existing_recipes_and_channel_arguments(path):
-    from swarmcast.comm import MessageChannel
-    from swarmcast.paper import SWEEPS
-    from swarmcast.recipes import load_recipe
-    from swarmcast.registry import resolve_class_path
-    from swarmcast.sweeps import cell_args, load_sweep
-    from swarmcast.tasks.closed_loop_eval import ClosedLoopEval, _check_init_args
+    from swarmcast.sim.comm import MessageChannel
+    from swarmcast.experiments.paper import SWEEPS
+    from swarmcast.core.recipes import load_recipe
+    from swarmcast.core.registry import resolve_class_path
+    from swarmcast.experiments.sweeps import cell_args, load_sweep
+    from swarmcast.eval.task import ClosedLoopEval, _check_init_args
 
     cfg = load_sweep(path)
     assert cfg.sweep in SWEEPS and cfg.preset == path.parts[-3]
@@ -288,7 +288,7 @@ def test_two_ddp_ranks_give_the_single_process_result(workdir):
         "model": {"row": "DMPC", "predictor": {"class_path": "Oracle"}, "output_dir": str(workdir / "eval_ddp")},
         "data": {"dataset": str(workdir / "datasets/tiny"), "scenarios_per_batch": 1}}))
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    done = subprocess.run([sys.executable, "-m", "swarmcast.cli", "test", "--config", str(recipe)], cwd=workdir,
+    done = subprocess.run([sys.executable, "-m", "swarmcast.cli.main", "test", "--config", str(recipe)], cwd=workdir,
                           env=env, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-3000:]
     ddp = json.loads((workdir / "eval_ddp" / "summary.json").read_text())["metrics"]
@@ -299,7 +299,7 @@ def test_two_ddp_ranks_give_the_single_process_result(workdir):
 
 
 def test_predictions_through_an_obstacle_are_counted():
-    from swarmcast.closed_loop import PredictionErrorProbe
+    from swarmcast.eval.closed_loop import PredictionErrorProbe
     from swarmcast.testing import tiny_observation
 
     td = tiny_observation()

@@ -60,7 +60,7 @@ def _run(site: Path, args: list[str], cwd: Path, timeout: int = 300) -> str:
 
 def _swarmcast() -> list[str]:
     script = Path(sys.executable).with_name("swarmcast")
-    return [str(script)] if script.is_file() else [sys.executable, "-m", "swarmcast.cli"]
+    return [str(script)] if script.is_file() else [sys.executable, "-m", "swarmcast.cli.main"]
 
 
 def test_plugins_list_shows_the_example(site: Path, tmp_path: Path) -> None:
@@ -74,7 +74,7 @@ def test_plugins_list_shows_the_example(site: Path, tmp_path: Path) -> None:
 
 def test_registry_resolves_and_contract_checks_pass(site: Path, tmp_path: Path) -> None:
     script = textwrap.dedent(f"""
-        from swarmcast.registry import registry, resolve_class_path
+        from swarmcast.core.registry import registry, resolve_class_path
         from swarmcast.testing import check_channel, check_predictor
 
         for name, (kind, module) in {PLUGINS!r}.items():

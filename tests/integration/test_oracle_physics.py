@@ -3,9 +3,9 @@
 import torch
 from torchrl.envs.utils import check_env_specs
 
-from swarmcast import keys
-from swarmcast.metrics import MetricsConfig, episode_metrics, pair_distances
-from swarmcast.qp.builder import DMPCMatrices
+from swarmcast.core import keys
+from swarmcast.sim.metrics import MetricsConfig, episode_metrics, pair_distances
+from swarmcast.dmpc.problem import DMPCMatrices
 
 
 def test_no_collision_below_r_coll(oracle_episodes, oracle_config):
@@ -49,7 +49,7 @@ def test_applied_input_is_the_pinned_first_plan_sample(oracle_episodes):
 
 
 def test_same_seed_same_bits(oracle_config):
-    from swarmcast.simulation import simulate_shard
+    from swarmcast.data.simulate import simulate_shard
 
     cfg = oracle_config
     short = type(cfg)(**{**cfg.__dict__})
@@ -65,8 +65,8 @@ def test_same_seed_same_bits(oracle_config):
 
 
 def test_check_env_specs_on_the_transformed_env():
-    from swarmcast.rollout import make_env
-    from swarmcast.scenario import ScenarioConfig, sample_scenarios
+    from swarmcast.sim.rollout import make_env
+    from swarmcast.sim.scenario import ScenarioConfig, sample_scenarios
     from swarmcast_plugins.channels.ideal import Ideal
     from swarmcast_plugins.channels.measurement_noise import MeasurementNoise
 

@@ -12,11 +12,11 @@ import pytest
 import torch
 import yaml
 
-from swarmcast import keys
+from swarmcast.core import keys
 from swarmcast.data import DatasetError, load_episodes, read_manifest
 
 REPO = Path(__file__).resolve().parents[2]
-SWARMCAST = [sys.executable, "-m", "swarmcast.cli"]
+SWARMCAST = [sys.executable, "-m", "swarmcast.cli.main"]
 
 
 def write_recipe(path: Path, steps: int = 6, train: int = 2, test: int = 1, **extra) -> Path:
@@ -33,14 +33,14 @@ def run_cli(*args: str, cwd: Path, timeout: int = 600) -> subprocess.CompletedPr
 
 
 class InProcess:
-    """``swarmcast.cli.main`` in this process (same code path, no interpreter start-up)."""
+    """``swarmcast.cli.main.main`` in this process (same code path, no interpreter start-up)."""
 
     def __init__(self, capsys, monkeypatch, cwd: Path) -> None:
         self.capsys, self.cwd = capsys, cwd
         monkeypatch.chdir(cwd)
 
     def __call__(self, *args: str) -> subprocess.CompletedProcess:
-        from swarmcast.cli import main
+        from swarmcast.cli.main import main
 
         self.capsys.readouterr()
         code = main(list(args))

@@ -14,7 +14,7 @@ TINY = [p for p in TRAIN_RECIPES if p.parent.name == "tiny"]
 
 
 def run(argv):
-    from swarmcast.cli import main
+    from swarmcast.cli.main import main
 
     out = io.StringIO()
     with contextlib.redirect_stdout(out):
@@ -39,8 +39,8 @@ def test_recipe_parses_with_print_config(recipe, tmp_path, monkeypatch):
 @pytest.fixture(scope="module")
 def tiny_workdir(tmp_path_factory):
     """A folder with datasets/tiny (short real episodes) for the tiny recipes."""
-    from swarmcast.simulation import load_simulate_config
-    from swarmcast.tasks.simulate_job import run_simulate
+    from swarmcast.data.simulate import load_simulate_config
+    from swarmcast.data.simulate_job import run_simulate
 
     work = tmp_path_factory.mktemp("tiny")
     cfg = load_simulate_config(REPO / "recipes/tiny/simulate.yaml", out=str(work / "datasets/tiny"), steps=25)

@@ -3,8 +3,8 @@
 import pytest
 import torch
 
-from swarmcast import keys
-from swarmcast.qp.builder import example_inputs
+from swarmcast.core import keys
+from swarmcast.dmpc.problem import example_inputs
 from swarmcast.testing import tiny_env
 
 

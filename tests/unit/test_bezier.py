@@ -2,7 +2,7 @@
 
 import torch
 
-from swarmcast.bezier import PlanLayout, shift_plan
+from swarmcast.sim.bezier import PlanLayout, shift_plan
 
 LAYOUT = PlanLayout()
 

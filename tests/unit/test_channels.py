@@ -6,9 +6,9 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from swarmcast import keys
-from swarmcast.comm import channel_generator
-from swarmcast.scenario import noise_generator
+from swarmcast.core import keys
+from swarmcast.sim.comm import channel_generator
+from swarmcast.sim.scenario import noise_generator
 from swarmcast_plugins.channels.delay import Delay
 from swarmcast_plugins.channels.gilbert_elliott import GilbertElliott
 from swarmcast_plugins.channels.ideal import Ideal
@@ -124,7 +124,7 @@ def test_periodic_arrivals_and_ages(period, phase):
 
 
 def test_periodic_in_closed_loop_rollout():
-    from swarmcast.rollout import make_policy
+    from swarmcast.sim.rollout import make_policy
     from swarmcast.testing import tiny_env
     from swarmcast_plugins.channels.measurement_noise import MeasurementNoise
     from swarmcast_plugins.controllers.dmpc import DMPC

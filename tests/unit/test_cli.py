@@ -5,7 +5,7 @@ import sys
 
 
 def test_help_does_not_import_lightning_or_mlflow():
-    code = ("import sys; from swarmcast.cli import main\n"
+    code = ("import sys; from swarmcast.cli.main import main\n"
             "try:\n    main(['--help'])\nexcept SystemExit:\n    pass\n"
             "heavy = [m for m in ('lightning', 'mlflow', 'torchrl') if m in sys.modules]\n"
             "print('HEAVY', heavy)")
@@ -15,7 +15,7 @@ def test_help_does_not_import_lightning_or_mlflow():
 
 
 def test_plugins_list_shows_every_first_party_plugin(capsys):
-    from swarmcast.cli import main
+    from swarmcast.cli.main import main
 
     assert main(["plugins", "list"]) == 0
     table = capsys.readouterr().out

@@ -3,7 +3,7 @@
 import pytest
 import torch
 
-from swarmcast.dynamics import ModelConfig, discrete_model, prediction_matrices, step
+from swarmcast.sim.dynamics import ModelConfig, discrete_model, prediction_matrices, step
 
 
 @pytest.mark.parametrize("discretisation", ["euler", "zoh"])

@@ -12,10 +12,10 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from swarmcast import keys
+from swarmcast.core import keys
 from swarmcast.data import DatasetError, load_episodes
 from swarmcast.data.datamodule import PredictionDataModule
-from swarmcast.features import (
+from swarmcast.data.features import (
     FeatureConfig,
     build_features,
     build_samples,
@@ -24,7 +24,7 @@ from swarmcast.features import (
     iter_sample_chunks,
     sample_index,
 )
-from swarmcast.keys import S_P, S_V
+from swarmcast.core.keys import S_P, S_V
 
 STEPS = 25
 CFG = FeatureConfig()
@@ -33,8 +33,8 @@ CFG = FeatureConfig()
 @pytest.fixture(scope="module")
 def dataset_dir(tmp_path_factory):
     """A complete dataset folder: train = 2 scenarios (one shard), test = 1, 6–7 drones, 25 steps."""
-    from swarmcast.simulation import SimulateConfig
-    from swarmcast.tasks.simulate_job import run_simulate
+    from swarmcast.data.simulate import SimulateConfig
+    from swarmcast.data.simulate_job import run_simulate
 
     cfg = SimulateConfig()
     cfg.scenario = dataclasses.replace(cfg.scenario, n_agents_range=(6, 7))

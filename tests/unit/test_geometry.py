@@ -9,7 +9,7 @@ import torch
 from scipy.optimize import minimize
 from scipy.spatial import cKDTree
 
-from swarmcast.geometry import ellipsoid_closest_point, ellipsoid_distance, ellipsoid_support_gap
+from swarmcast.sim.geometry import ellipsoid_closest_point, ellipsoid_distance, ellipsoid_support_gap
 
 F64 = torch.float64
 

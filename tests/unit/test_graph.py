@@ -2,7 +2,7 @@
 
 import torch
 
-from swarmcast.graph import gather_agents, nearest_neighbours
+from swarmcast.sim.neighbours import gather_agents, nearest_neighbours
 
 
 def test_nearest_ignores_padded_drones_and_sorts_by_distance():

@@ -15,10 +15,10 @@ import pytest
 import torch
 from tensordict import TensorDict, TensorDictBase
 
-from swarmcast import keys
-from swarmcast.interfaces import Predictor
+from swarmcast.core import keys
+from swarmcast.core.contracts import Predictor
 from swarmcast.nn.egcn import EGCNOInteraction, normalized_adjacency
-from swarmcast.registry import resolve_class_path
+from swarmcast.core.registry import resolve_class_path
 from swarmcast_plugins.predictors.evolvegcn import EvolveGCN
 from swarmcast_plugins.predictors.fusion import BayesFusion, fuse_gaussians
 from swarmcast_plugins.predictors.lia import LIA
@@ -431,7 +431,7 @@ def test_fusion_encode_mode_trains_both_halves_end_to_end():
 def test_a_fused_predictor_keeps_its_priors_own_l2():
     """The task adds L2(μ_EG, U) for a fusion: the prior's mean head gets the prior's own error, not
     only the (1 − gain)-scaled share of the fused error; prior_weight = 0 removes it."""
-    from swarmcast.tasks.prediction import PredictionTask
+    from swarmcast.train.task import PredictionTask
 
     torch.manual_seed(0)
     td = make_td((8,), seed=19)

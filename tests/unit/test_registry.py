@@ -12,9 +12,9 @@ from pathlib import Path
 
 import pytest
 
-from swarmcast import registry as registry_module
-from swarmcast.plugins_cli import COLUMNS, format_plugin_table, list_plugins
-from swarmcast.registry import (
+from swarmcast.core import registry as registry_module
+from swarmcast.cli.plugins import COLUMNS, format_plugin_table, list_plugins
+from swarmcast.core.registry import (
     KINDS,
     PluginError,
     PluginLoadWarning,
@@ -387,7 +387,7 @@ def test_list_plugins_shows_columns_and_statuses(site: Path) -> None:
 
 def test_cli_modules_import_no_heavy_dependencies() -> None:
     code = (
-        "import sys, swarmcast.plugins_cli, swarmcast.registry;"
+        "import sys, swarmcast.cli.plugins, swarmcast.core.registry;"
         "heavy = [m for m in ('lightning', 'mlflow', 'torchrl') if m in sys.modules];"
         "print(heavy); sys.exit(1 if heavy else 0)"
     )

@@ -10,9 +10,9 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from swarmcast import keys
-from swarmcast.geometry import ellipsoid_closest_point, ellipsoid_distance
-from swarmcast.scenario import ScenarioConfig, noise_generator, sample_one, sample_scenarios
+from swarmcast.core import keys
+from swarmcast.sim.geometry import ellipsoid_closest_point, ellipsoid_distance
+from swarmcast.sim.scenario import ScenarioConfig, noise_generator, sample_one, sample_scenarios
 
 SEEDS = list(range(50))
 

@@ -12,10 +12,10 @@ import io
 import pytest
 import torch
 
-from swarmcast import keys
-from swarmcast.losses import ynet_bce
+from swarmcast.core import keys
+from swarmcast.train.losses import ynet_bce
 from swarmcast.nn.unet import UNetDecoder3d, UNetEncoder3d, soft_argmax3d
-from swarmcast.tasks.prediction import PredictionTask
+from swarmcast.train.task import PredictionTask
 from swarmcast.testing import tiny_samples
 from swarmcast_plugins.predictors.ynet import YNet3D
 

@@ -5,8 +5,8 @@ import math
 
 import pytest
 import torch
-from swarmcast import keys
-from swarmcast.registry import registry, resolve_class_path
+from swarmcast.core import keys
+from swarmcast.core.registry import registry, resolve_class_path
 from swarmcast.testing import check_channel, check_predictor, tiny_env, tiny_samples
 from tensordict import TensorDict
 

@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from swarmcast.qp import solve_soft
-from swarmcast.qp.builder import (
+from swarmcast.dmpc.problem import (
     DMPCConfig,
     DMPCMatrices,
     build_dmpc_qp,

@@ -1,4 +1,4 @@
-"""Tests of the condensed QP backend (:mod:`swarmcast.qp.condensed`): accuracy against Clarabel,
+"""Tests of the condensed QP backend (:mod:`swarmcast.qp.condensed.solver`): accuracy against Clarabel,
 degenerate and empty structure, implicit gradients against finite differences and qpth, the dense
 entry point and structure detection, and per-sample statuses on bad inputs."""
 
@@ -12,8 +12,8 @@ import pytest
 import torch
 
 from swarmcast.qp import QPStatus, SoftQP, solve, solve_soft
-from swarmcast.qp.condensed import from_dense, solve_dense, solve_structured
-from swarmcast.qp.condensed_detect import detect_structure
+from swarmcast.qp.condensed.solver import from_dense, solve_dense, solve_structured
+from swarmcast.qp.condensed.detect import detect_structure
 
 F64 = torch.float64
 FIELDS = [f.name for f in dataclasses.fields(SoftQP)]
@@ -31,7 +31,7 @@ def materialise(qp: SoftQP) -> SoftQP:
 
 @functools.cache
 def _dmpc_matrices():
-    from swarmcast.qp.builder import DMPCConfig, DMPCMatrices
+    from swarmcast.dmpc.problem import DMPCConfig, DMPCMatrices
 
     return DMPCMatrices.from_config(DMPCConfig())
 
@@ -39,7 +39,7 @@ def _dmpc_matrices():
 def dmpc_qps(batch: int, seed: int) -> SoftQP:
     """Real DMPC QPs (n=54, ms=130, mh=96, p=27) from the builder, with varied speeds, goals,
     pinned accelerations and some empty (padded) neighbour slots."""
-    from swarmcast.qp.builder import build_dmpc_qp, example_inputs
+    from swarmcast.dmpc.problem import build_dmpc_qp, example_inputs
 
     inputs = example_inputs(batch=batch, seed=seed)
     gen = torch.Generator().manual_seed(1000 + seed)

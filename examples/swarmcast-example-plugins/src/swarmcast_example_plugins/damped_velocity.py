@@ -24,8 +24,8 @@ from __future__ import annotations
 import math
 
 import torch
-from swarmcast import keys
-from swarmcast.interfaces import Predictor
+from swarmcast.core import keys
+from swarmcast.core.contracts import Predictor
 from tensordict import TensorDictBase
 from torch import nn
 

@@ -4,8 +4,8 @@ Neighbour slots are still chosen from what every drone *senses* (the K nearest o
 drones, at any distance), but a broadcast plan only arrives where sender and receiver are within
 ``radius`` of each other. A neighbour that is sensed but out of radio range keeps its last received
 plan, ageing by one per step, so the predictor sees ``("message","age") > 1``. Everything else
-(buffers, ages, slot gathering, specs) is :class:`swarmcast.comm.MessageChannel`; this class only
-overrides its :meth:`~swarmcast.comm.MessageChannel.delivered` hook::
+(buffers, ages, slot gathering, specs) is :class:`swarmcast.sim.comm.MessageChannel`; this class only
+overrides its :meth:`~swarmcast.sim.comm.MessageChannel.delivered` hook::
 
     reads   ("agents","pos_measured") [S,N,3] m, ("agents","vel") [S,N,3], ("agents","mask") [S,N],
             ("agents","prev_plan") [S,N,P,3] m (what each drone broadcast at the end of last step)
@@ -24,8 +24,8 @@ import math
 from typing import Literal
 
 import torch
-from swarmcast import keys
-from swarmcast.comm import MessageChannel
+from swarmcast.core import keys
+from swarmcast.sim.comm import MessageChannel
 from tensordict import TensorDictBase
 
 
@@ -35,7 +35,7 @@ class RangeLimited(MessageChannel):
     Args:
         radius: radio range, metres (> 0; ``math.inf`` is the ``Ideal`` channel).
         n_neighbours: K neighbour slots per drone (``swarmcast simulate`` passes ``dmpc.n_neighbours``).
-        neighbour_rule, lookahead: how slots are chosen, see :class:`swarmcast.comm.MessageChannel`.
+        neighbour_rule, lookahead: how slots are chosen, see :class:`swarmcast.sim.comm.MessageChannel`.
     """
 
     def __init__(

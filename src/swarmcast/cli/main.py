@@ -1,0 +1,216 @@
+"""The ``swarmcast`` command. Subcommands import their heavy dependencies only when they run, so
+``swarmcast --help`` imports neither lightning nor mlflow.
+
+Example:
+    >>> from swarmcast.cli.main import build_parser
+    >>> build_parser().parse_args(["simulate", "--config", "x.yaml"]).command
+    'simulate'
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from collections.abc import Sequence
+
+LIGHTNING_COMMANDS = ("fit", "validate", "test", "predict")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="swarmcast", description="Control-aware trajectory prediction for DMPC drone swarms.")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sim = sub.add_parser("simulate", help="simulate DMPC swarms (the oracle) and write a dataset",
+                         description="Simulate funnel scenarios with the DMPC oracle, write the dataset "
+                         "(TensorDict memmap shards + manifest) and log the oracle's metrics to MLflow. "
+                         "Rerunning the same command resumes an interrupted run.")
+    sim.add_argument("--config", required=True, help="recipe YAML, e.g. recipes/tiny/simulate.yaml")
+    sim.add_argument("--out", help="dataset folder (default: the recipe's output_dir)")
+    sim.add_argument("--seed", type=int, help="base seed (scenario seeds derive from it)")
+    sim.add_argument("--scenarios", type=int, help="number of training scenarios (first split)")
+    sim.add_argument("--steps", type=int, help="steps per episode (150 = 30 s)")
+    sim.add_argument("--devices", type=int, help="ranks to shard scenarios over (Lightning devices)")
+    sim.add_argument("--strategy", help="Lightning strategy, e.g. ddp")
+    sim.add_argument("--backend", help="QP backend: piqp, clarabel, qpth or condensed")
+    sim.add_argument("--tracking-uri", help="MLflow tracking URI (default sqlite:///runs/mlflow.db)")
+    sim.add_argument("--no-progress", action="store_true", help="hide progress bars")
+    for name in LIGHTNING_COMMANDS:
+        sub.add_parser(name, help=f"Lightning {name} of a predictor recipe (see `swarmcast {name} --help`)",
+                       add_help=False)
+    sweep = sub.add_parser("sweep", help="closed-loop evaluation of every cell of a sweep recipe (MLflow parent + "
+                           "children)", description="Run (or resume) a sweep: one ClosedLoopEval per cell on the "
+                           "same test seeds, one MLflow parent run with a child per cell.")
+    sweep.add_argument("--config", required=True, help="sweep recipe, e.g. recipes/small/sweeps/table1.yaml")
+    sweep.add_argument("--devices", type=int, help="ranks to shard scenarios over (Lightning devices)")
+    sweep.add_argument("--strategy", help="Lightning strategy, e.g. ddp")
+    sweep.add_argument("--runs", help="runs folder holding mlflow.db (default: runs)")
+    tables = sub.add_parser("tables", help="rebuild the paper's tables from the MLflow runs of the sweeps")
+    tables.add_argument("--preset", default="tiny", help="preset whose sweeps to tabulate (tiny, small, paper)")
+    tables.add_argument("--runs", default="runs", help="runs folder holding mlflow.db")
+    tables.add_argument("--format", choices=["markdown", "latex"], default="markdown")
+    tables.add_argument("--out", help="folder for tables.md and tables.tex (default runs/report/<preset>)")
+    rep = sub.add_parser("reproduce", help="dataset → training of every row → closed loop → sweeps → tables",
+                         description="The whole paper pipeline for one preset, skipping work already done.")
+    rep.add_argument("--preset", choices=["tiny", "small", "paper"], default="tiny")
+    rep.add_argument("--sweeps", help="comma-separated subset of table1,latent,frequency,packet_loss,noise")
+    rep.add_argument("--runs", default="runs", help="runs folder holding mlflow.db")
+    plugins = sub.add_parser("plugins", help="list registered plugins (predictors, controllers, channels)")
+    plugins_sub = plugins.add_subparsers(dest="plugins_command", metavar="ACTION")
+    lst = plugins_sub.add_parser("list", help="name, kind, distribution, version and load status")
+    lst.add_argument("--kind", action="append", choices=["predictors", "controllers", "channels"])
+    return parser
+
+
+def _simulate(args: argparse.Namespace) -> int:
+    from swarmcast.core.config import ConfigError
+    from swarmcast.data.manifest import DatasetError
+    from swarmcast.data.simulate import load_simulate_config
+
+    try:
+        cfg = load_simulate_config(args.config, out=args.out, seed=args.seed, scenarios=args.scenarios,
+                                   steps=args.steps)
+    except ConfigError as err:
+        print(f"swarmcast simulate: config error: {err}", file=sys.stderr)
+        return 2
+    if args.devices is not None:
+        cfg.trainer.devices = args.devices
+    if args.strategy is not None:
+        cfg.trainer.strategy = args.strategy
+    if args.backend is not None:
+        from swarmcast.qp.solve import BACKENDS
+
+        if args.backend not in BACKENDS:
+            print(f"swarmcast simulate: --backend must be one of {list(BACKENDS)}", file=sys.stderr)
+            return 2
+        cfg.simulation.backend = args.backend
+    if args.tracking_uri is not None:
+        cfg.tracking.uri = args.tracking_uri
+    from swarmcast.data.simulate_job import run_simulate
+
+    try:
+        result = run_simulate(cfg, show_progress=not args.no_progress)
+    except (ConfigError, DatasetError) as err:
+        print(f"swarmcast simulate: {err}", file=sys.stderr)
+        return 2
+    if result is None:
+        return 0
+    if result.already_complete:
+        print(f"dataset {result.dataset} is already complete for this config (hash "
+              f"{result.manifest['config_hash']}); nothing to do. Use --out for a new dataset.")
+        return 0
+    print(format_simulate_summary(result))
+    return 0
+
+
+def format_simulate_summary(result) -> str:
+    from swarmcast.core.tracking import default_tracking_uri
+
+    lines = [f"dataset: {result.dataset.resolve()}  (manifest.json, shards/)"]
+    for split, summary in result.metrics.items():
+        lines.append(
+            f"[{split}] episodes {int(summary['episode/count'])}, success {summary['episode/success_rate']:.0%}, "
+            f"collisions {int(summary['safety/collisions'])}, QP failures {int(summary['episode/qp_failures'])}, "
+            f"total cost {summary['cost/total']:.3f}e5 (migration {summary['cost/migration']:.3f}, "
+            f"effort {summary['cost/effort']:.3f}, cohesion {summary['cost/cohesion']:.3f}, safe-agent "
+            f"{summary['cost/safe_agent']:.4f}, safe-obs {summary['cost/safe_obstacle']:.4f}), distances "
+            f"min/avg/max {summary['distance/min_distance']:.3f}/{summary['distance/avg_distance']:.3f}/"
+            f"{summary['distance/max_distance']:.3f} m, min obstacle {summary['distance/min_obstacle_distance']:.3f} m")
+    if result.report_dir is not None:
+        lines.append(f"plots and config: {result.report_dir.resolve()}")
+    if result.run_id is not None:
+        uri = result.tracking_uri or default_tracking_uri()
+        lines.append(f"MLflow run {result.run_id} in {uri}; browse with: mlflow ui --backend-store-uri {uri}")
+    return "\n".join(lines)
+
+
+def _sweep(args: argparse.Namespace) -> int:
+    from swarmcast.core.config import ConfigError
+    from swarmcast.experiments.sweeps import load_sweep, run_sweep
+
+    try:
+        cfg = load_sweep(args.config)
+    except ConfigError as err:
+        print(f"swarmcast sweep: config error: {err}", file=sys.stderr)
+        return 2
+    cfg.devices = args.devices or cfg.devices
+    cfg.strategy = args.strategy or cfg.strategy
+    cfg.runs_dir = args.runs or cfg.runs_dir
+    try:
+        results = run_sweep(cfg)
+    except (ConfigError, FileNotFoundError) as err:
+        print(f"swarmcast sweep: {err}", file=sys.stderr)
+        return 2
+    from swarmcast.experiments.tables import build_tables
+
+    print(build_tables(cfg.runs_dir, cfg.preset))
+    print(f"\n{len(results)} cells; reports in {cfg.output_dir}/{cfg.sweep}/report; MLflow UI: "
+          f"mlflow ui --backend-store-uri sqlite:///{os.path.abspath(cfg.runs_dir)}/mlflow.db")
+    return 0
+
+
+def _tables(args: argparse.Namespace) -> int:
+    from swarmcast.experiments.tables import build_tables
+
+    print(build_tables(args.runs, args.preset, args.out or os.path.join(args.runs, "report", args.preset),
+                       args.format))
+    return 0
+
+
+def _reproduce(args: argparse.Namespace) -> int:
+    from swarmcast.core.config import ConfigError
+    from swarmcast.experiments.reproduce import SWEEP_ORDER, reproduce
+
+    sweeps = tuple(s.strip() for s in args.sweeps.split(",")) if args.sweeps else SWEEP_ORDER
+    unknown = [s for s in sweeps if s not in SWEEP_ORDER]
+    if unknown:
+        print(f"swarmcast reproduce: unknown sweeps {unknown}; known: {', '.join(SWEEP_ORDER)}", file=sys.stderr)
+        return 2
+    try:
+        report = reproduce(args.preset, sweeps, args.runs)
+    except (ConfigError, FileNotFoundError) as err:
+        print(f"swarmcast reproduce: {err}", file=sys.stderr)
+        return 2
+    runs = os.path.abspath(args.runs)
+    print(report)
+    print(f"\nreport folder: {runs}/report/{args.preset}  (tables.md, tables.tex, figures, GIFs)")
+    print(f"MLflow UI:     mlflow ui --backend-store-uri sqlite:///{runs}/mlflow.db   then open http://127.0.0.1:5000")
+    return 0
+
+
+def _plugins(args: argparse.Namespace) -> int:
+    from swarmcast.cli.plugins import list_plugins
+
+    print(list_plugins(args.kind))
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    # Small batched factorisations (the QP solvers) run several times slower with 2 intra-op threads
+    # than with 1 on small CPUs; scale out with ranks instead. Set OMP_NUM_THREADS to override.
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] in LIGHTNING_COMMANDS:
+        from swarmcast.train.cli import main as lightning_main
+
+        return lightning_main(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command == "simulate":
+        return _simulate(args)
+    if args.command == "sweep":
+        return _sweep(args)
+    if args.command == "tables":
+        return _tables(args)
+    if args.command == "reproduce":
+        return _reproduce(args)
+    if args.command == "plugins":
+        if args.plugins_command != "list":
+            parser.parse_args(["plugins", "--help"])
+        return _plugins(args)
+    parser.print_help()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

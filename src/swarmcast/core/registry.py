@@ -1,0 +1,382 @@
+"""Plugin discovery: predictors, controllers and channels found through entry points.
+
+A plugin is a class that some installed distribution declares under the entry-point group
+``swarmcast.<kind>`` (``swarmcast.predictors``, ``swarmcast.controllers``, ``swarmcast.channels``),
+with the entry-point name equal to the class name::
+
+    [project.entry-points."swarmcast.predictors"]
+    Oracle = "swarmcast_plugins.predictors.oracle:Oracle"
+
+Discovery reads metadata only, lazily, on first use (never at import), so ``swarmcast`` imports fast
+and a broken third-party package cannot break it. A plugin that fails to load (import error, name
+mismatch, wrong base class, the same name declared by two distributions) is recorded with status
+``'error'``, warned about once with :class:`PluginLoadWarning`, and fails only when asked for: then
+:meth:`Registry.get` raises :class:`PluginError` naming the entry point, the distribution and the
+original error.
+
+Example:
+    >>> from swarmcast.core.registry import registry
+    >>> reg = registry("predictors")
+    >>> "Oracle" in reg.names()
+    True
+    >>> reg.get("Oracel")  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    swarmcast.core.registry.PluginError: no predictors plugin named 'Oracel' ...; did you mean 'Oracle'? ...
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import functools
+import importlib
+import importlib.metadata as metadata
+import re
+import threading
+import warnings
+from collections.abc import Iterable
+from typing import Literal, get_args
+
+Kind = Literal["predictors", "controllers", "channels"]
+Status = Literal["ok", "error", "not loaded"]
+
+KINDS: tuple[Kind, ...] = get_args(Kind)
+GROUP_PREFIX = "swarmcast"
+
+
+class PluginError(LookupError):
+    """A plugin was asked for and cannot be provided (unknown, broken or ambiguous name).
+
+    A :class:`LookupError` so ``except LookupError`` callers keep working, but not a
+    :class:`KeyError`, whose ``str`` would wrap this multi-part message in quotes.
+    """
+
+
+class PluginLoadWarning(UserWarning):
+    """A discovered plugin could not be loaded; the registry keeps going without it."""
+
+
+@dataclasses.dataclass
+class PluginRecord:
+    """What is known about one declared plugin (one entry point of one distribution)."""
+
+    name: str
+    kind: Kind
+    value: str  # "module:attr", as declared
+    distribution: str | None  # None when the entry point carries no distribution
+    version: str | None
+    status: Status = "not loaded"
+    error: str | None = None
+    cls: type | None = None
+    # Kept for ``raise ... from`` and to load exactly what was declared; not part of equality.
+    entry_point: metadata.EntryPoint | None = dataclasses.field(default=None, repr=False, compare=False)
+    exception: BaseException | None = dataclasses.field(default=None, repr=False, compare=False)
+
+    @property
+    def declaration(self) -> str:
+        """The entry point as written in metadata, ``"Name = module:attr"``."""
+        return f"{self.name} = {self.value}"
+
+    @property
+    def provider(self) -> str:
+        """``"dist version"`` for messages, or ``"unknown distribution"``."""
+        if self.distribution is None:
+            return "unknown distribution"
+        return f"{self.distribution} {self.version}" if self.version else self.distribution
+
+
+def group_name(kind: Kind) -> str:
+    """The entry-point group a kind is discovered from, e.g. ``'swarmcast.predictors'``."""
+    return f"{GROUP_PREFIX}.{kind}"
+
+
+def _check_kind(kind: str) -> Kind:
+    # Literal types are not enforced at run time; a typo here would silently find nothing.
+    if kind not in KINDS:
+        raise ValueError(f"unknown plugin kind {kind!r}; expected one of {', '.join(KINDS)}")
+    return kind  # type: ignore[return-value]
+
+
+def _normalize_dist(name: str) -> str:
+    # PEP 503 normalisation: "My_Dist" and "my-dist" are one distribution.
+    return re.sub(r"[-_.]+", "-", name).lower()
+
+
+def _describe_exception(exc: BaseException) -> str:
+    # One line, so tables and messages stay readable; the full traceback stays on ``exception``.
+    return " ".join(f"{type(exc).__name__}: {exc}".split())
+
+
+def _qualified(obj: object) -> str:
+    return f"{getattr(obj, '__module__', '?')}.{getattr(obj, '__qualname__', repr(obj))}"
+
+
+class Registry:
+    """The plugins of one kind, discovered lazily from an entry-point group.
+
+    Args:
+        kind: which plugins: ``'predictors'``, ``'controllers'`` or ``'channels'``.
+        base: if given, a loaded class that is not a subclass of it is a load error.
+        group: entry-point group to read instead of ``swarmcast.<kind>`` (tests scope discovery
+            with it so the installed plugins do not interfere).
+    """
+
+    def __init__(self, kind: Kind, base: type | None = None, group: str | None = None) -> None:
+        self.kind: Kind = _check_kind(kind)
+        self.base = base
+        self.group = group if group is not None else group_name(kind)
+        self._records: list[PluginRecord] | None = None  # None until discovered
+        self._warned: set[int] = set()  # ids of records already warned about
+        # Discovery and loading mutate shared records; a lock keeps concurrent first uses sane.
+        self._lock = threading.RLock()
+
+    def __repr__(self) -> str:
+        state = "undiscovered" if self._records is None else f"{len(self._records)} records"
+        return f"Registry(kind={self.kind!r}, group={self.group!r}, {state})"
+
+    # --- discovery ----------------------------------------------------------------------------
+
+    def _discover(self) -> list[PluginRecord]:
+        with self._lock:
+            if self._records is None:
+                self._records = _mark_duplicates(_read_entry_points(self.group, self.kind), self.group)
+            return self._records
+
+    def names(self) -> list[str]:
+        """Sorted, unique names of every declared plugin (broken ones included); loads nothing."""
+        return sorted({r.name for r in self._discover()})
+
+    def records(self) -> list[PluginRecord]:
+        """Every declared plugin, sorted by name then distribution; loads nothing."""
+        return list(self._discover())
+
+    def __contains__(self, name: object) -> bool:
+        return any(r.name == name for r in self._discover())
+
+    # --- loading ------------------------------------------------------------------------------
+
+    def load_all(self, warn: bool = True) -> list[PluginRecord]:
+        """Try to load every plugin; returns the records with status ``'ok'`` or ``'error'``.
+
+        ``warn=False`` is for callers that show the errors themselves (the plugin table).
+        """
+        with self._lock:
+            for record in self._discover():
+                self._load(record)
+                if warn:
+                    self._warn_once(record)
+            return self.records()
+
+    def get(self, name: str) -> type:
+        """The plugin class called ``name``; raises :class:`PluginError` if unknown or broken."""
+        with self._lock:
+            matches = [r for r in self._discover() if r.name == name]
+            if not matches:
+                raise PluginError(self._unknown_message(name))
+            record = matches[0]  # duplicates all carry the same error, naming every provider
+            self._load(record)
+            self._warn_once(record)
+            if record.status != "ok" or record.cls is None:
+                raise PluginError(self._broken_message(record)) from record.exception
+            return record.cls
+
+    def _load(self, record: PluginRecord) -> None:
+        # Each record is loaded at most once; a failure is cached so it is not re-imported and
+        # re-warned on every request.
+        if record.status != "not loaded":
+            return
+        try:
+            obj = _load_entry_point(record)
+        except Exception as exc:  # any import-time failure of third-party code must be contained
+            _fail(record, _describe_exception(exc), exc)
+            return
+        problem = self._check_loaded(record, obj)
+        if problem is not None:
+            _fail(record, problem)
+            return
+        record.cls = obj
+        record.status = "ok"
+
+    def _check_loaded(self, record: PluginRecord, obj: object) -> str | None:
+        if not isinstance(obj, type):
+            return f"{record.value} is a {type(obj).__name__}, not a class"
+        if obj.__name__ != record.name:
+            # Configs refer to plugins by class name; a differing entry-point name would make the
+            # same plugin answer to two names depending on the path taken.
+            return (
+                f"entry-point name {record.name!r} does not match the class name {obj.__name__!r} "
+                f"of {record.value}; the entry point must be named {obj.__name__!r}"
+            )
+        if self.base is not None and not issubclass(obj, self.base):
+            return f"{_qualified(obj)} is not a subclass of the expected base {_qualified(self.base)}"
+        return None
+
+    def _warn_once(self, record: PluginRecord) -> None:
+        if record.status != "error" or id(record) in self._warned:
+            return
+        self._warned.add(id(record))
+        warnings.warn(
+            f"{self.group} plugin {record.declaration!r} from {record.provider} cannot be used: "
+            f"{record.error}",
+            PluginLoadWarning,
+            stacklevel=3,  # past _warn_once and get/load_all, to the caller's line
+        )
+
+    # --- messages -----------------------------------------------------------------------------
+
+    def _unknown_message(self, name: str) -> str:
+        known = self.names()
+        message = f"no {self.kind} plugin named {name!r} in entry-point group {self.group!r}"
+        suggestion = _suggest(name, known)
+        if suggestion is not None:
+            message += f"; did you mean {suggestion!r}?"
+        return f"{message} Known {self.kind}: {', '.join(known) if known else '(none installed)'}"
+
+    def _broken_message(self, record: PluginRecord) -> str:
+        return (
+            f"{self.kind} plugin {record.name!r} (entry point {record.declaration!r} in group "
+            f"{self.group!r}, distribution {record.provider}) cannot be loaded: {record.error}"
+        )
+
+
+def _read_entry_points(group: str, kind: Kind) -> list[PluginRecord]:
+    """One record per distinct (name, value, distribution) declared in ``group``."""
+    seen: set[tuple[str, str, str | None]] = set()
+    records: list[PluginRecord] = []
+    for ep in metadata.entry_points(group=group):
+        dist = getattr(ep, "dist", None)
+        dist_name: str | None = dist.name if dist is not None else None
+        # The same distribution can be visible twice (editable finder + a stale dist-info on
+        # sys.path); that is one plugin, not a clash.
+        key = (ep.name, ep.value, _normalize_dist(dist_name) if dist_name else None)
+        if key in seen:
+            continue
+        seen.add(key)
+        records.append(
+            PluginRecord(
+                name=ep.name,
+                kind=kind,
+                value=ep.value,
+                distribution=dist_name,
+                version=dist.version if dist is not None else None,
+                entry_point=ep,
+            )
+        )
+    records.sort(key=lambda r: (r.name, r.distribution or "", r.value))
+    return records
+
+
+def _mark_duplicates(records: list[PluginRecord], group: str) -> list[PluginRecord]:
+    """Mark every record whose name is declared more than once as an error naming all providers."""
+    by_name: dict[str, list[PluginRecord]] = {}
+    for record in records:
+        by_name.setdefault(record.name, []).append(record)
+    for name, clash in by_name.items():
+        if len(clash) < 2:
+            continue
+        providers = " and ".join(f"{r.provider} ({r.value})" for r in clash)
+        message = (
+            f"plugin name {name!r} is declared more than once in group {group!r}: by {providers}; "
+            f"uninstall one of them or rename its entry point and class"
+        )
+        for record in clash:
+            _fail(record, message)
+    return records
+
+
+def _fail(record: PluginRecord, message: str, exc: BaseException | None = None) -> None:
+    record.status = "error"
+    record.error = message
+    record.exception = exc
+    record.cls = None
+
+
+def _load_entry_point(record: PluginRecord) -> object:
+    if record.entry_point is not None:
+        return record.entry_point.load()
+    return _import_dotted(record.value.replace(":", "."))
+
+
+def _suggest(name: str, known: list[str]) -> str | None:
+    # Case slips ("oracle") are the most common typo; difflib catches the rest.
+    by_lower = {k.lower(): k for k in known}
+    if name.lower() in by_lower:
+        return by_lower[name.lower()]
+    close = difflib.get_close_matches(name, known, n=1, cutoff=0.6)
+    return close[0] if close else None
+
+
+def _import_dotted(path: str) -> object:
+    """Import ``pkg.module.Attr[.Nested]``: the longest importable module prefix, then attributes."""
+    parts = path.split(".")
+    for split in range(len(parts) - 1, 0, -1):
+        module_name = ".".join(parts[:split])
+        try:
+            obj: object = importlib.import_module(module_name)
+        except ModuleNotFoundError as exc:
+            # Only "this prefix is not a module" means try a shorter one; a missing dependency
+            # inside an existing module is a real error and must surface.
+            if exc.name is not None and (module_name == exc.name or module_name.startswith(exc.name + ".")):
+                continue
+            raise
+        for attr in parts[split:]:
+            obj = getattr(obj, attr)
+        return obj
+    raise ModuleNotFoundError(f"no importable module in {path!r}", name=parts[0])
+
+
+@functools.cache
+def registry(kind: Kind) -> Registry:
+    """The shared registry of ``kind`` (one per kind per process; see :func:`clear_cache`)."""
+    return Registry(kind)
+
+
+def clear_cache() -> None:
+    """Forget discovered plugins, so newly installed distributions (or test fixtures) are seen."""
+    registry.cache_clear()
+    importlib.invalidate_caches()  # also drops importlib.metadata's per-path directory caches
+
+
+def resolve_class_path(kind: Kind, class_path: str, base: type | None = None) -> type:
+    """A plugin class from a short entry-point name (``'Oracle'``) or a dotted path.
+
+    Dotted paths (``'pkg.module.Class'`` or ``'pkg.module:Class'``) are imported directly, so
+    unregistered classes (a notebook's, a test's) work too. Raises :class:`PluginError`.
+    """
+    _check_kind(kind)
+    if "." not in class_path and ":" not in class_path:
+        cls = registry(kind).get(class_path)
+    else:
+        cls = _resolve_dotted(kind, class_path)
+    if base is not None and not issubclass(cls, base):
+        raise PluginError(
+            f"{class_path!r} resolved to {_qualified(cls)}, not a subclass of {_qualified(base)}"
+        )
+    return cls
+
+
+def _resolve_dotted(kind: Kind, class_path: str) -> type:
+    try:
+        obj = _import_dotted(class_path.replace(":", "."))
+    except Exception as exc:
+        raise PluginError(f"cannot import {kind} class {class_path!r}: {_describe_exception(exc)}") from exc
+    if not isinstance(obj, type):
+        raise PluginError(f"{class_path!r} is a {type(obj).__name__}, not a class")
+    return obj
+
+
+def plugin_versions(kinds: Iterable[Kind] | None = None) -> dict[str, str]:
+    """``{plugin name: 'dist==version'}`` for manifests and run tags; reads metadata, imports nothing.
+
+    A name declared by several distributions maps to all of them, comma separated, so the
+    ambiguity is visible in the manifest rather than hidden.
+    """
+    providers: dict[str, list[str]] = {}
+    for kind in kinds if kinds is not None else KINDS:
+        for record in registry(kind).records():
+            pin = f"{record.distribution or 'unknown'}=={record.version or 'unknown'}"
+            pins = providers.setdefault(record.name, [])
+            if pin not in pins:
+                pins.append(pin)
+    return {name: ", ".join(pins) for name, pins in sorted(providers.items())}

@@ -1,0 +1,348 @@
+"""Predictor training data: a simulated dataset as (ego, target, step) samples for Lightning.
+
+``PredictionDataModule`` loads a dataset folder (``docs/dataset.md``), refuses one whose horizon,
+history or drone count does not fit the model, splits the train split into train/val **by
+scenario** (never by step: consecutive steps of a scenario are nearly identical), and serves
+``swarmcast.data.features`` TensorDict batches ``[b]``. Features are pre-built once at ``setup`` when
+they fit in ``prebuild_max_bytes`` (≈8.7 kB per sample with 14 drones), otherwise each batch is
+built from the sample index on the fly. Training batches get the previous-plan noise
+augmentation, drawn fresh for every batch (so fresh every epoch).
+
+Example:
+    >>> from swarmcast.data.datamodule import PredictionDataModule
+    >>> dm = PredictionDataModule("datasets/tiny", batch_size=64, max_samples=10_000)
+    >>> dm.features.history
+    20
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+import lightning as L
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torch.utils.data import DataLoader, Dataset, get_worker_info
+
+from swarmcast.core import keys
+from swarmcast.core.config import from_mapping
+from swarmcast.data.manifest import DatasetError, read_manifest
+from swarmcast.data.shards import load_episodes
+from swarmcast.data.features import (
+    EPISODE_KEYS,
+    FeatureConfig,
+    add_prev_pred_noise,
+    build_features,
+    check_episodes,
+    sample_index,
+    sample_nbytes,
+)
+
+# What the KKT loss reads besides the features: j's state, pinned reference and start position.
+KKT_EPISODE_KEYS = (keys.AGENT_VEL, keys.AGENT_REFERENCE, keys.AGENT_POS)
+
+
+class PredictionSamples(Dataset):
+    """Map-style dataset of predictor samples; ``__getitems__`` returns one TensorDict ``[b]``.
+
+    Holds either pre-built ``features [B]`` or only ``episodes`` + ``index [B, 4]`` and builds per
+    batch. ``augment`` adds the previous-plan noise to every fetched batch with a generator seeded
+    from ``config.seed`` (in a worker: from the worker's per-epoch seed), so the noise is fresh
+    each epoch and reproducible for a given seed.
+
+    Example:
+        >>> # ds = PredictionSamples(episodes, sample_index(episodes), FeatureConfig())
+        >>> # ds.__getitems__([0, 1]).batch_size  -> torch.Size([2])
+    """
+
+    def __init__(
+        self,
+        episodes: TensorDictBase,
+        index: torch.Tensor,
+        config: FeatureConfig,
+        features: TensorDictBase | None = None,
+        augment: bool = False,
+        kkt: bool = False,
+    ) -> None:
+        self.episodes, self.index, self.config = episodes, index, config
+        self.features, self.augment, self.kkt = features, augment, kkt
+        self._generator: torch.Generator | None = None
+        self._generator_key: int | None = None
+
+    def __len__(self) -> int:
+        return int(self.index.shape[0])
+
+    def _noise_generator(self) -> torch.Generator:
+        info = get_worker_info()
+        key = self.config.seed if info is None else int(info.seed) % 2**63
+        if self._generator is None or self._generator_key != key:
+            self._generator = torch.Generator().manual_seed(key)
+            self._generator_key = key
+        return self._generator
+
+    def __getitems__(self, indices: list[int]) -> TensorDict:
+        rows = torch.as_tensor(indices, dtype=torch.int64)
+        if self.features is not None:
+            batch = self.features[rows]  # a copy: the noise below never touches the stored features
+        else:
+            batch = build_features(self.episodes, self.index[rows], self.config)
+        if self.augment:
+            add_prev_pred_noise(batch, self.config, self._noise_generator())
+        if self.kkt:
+            batch.set("kkt", kkt_entries(self.episodes, self.index[rows], self.config))
+        return batch
+
+    def __getitem__(self, i: int) -> TensorDict:
+        return self.__getitems__([i])[0]
+
+
+def kkt_entries(episodes: TensorDictBase, index: torch.Tensor, config: FeatureConfig) -> TensorDict:
+    """What the KKT loss needs for primary samples ``index [b,4] = (s,k,i,j)`` (predictors.md §4.1).
+
+    - ``slots`` ``[b,K]``: the predictor inputs of j's neighbours ``N_j(k)`` as observed by i
+      (invalid slots repeat j and are ignored through ``slot_valid``)
+    - ``slot_valid``, ``slot_is_ego`` ``[b,K]`` bool; ``ego_plan`` ``[b,P,3]`` (i knows its own plan)
+    - ``qp``: target j's DMPC QP inputs at k (``swarmcast.dmpc.kkt.target_qp_inputs``) without neighbour plans
+    """
+    from swarmcast.core import keys
+    from swarmcast.dmpc.kkt import target_qp_inputs
+
+    inputs, nbrs = target_qp_inputs(episodes, index)
+    b, K = nbrs.shape
+    valid = nbrs >= 0
+    slot_index = index[:, None, :].expand(b, K, 4).clone()
+    slot_index[..., 3] = torch.where(valid, nbrs, index[:, None, 3])
+    slots = build_features(episodes, slot_index.reshape(b * K, 4), config).reshape(b, K)
+    s, k, i = index[:, 0], index[:, 1], index[:, 2]
+    qp = TensorDict({name: getattr(inputs, name) for name in (
+        "pos", "vel", "reference", "own_plan", "neighbour_pos", "neighbour_vel", "neighbour_valid",
+        "obstacle_center", "obstacle_axes", "goal")}, batch_size=[b])
+    return TensorDict({
+        "slots": slots, "slot_valid": valid, "slot_is_ego": nbrs == i[:, None],
+        "ego_plan": episodes[keys.AGENT_PLAN][s, k, i].to(torch.float64), "qp": qp,
+    }, batch_size=[b])
+
+
+def collate_samples(batch: TensorDictBase | list[TensorDictBase]) -> TensorDictBase:
+    """DataLoader collate: a batch from ``__getitems__`` passes through; single samples are stacked."""
+    if isinstance(batch, TensorDictBase):
+        return batch
+    return torch.stack(list(batch), dim=0)
+
+
+@dataclasses.dataclass
+class SplitSummary:
+    """What ``setup`` selected: scenarios (rows of the loaded split) and sample counts."""
+
+    train_scenarios: list[int]
+    val_scenarios: list[int]
+    test_source: str
+    samples: dict[str, int]
+    available: dict[str, int]
+    prebuilt: bool
+    sample_bytes: int
+
+
+class PredictionDataModule(L.LightningDataModule):
+    """Train/val/test/predict loaders of §1 feature TensorDicts from a ``swarmcast simulate`` dataset.
+
+    Batches are TensorDicts ``[b]`` with the keys of :func:`swarmcast.data.features.build_features`.
+
+    Args:
+        dataset: dataset folder written by ``swarmcast simulate``.
+        batch_size: samples per batch.
+        val_fraction: share of the train split's scenarios held out for validation (by scenario,
+            deterministic in ``seed``; at least one scenario each way when > 0).
+        successful_only: keep only episodes flagged ``("episode","success")`` (the paper trains on
+            successful episodes only); applies to the test split too.
+        max_samples: cap on training samples (a deterministic random subset); val and test keep
+            the same fraction of theirs. ``None`` keeps all.
+        features: :class:`FeatureConfig` or a mapping of its fields; ``history``/``horizon`` left
+            out default to ``expected_history``/``expected_horizon``.
+        expected_horizon: plan samples P the model predicts; a dataset with another P is refused.
+        expected_history: history steps H the model reads; must equal ``features.history``.
+        expected_max_agents: padded drone count N the model expects (``None``: any N ≤
+            ``features.max_swarm + 1``).
+        seed: seed of the scenario split, the subsample and the shuffling.
+        num_workers: DataLoader worker processes.
+        prebuild_max_bytes: pre-build all selected features at ``setup`` if they take at most this
+            many bytes, else build every batch from the index.
+        kkt: add the ``("kkt", ...)`` entries the KKT loss needs to every batch (:func:`kkt_entries`).
+    """
+
+    def __init__(
+        self,
+        dataset: str,
+        batch_size: int = 256,
+        val_fraction: float = 0.2,
+        successful_only: bool = True,
+        max_samples: int | None = None,
+        features: FeatureConfig | dict[str, Any] | None = None,
+        expected_horizon: int = 16,
+        expected_history: int = 20,
+        expected_max_agents: int | None = None,
+        seed: int = 0,
+        num_workers: int = 0,
+        prebuild_max_bytes: int = 4 * 2**30,
+        kkt: bool = False,
+    ) -> None:
+        super().__init__()
+        if batch_size < 1:
+            raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+        if not 0.0 <= val_fraction < 1.0:
+            raise ValueError(f"val_fraction must be in [0, 1), got {val_fraction}")
+        if max_samples is not None and max_samples < 1:
+            raise ValueError(f"max_samples must be >= 1 or null, got {max_samples}")
+        if num_workers < 0:
+            raise ValueError(f"num_workers must be >= 0, got {num_workers}")
+        self.dataset = str(dataset)
+        self.batch_size, self.val_fraction, self.successful_only = batch_size, val_fraction, successful_only
+        self.max_samples, self.seed, self.num_workers = max_samples, seed, num_workers
+        self.expected_horizon, self.expected_history = expected_horizon, expected_history
+        self.expected_max_agents, self.prebuild_max_bytes = expected_max_agents, prebuild_max_bytes
+        self.kkt = kkt
+        self.features = self._feature_config(features)
+        self.save_hyperparameters(ignore=["features"])
+        self.hparams["features"] = dataclasses.asdict(self.features)  # plain mapping: YAML/MLflow friendly
+        self.summary: SplitSummary | None = None
+        self._sets: dict[str, PredictionSamples] = {}
+
+    def _feature_config(self, features: FeatureConfig | dict[str, Any] | None) -> FeatureConfig:
+        if isinstance(features, FeatureConfig):
+            cfg = features
+        else:
+            given = dict(features or {})
+            given.setdefault("history", self.expected_history)
+            given.setdefault("horizon", self.expected_horizon)
+            cfg = from_mapping(FeatureConfig, given, where="features")
+        if cfg.history != self.expected_history:
+            raise ValueError(f"features.history = {cfg.history} but expected_history = "
+                             f"{self.expected_history}; set both to the history the model reads")
+        if cfg.horizon != self.expected_horizon:
+            raise ValueError(f"features.horizon = {cfg.horizon} but expected_horizon = "
+                             f"{self.expected_horizon}; set both to the horizon the model predicts")
+        return cfg
+
+    # --- setup -------------------------------------------------------------------------------------
+
+    def _load(self, split: str) -> TensorDict:
+        episodes = load_episodes(self.dataset, split, successful_only=self.successful_only)
+        extra = KKT_EPISODE_KEYS if self.kkt else ()
+        return episodes.select(*EPISODE_KEYS, *extra, keys.SCENARIO_SEED).to_tensordict()
+
+    def _check(self, manifest: dict[str, Any], episodes: TensorDictBase) -> None:
+        root = self.dataset
+        dt = manifest.get("config", {}).get("model", {}).get("dt")
+        if dt is not None and not math.isclose(float(dt), self.features.dt, rel_tol=1e-9):
+            raise DatasetError(f"dataset {root} was simulated with model.dt = {dt} s but features.dt = "
+                               f"{self.features.dt} s; set features.dt: {dt} or simulate with model.dt = "
+                               f"{self.features.dt}")
+        P = episodes.get(keys.AGENT_PLAN).shape[-2]
+        if P != self.expected_horizon:
+            raise DatasetError(f"dataset {root} has plans of horizon P = {P} but expected_horizon = "
+                               f"{self.expected_horizon}; use a dataset simulated with P = "
+                               f"{self.expected_horizon} or set expected_horizon (and the model's horizon) "
+                               f"to {P}")
+        N = episodes.get(keys.AGENT_MASK).shape[1]
+        if self.expected_max_agents is not None and N != self.expected_max_agents:
+            raise DatasetError(f"dataset {root} pads swarms to N = {N} drones but expected_max_agents = "
+                               f"{self.expected_max_agents}; use a dataset with scenario.max_agents = "
+                               f"{self.expected_max_agents} or set expected_max_agents: {N}")
+        try:
+            check_episodes(episodes, self.features)
+        except ValueError as err:
+            raise DatasetError(f"dataset {root}: {err}") from err
+
+    def _split_scenarios(self, n: int) -> tuple[list[int], list[int]]:
+        if self.val_fraction == 0:
+            return list(range(n)), []
+        if n < 2:
+            raise DatasetError(f"dataset {self.dataset} has {n} usable train scenario(s); a validation "
+                               "split by scenario needs >= 2: simulate more scenarios, set successful_only: "
+                               "false, or set val_fraction: 0")
+        n_val = min(max(1, round(self.val_fraction * n)), n - 1)
+        perm = torch.randperm(n, generator=torch.Generator().manual_seed(self.seed)).tolist()
+        return sorted(perm[n_val:]), sorted(perm[:n_val])
+
+    def _subsample(self, index: torch.Tensor, fraction: float, salt: int) -> torch.Tensor:
+        keep = min(index.shape[0], math.ceil(fraction * index.shape[0]))
+        if keep >= index.shape[0]:
+            return index
+        gen = torch.Generator().manual_seed(self.seed * 1000 + salt)
+        pick = torch.randperm(index.shape[0], generator=gen)[:keep].sort().values  # sorted: locality
+        return index[pick]
+
+    def setup(self, stage: str | None = None) -> None:
+        """Load, check, split and (if it fits) pre-build; idempotent across stages."""
+        if self._sets:
+            return
+        manifest = read_manifest(self.dataset)
+        train_eps = self._load("train")
+        if train_eps.batch_size[0] == 0:
+            which = "successful " if self.successful_only else ""
+            raise DatasetError(f"dataset {self.dataset} has no {which}episodes in its train split; simulate "
+                               "more or longer episodes (the swarm needs ~150 steps to reach the goal) or "
+                               "set successful_only: false")
+        self._check(manifest, train_eps)
+        train_ids, val_ids = self._split_scenarios(train_eps.batch_size[0])
+        none = torch.zeros(0, 4, dtype=torch.int64)
+        indices = {"train": sample_index(train_eps, scenarios=train_ids),
+                   "val": sample_index(train_eps, scenarios=val_ids) if val_ids else none}
+        sources: dict[str, TensorDictBase] = {"train": train_eps, "val": train_eps}
+        test_source = "val"
+        if int(manifest.get("shards", {}).get("test", 0) or 0) > 0:
+            test_eps = self._load("test")
+            if test_eps.batch_size[0] > 0:
+                self._check(manifest, test_eps)
+                sources["test"], indices["test"], test_source = test_eps, sample_index(test_eps), "test"
+        if test_source == "val":
+            sources["test"], indices["test"] = train_eps, indices["val"]
+        available = {name: int(idx.shape[0]) for name, idx in indices.items()}
+        if self.max_samples is not None and available["train"] > 0:
+            fraction = min(1.0, self.max_samples / available["train"])
+            indices = {name: self._subsample(idx, fraction, salt)
+                       for salt, (name, idx) in enumerate(indices.items())}
+        per_sample = sample_nbytes(train_eps, self.features)
+        distinct = [n for n in ("train", "val", "test") if n != "test" or test_source == "test"]
+        total = per_sample * sum(int(indices[n].shape[0]) for n in distinct)
+        prebuilt = total <= self.prebuild_max_bytes
+        for name in ("train", "val", "test"):
+            if name == "test" and test_source == "val":
+                features = self._sets["val"].features
+            else:
+                features = build_features(sources[name], indices[name], self.features) if prebuilt else None
+            self._sets[name] = PredictionSamples(sources[name], indices[name], self.features, features,
+                                                 augment=name == "train", kkt=self.kkt)
+        counts = {n: len(s) for n, s in self._sets.items()}
+        self.summary = SplitSummary(train_ids, val_ids, test_source, counts, available, prebuilt, per_sample)
+
+    # --- loaders -----------------------------------------------------------------------------------
+
+    def _loader(self, name: str, shuffle: bool) -> DataLoader:
+        if not self._sets:
+            raise RuntimeError("call setup() before asking for a dataloader (the Trainer does it for you)")
+        return DataLoader(
+            self._sets[name], batch_size=self.batch_size, shuffle=shuffle, collate_fn=collate_samples,
+            num_workers=self.num_workers, persistent_workers=False,
+            generator=torch.Generator().manual_seed(self.seed) if shuffle else None,
+        )
+
+    def train_dataloader(self) -> DataLoader:
+        return self._loader("train", shuffle=True)
+
+    def val_dataloader(self) -> DataLoader:
+        return self._loader("val", shuffle=False)
+
+    def test_dataloader(self) -> DataLoader:
+        return self._loader("test", shuffle=False)
+
+    def predict_dataloader(self) -> DataLoader:
+        return self._loader("test", shuffle=False)
+
+    def dataset_for(self, name: str) -> PredictionSamples:
+        """The ``"train"``, ``"val"`` or ``"test"`` samples (after :meth:`setup`)."""
+        if name not in self._sets:
+            raise KeyError(f"no split {name!r} (call setup() first); have {sorted(self._sets)}")
+        return self._sets[name]

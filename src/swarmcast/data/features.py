@@ -1,0 +1,332 @@
+"""Per-sample predictor features (``predictors.md`` §1) built from stored episodes, fully vectorised.
+
+A sample is ``(scenario s, step k, ego i, target j)`` with ``j`` one of ``i``'s comm neighbours at
+``k`` (``("agents","neighbours")``), over real drones only: every directed neighbour pair at every
+step. :func:`sample_index` enumerates them as ``[B, 4]`` int64 rows; :func:`build_features` turns
+any set of rows into the §1 TensorDict ``[B]`` with gathers over the flattened ``[S, T, N]`` axes
+(Python loops only over the ``H + 1`` history offsets). The paper-scale dataset has ≈1.8 M samples
+of ≈8.7 kB each, so callers that cannot hold them all build per chunk (:func:`iter_sample_chunks`)
+or per batch from the index (``swarmcast.data.datamodule``).
+
+Frames (``keys`` "target frame"): world axes, origin ``o = p̂_j(k)`` (sensed), positions
+``(p − o) / S_P``, velocities ``/ S_V``. The sender's VAE input ``("sender","plan")`` uses the same
+sensed origin (j's DMPC plans from its sensed position too, so that is what j knows of itself),
+and ``("message","origin") = o`` is the origin the receiver adds back for a fresh message.
+
+Example:
+    >>> from swarmcast.data.features import FeatureConfig
+    >>> cfg = FeatureConfig()
+    >>> cfg.history, cfg.horizon, cfg.graph_nodes
+    (20, 16, 5)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Iterator, Sequence
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+
+from swarmcast.core import keys
+from swarmcast.core.keys import S_P, S_V, NestedKey
+
+#: Episode keys the builder reads (select them to drop the rest of a dataset from memory).
+EPISODE_KEYS: tuple[NestedKey, ...] = (
+    keys.AGENT_MASK, keys.AGENT_POS_MEASURED, keys.AGENT_PLAN, keys.AGENT_NEIGHBOURS,
+    keys.OBSTACLE_CENTER, keys.OBSTACLE_AXES, keys.SCENARIO_GOAL,
+)
+
+
+@dataclasses.dataclass
+class FeatureConfig:
+    """What the feature builder produces.
+
+    Attributes:
+        history: H, past steps; buffers hold H + 1 positions ``k−H … k``, the graph H steps.
+        horizon: P, plan samples (must match the dataset's plans).
+        n_neighbours: graph neighbours of the target (nodes = ``n_neighbours + 1``); must equal the
+            dataset's neighbour slots K.
+        max_swarm: LIA's other-UAV slots (``N − 1`` padded up to this).
+        dt: ΔT in seconds (velocities are ``Δp̂ / ΔT``); must match the dataset's ``model.dt``.
+        include_goal: write ``("context","goal")``; ``False`` drops the key (strict paper inputs).
+        prev_pred_noise: std (m) of the Gaussian noise added to the ground-truth previous plan when a
+            generator is given (training augmentation imitating closed-loop prediction errors).
+        prev_pred_noise_fraction: share of the valid samples that get that noise.
+        seed: seed for the augmentation generator of the data module.
+    """
+
+    history: int = 20
+    horizon: int = 16
+    n_neighbours: int = 4
+    max_swarm: int = 13
+    dt: float = 0.2
+    include_goal: bool = True
+    prev_pred_noise: float = 0.25
+    prev_pred_noise_fraction: float = 0.5
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    def validate(self) -> None:
+        if self.history < 1:
+            raise ValueError(f"features.history must be >= 1 step, got {self.history}")
+        if self.horizon < 2:
+            raise ValueError(f"features.horizon must be >= 2 (re-alignment extrapolates), got {self.horizon}")
+        if self.n_neighbours < 1:
+            raise ValueError(f"features.n_neighbours must be >= 1, got {self.n_neighbours}")
+        if self.max_swarm < 1:
+            raise ValueError(f"features.max_swarm must be >= 1, got {self.max_swarm}")
+        if not self.dt > 0:
+            raise ValueError(f"features.dt must be > 0 seconds, got {self.dt}")
+        if not self.prev_pred_noise >= 0:
+            raise ValueError(f"features.prev_pred_noise must be >= 0 metres, got {self.prev_pred_noise}")
+        if not 0.0 <= self.prev_pred_noise_fraction <= 1.0:
+            raise ValueError("features.prev_pred_noise_fraction must be in [0, 1], got "
+                             f"{self.prev_pred_noise_fraction}")
+
+    @property
+    def graph_nodes(self) -> int:
+        """Nodes per graph step: the target plus its ``n_neighbours``."""
+        return self.n_neighbours + 1
+
+
+def check_episodes(episodes: TensorDictBase, config: FeatureConfig) -> None:
+    """``ValueError`` naming both values and the fix if ``episodes`` cannot give ``config``'s features."""
+    plan = episodes.get(keys.AGENT_PLAN)
+    P, K, N = plan.shape[-2], episodes.get(keys.AGENT_NEIGHBOURS).shape[-1], plan.shape[2]
+    if P != config.horizon:
+        raise ValueError(f"the episodes' plans have horizon P = {P} but features.horizon = {config.horizon}; "
+                         "set features.horizon to the dataset's P or simulate with that horizon")
+    if K != config.n_neighbours:
+        raise ValueError(f"the episodes have K = {K} neighbour slots but features.n_neighbours = "
+                         f"{config.n_neighbours}; set features.n_neighbours = {K} or simulate with "
+                         f"dmpc.n_neighbours = {config.n_neighbours}")
+    if N - 1 > config.max_swarm:
+        raise ValueError(f"the episodes have N = {N} drone slots (N − 1 = {N - 1} others) but "
+                         f"features.max_swarm = {config.max_swarm}; raise features.max_swarm to {N - 1}")
+
+
+def sample_index(
+    episodes: TensorDictBase,
+    steps: slice | None = None,
+    scenarios: Sequence[int] | torch.Tensor | None = None,
+) -> torch.Tensor:
+    """``[B, 4]`` int64 rows ``(s, k, i, j)``: every real ego ``i`` and neighbour ``j`` at every step.
+
+    ``s`` is the row in ``episodes``; ``steps`` restricts ``k`` (a slice of ``range(T)``),
+    ``scenarios`` restricts ``s``. Rows are ordered by ``s, k, i`` and then neighbour slot (nearest
+    first), so a chunk of consecutive rows touches few scenarios.
+    """
+    nbr = episodes.get(keys.AGENT_NEIGHBOURS)  # [S,T,N,K]
+    S, T = nbr.shape[:2]
+    valid = (nbr >= 0) & episodes.get(keys.AGENT_MASK)[:, None, :, None]
+    if steps is not None:
+        keep = torch.zeros(T, dtype=torch.bool)
+        keep[torch.arange(T)[steps]] = True
+        valid = valid & keep[None, :, None, None]
+    if scenarios is not None:
+        keep = torch.zeros(S, dtype=torch.bool)
+        keep[torch.as_tensor(scenarios, dtype=torch.int64)] = True
+        valid = valid & keep[:, None, None, None]
+    s, k, i, slot = valid.nonzero(as_tuple=True)
+    return torch.stack([s, k, i, nbr[s, k, i, slot]], dim=-1)
+
+
+def count_samples(episodes: TensorDictBase) -> int:
+    """Number of samples :func:`sample_index` gives (Σ valid directed neighbour pairs)."""
+    nbr = episodes.get(keys.AGENT_NEIGHBOURS)
+    return int(((nbr >= 0) & episodes.get(keys.AGENT_MASK)[:, None, :, None]).sum())
+
+
+def _flat(x: torch.Tensor) -> torch.Tensor:
+    """``[S, T, N, *F] -> [S·T·N, *F]`` (a view for the stored contiguous tensors)."""
+    return x.reshape(-1, *x.shape[3:])
+
+
+def _take(flat: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
+    """``flat[rows]`` for ``flat [R, *F]`` and any-shaped ``rows``; ``index_select`` is ≈3× faster
+    than advanced indexing on CPU for the millions of rows of a swarm history."""
+    return torch.index_select(flat, 0, rows.reshape(-1)).view(*rows.shape, *flat.shape[1:])
+
+
+def graph_node_ids(episodes: TensorDictBase, index: torch.Tensor, config: FeatureConfig) -> torch.Tensor:
+    """``[B, H, n_neighbours + 1]`` int64 drone ids of the graph nodes (−1 = empty node).
+
+    Graph step ``g`` is time ``max(k − H + 1 + g, 0)``; node 0 is ``j``, nodes 1.. are ``j``'s
+    stored comm neighbours at that time (its nearest by sensed position within comm range).
+    """
+    nbr = episodes.get(keys.AGENT_NEIGHBOURS)
+    T, N = nbr.shape[1:3]
+    s, k, j = index[:, 0:1], index[:, 1:2], index[:, 3:4]
+    t = (k - config.history + 1 + torch.arange(config.history)).clamp_min(0)  # [B,H]
+    ids = _take(_flat(nbr), (s * T + t) * N + j)  # [B,H,K]
+    return torch.cat([j[:, :, None].expand(-1, config.history, 1), ids[..., : config.n_neighbours]], dim=-1)
+
+
+def build_features(
+    episodes: TensorDictBase,
+    index: torch.Tensor,
+    config: FeatureConfig,
+    generator: torch.Generator | None = None,
+) -> TensorDict:
+    """§1 features of the samples ``index [B, 4]`` (rows ``(s, k, i, j)`` into ``episodes``).
+
+    Returns a TensorDict ``[B]`` (float32 unless stated) with ``SAMPLE_INDEX [B,4]``,
+    ``FRAME_ORIGIN``/``MSG_ORIGIN [B,3]`` = p̂_j(k), ``TARGET_POS_HIST [B,H+1,3]``,
+    ``SWARM_POS_HIST [B,H+1,max_swarm,3]`` + ``SWARM_MASK``, ``GRAPH_POS``/``GRAPH_VEL [B,H,5,3]``,
+    ``GRAPH_MASK [B,H,5]``, ``GRAPH_ADJ [B,H,5,5]``, ``OBSTACLE_PARAMS [B,M,6]``, ``CONTEXT_GOAL [B,3]``
+    (if ``include_goal``), ``PREV_PRED_MEAN [B,P,3]`` + ``PREV_PRED_VALID [B]``, ``SENDER_PLAN [B,P,3]``
+    and ``TARGET_PLAN [B,P,3]`` (world). A ``generator`` adds the previous-plan noise augmentation.
+    History times before 0 repeat step 0 (left padding, zero velocity).
+    """
+    check_episodes(episodes, config)
+    index = index.to(torch.int64)
+    B, H, P, Kg = index.shape[0], config.history, config.horizon, config.graph_nodes
+    pm = episodes.get(keys.AGENT_POS_MEASURED).to(torch.float32)
+    plan = episodes.get(keys.AGENT_PLAN).to(torch.float32)
+    nbr = episodes.get(keys.AGENT_NEIGHBOURS)
+    agent_mask = episodes.get(keys.AGENT_MASK)
+    T, N = nbr.shape[1:3]
+    pm_f, plan_f, nbr_f = _flat(pm), _flat(plan), _flat(nbr)
+    s, k, i, j = index.unbind(-1)
+    base = s * T  # row offset of (s, 0)
+    origin = _take(pm_f, (base + k) * N + j)  # [B,3]
+
+    def rel(p: torch.Tensor) -> torch.Tensor:  # world [B,...,3] -> target frame
+        return (p - origin.view(B, *([1] * (p.dim() - 2)), 3)).mul_(1.0 / S_P)
+
+    hist_t = (k[:, None] - H + torch.arange(H + 1)).clamp_min(0)  # [B,H+1], left padding by clamping
+    target_hist = rel(_take(pm_f, (base[:, None] + hist_t) * N + j[:, None]))
+
+    # LIA's other drones: real ones first in id order (padded slots may sit anywhere in N), j removed.
+    order = torch.sort((~agent_mask).to(torch.int8), dim=1, stable=True).indices  # [S,N]
+    order_b = order[s]  # [B,N]
+    not_j = order_b != j[:, None]
+    pick = torch.sort((~not_j).to(torch.int8), dim=1, stable=True).indices[:, : N - 1]
+    others = torch.gather(order_b, 1, pick)  # [B,N-1]
+    swarm_mask = agent_mask[s[:, None], others]
+    swarm = rel(_take(pm_f, (base[:, None, None] + hist_t[:, :, None]) * N + others[:, None, :]))
+    swarm.mul_(swarm_mask[:, None, :, None])  # [B,H+1,N-1,3]; zero the padded slots (stored far away)
+    pad = config.max_swarm - (N - 1)
+    if pad:
+        swarm = torch.cat([swarm, swarm.new_zeros(B, H + 1, pad, 3)], dim=2)
+        swarm_mask = torch.cat([swarm_mask, swarm_mask.new_zeros(B, pad)], dim=1)
+
+    # Graph per history step k−H+1 … k: node ids from the stored comm neighbours at that step.
+    node = graph_node_ids(episodes, index, config)  # [B,H,5]
+    node_ok = node >= 0
+    safe = node.clamp_min(0)
+    t_now, t_prev = hist_t[:, 1:, None], hist_t[:, :-1, None]  # [B,H,1]
+    row_now = (base[:, None, None] + t_now) * N + safe
+    p_now = _take(pm_f, row_now)
+    # Id-tracked velocity: each node's own previous position, whatever slot it held then.
+    p_prev = _take(pm_f, (base[:, None, None] + t_prev) * N + safe)
+    graph_vel = (p_now - p_prev).mul_(node_ok[..., None] / (config.dt * S_V))
+    graph_pos = rel(p_now).mul_(node_ok[..., None])
+    node_nbrs = _take(nbr_f, row_now)[..., : config.n_neighbours]  # [B,H,5,K] comm neighbours of each node
+    link = (node_nbrs[..., None, :, :] == node[..., :, None, None]).any(-1)  # [B,H,a,b]: b's list has a
+    pair_ok = node_ok[..., :, None] & node_ok[..., None, :] & ~torch.eye(Kg, dtype=torch.bool)
+    adj = ((link | link.transpose(-1, -2)) & pair_ok).to(torch.float32)
+
+    # Obstacles in a fixed order: larger centre y first (the y > 0 obstacle of the funnel).
+    centre = episodes.get(keys.OBSTACLE_CENTER).to(torch.float32)
+    axes = episodes.get(keys.OBSTACLE_AXES).to(torch.float32)
+    o_order = torch.sort(-centre[..., 1], dim=1, stable=True).indices  # [S,M]
+    centre = torch.gather(centre, 1, o_order[..., None].expand_as(centre))[s]
+    axes = torch.gather(axes, 1, o_order[..., None].expand_as(axes))[s]
+    obstacles = torch.cat([rel(centre), axes / S_P], dim=-1)
+
+    target_plan = _take(plan_f, (base + k) * N + j)  # [B,P,3] world
+
+    # Previous plan U_j^{k-1} shifted to k; i held a prediction of j only if j was its neighbour.
+    km1 = (k - 1).clamp_min(0)
+    prev = _take(plan_f, (base + km1) * N + j)
+    prev = torch.cat([prev[:, 1:], 2 * prev[:, -1:] - prev[:, -2:-1]], dim=1)
+    prev_valid = (k > 0) & (_take(nbr_f, (base + km1) * N + i) == j[:, None]).any(-1)
+    # Invalid (cold start): the constant-velocity extrapolation the query module falls back to.
+    vel = (target_hist[:, -1] - target_hist[:, -2]) * S_P / config.dt  # m/s, 0 at k = 0
+    cv = vel[:, None, :] * (torch.arange(P, dtype=torch.float32) * config.dt)[None, :, None] / S_P
+    prev_mean = torch.where(prev_valid[:, None, None], rel(prev), cv)
+
+    out = TensorDict({
+        keys.SAMPLE_INDEX: index,
+        keys.FRAME_ORIGIN: origin,
+        keys.TARGET_POS_HIST: target_hist,
+        keys.SWARM_POS_HIST: swarm,
+        keys.SWARM_MASK: swarm_mask,
+        keys.GRAPH_POS: graph_pos,
+        keys.GRAPH_VEL: graph_vel,
+        keys.GRAPH_MASK: node_ok,
+        keys.GRAPH_ADJ: adj,
+        keys.OBSTACLE_PARAMS: obstacles,
+        keys.PREV_PRED_MEAN: prev_mean,
+        keys.PREV_PRED_VALID: prev_valid,
+        keys.MSG_ORIGIN: origin.clone(),
+        keys.SENDER_PLAN: rel(target_plan),
+        keys.TARGET_PLAN: target_plan,
+    }, batch_size=[B])
+    if config.include_goal:
+        out.set(keys.CONTEXT_GOAL, rel(episodes.get(keys.SCENARIO_GOAL).to(torch.float32)[s]))
+    if generator is not None:
+        add_prev_pred_noise(out, config, generator)
+    return out
+
+
+def add_prev_pred_noise(
+    samples: TensorDictBase, config: FeatureConfig, generator: torch.Generator
+) -> TensorDictBase:
+    """Add N(0, prev_pred_noise²) (m, per element) to ``PREV_PRED_MEAN`` of a random
+    ``prev_pred_noise_fraction`` of the valid samples, in place; returns ``samples``.
+
+    Cold-start (invalid) entries are the deterministic constant-velocity fallback, which the closed
+    loop computes exactly, so they stay clean.
+    """
+    if config.prev_pred_noise == 0 or config.prev_pred_noise_fraction == 0:
+        return samples
+    mean = samples.get(keys.PREV_PRED_MEAN)
+    B = mean.shape[0]
+    hit = torch.rand(B, generator=generator) < config.prev_pred_noise_fraction
+    hit = hit & samples.get(keys.PREV_PRED_VALID)
+    noise = torch.randn(mean.shape, generator=generator) * (config.prev_pred_noise / S_P)
+    samples.set(keys.PREV_PRED_MEAN, mean + noise * hit[:, None, None])
+    return samples
+
+
+def build_samples(
+    episodes: TensorDictBase,
+    config: FeatureConfig,
+    steps: slice | None = None,
+    generator: torch.Generator | None = None,
+) -> TensorDict:
+    """Features of every sample of ``episodes`` (or of the steps ``steps``): TensorDict ``[B]``.
+
+    Mind the memory (≈8.7 kB per sample with 14 drones): pass ``steps``, a scenario subset
+    ``episodes[idx]``, or use :func:`iter_sample_chunks` for large datasets.
+    """
+    return build_features(episodes, sample_index(episodes, steps), config, generator)
+
+
+def iter_sample_chunks(
+    episodes: TensorDictBase,
+    config: FeatureConfig,
+    chunk_size: int = 65_536,
+    steps: slice | None = None,
+    generator: torch.Generator | None = None,
+) -> Iterator[TensorDict]:
+    """Yield :func:`build_samples`'s result in consecutive chunks of at most ``chunk_size`` samples."""
+    if chunk_size < 1:
+        raise ValueError(f"chunk_size must be >= 1, got {chunk_size}")
+    index = sample_index(episodes, steps)
+    for start in range(0, index.shape[0], chunk_size):
+        yield build_features(episodes, index[start : start + chunk_size], config, generator)
+
+
+def sample_nbytes(episodes: TensorDictBase, config: FeatureConfig) -> int:
+    """Bytes one built sample takes (to decide between pre-building and building per batch)."""
+    index = sample_index(episodes)[:1]
+    if index.shape[0] == 0:
+        return 0
+    return int(sum(v.numel() * v.element_size() for v in build_features(episodes, index, config)
+                   .values(include_nested=True, leaves_only=True)))

@@ -1,0 +1,71 @@
+"""The dataset manifest (``manifest.json``): what made a dataset, and whether it is complete.
+
+A dataset folder holds ``manifest.json`` and ``shards/<split>/<index>/`` TensorDict memmaps. The
+manifest records the format, the resolved config and its hash, the seeds of every split, the
+package and plugin versions, and (once complete) the episode counts, successes and per-episode
+stats. It is written atomically (temp file + rename) so a killed run never leaves half a manifest.
+
+Example:
+    >>> from swarmcast.data.manifest import FORMAT_NAME
+    >>> FORMAT_NAME
+    'swarmcast-dataset'
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+from pathlib import Path
+from typing import Any
+
+FORMAT_NAME = "swarmcast-dataset"
+FORMAT_VERSION = 1
+MANIFEST = "manifest.json"
+
+
+class DatasetError(ValueError):
+    """A dataset folder that cannot be used as asked (foreign, corrupt, another config, finished)."""
+
+
+def package_versions() -> dict[str, str]:
+    """Versions of the packages a dataset depends on, plus the registered plugins."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    out = {"python": platform.python_version()}
+    for name in ("swarmcast", "torch", "tensordict", "torchrl", "numpy", "piqp", "clarabel", "qpth"):
+        try:
+            out[name] = version(name)
+        except PackageNotFoundError:
+            out[name] = "not installed"
+    from swarmcast.core.registry import plugin_versions
+
+    out.update({f"plugin:{k}": v for k, v in plugin_versions().items()})
+    return out
+
+
+def read_manifest(root: str | Path) -> dict[str, Any]:
+    """Parsed manifest of ``root``; :class:`DatasetError` if missing, unreadable or foreign."""
+    path = Path(root) / MANIFEST
+    if not path.is_file():
+        raise DatasetError(f"{root} is not a swarmcast dataset (no {MANIFEST}); create one with "
+                           "`swarmcast simulate --config recipes/tiny/simulate.yaml --out DIR`")
+    try:
+        data = json.loads(path.read_text())
+    except json.JSONDecodeError as err:
+        raise DatasetError(f"{path} is corrupt ({err}); delete the folder and rerun `swarmcast simulate`") from err
+    if not isinstance(data, dict) or data.get("format") != FORMAT_NAME:
+        raise DatasetError(f"{path} is not a swarmcast dataset manifest (format={data.get('format')!r} "
+                           f"if a mapping); point to a folder written by `swarmcast simulate`")
+    if int(data.get("format_version", -1)) > FORMAT_VERSION:
+        raise DatasetError(f"{path} has format_version {data['format_version']}, newer than this swarmcast "
+                           f"({FORMAT_VERSION}); upgrade swarmcast")
+    return data
+
+
+def write_manifest(root: str | Path, manifest: dict[str, Any]) -> None:
+    """Atomically (re)write ``root/manifest.json``."""
+    path = Path(root) / MANIFEST
+    tmp = path.with_suffix(f".tmp{os.getpid()}")
+    tmp.write_text(json.dumps(manifest, indent=2, sort_keys=True, default=str))
+    os.replace(tmp, path)

@@ -1,0 +1,191 @@
+"""The ``simulate`` job's configuration and the simulation of one shard of scenarios.
+
+A recipe (``recipes/<preset>/simulate.yaml``) maps to :class:`SimulateConfig`; every section is
+strict (unknown keys and wrong types are errors naming the field). Scenario seeds are
+``seed * 1_000_000 + split_index * 100_000 + i`` so that splits never share a scenario and a
+scenario's content depends only on its own seed.
+
+Example:
+    >>> from swarmcast.data.simulate import SimulateConfig, split_seeds
+    >>> cfg = SimulateConfig()
+    >>> split_seeds(cfg)["test"][:2]
+    [100000, 100001]
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from tensordict import TensorDict
+
+from swarmcast.core.config import ConfigError, config_hash, from_mapping, load_yaml, to_mapping
+from swarmcast.sim.dynamics import ModelConfig
+from swarmcast.dmpc.problem import DMPCConfig
+from swarmcast.qp.solve import Backend
+from swarmcast.sim.scenario import ScenarioConfig, sample_scenarios
+
+
+@dataclasses.dataclass
+class ComponentSpec:
+    """A plugin by its short ``class_path`` (entry-point name) or dotted path, with ``init_args``."""
+
+    class_path: str
+    init_args: dict[str, Any] = dataclasses.field(default_factory=dict)
+
+
+@dataclasses.dataclass
+class SimulationSettings:
+    """Episode count and length, sharding and the QP backend."""
+
+    seed: int = 0
+    steps: int = 150
+    splits: dict[str, int] = dataclasses.field(default_factory=lambda: {"train": 300, "test": 50})
+    shard_size: int = 5
+    backend: Backend = "condensed"
+    solver_options: dict[str, Any] = dataclasses.field(default_factory=dict)
+
+    def validate(self) -> None:
+        if self.steps <= 0:
+            raise ValueError(f"simulation.steps must be > 0, got {self.steps}")
+        if self.shard_size <= 0:
+            raise ValueError(f"simulation.shard_size must be > 0, got {self.shard_size}")
+        if self.seed < 0:
+            raise ValueError(f"simulation.seed must be >= 0, got {self.seed}")
+        if not self.splits:
+            raise ValueError("simulation.splits must name at least one split, e.g. {train: 300, test: 50}")
+        for name, count in self.splits.items():
+            if not isinstance(count, int) or isinstance(count, bool) or count < 0:
+                raise ValueError(f"simulation.splits.{name} must be an integer >= 0, got {count!r}")
+            if count >= 100_000:
+                raise ValueError(f"simulation.splits.{name} must be < 100000 scenarios, got {count}")
+        if len(self.splits) > 10:
+            raise ValueError("simulation.splits: at most 10 splits")
+
+
+@dataclasses.dataclass
+class SensingConfig:
+    """Measurement noise σ (m) on sensed positions (0 disables it)."""
+
+    sigma: float = 0.004
+
+    def validate(self) -> None:
+        if not self.sigma >= 0:
+            raise ValueError(f"sensing.sigma must be >= 0 metres, got {self.sigma}")
+
+
+@dataclasses.dataclass
+class TrainerSettings:
+    """Lightning Trainer arguments for sharding scenarios over ranks."""
+
+    accelerator: str = "cpu"
+    devices: int = 1
+    num_nodes: int = 1
+    strategy: str = "auto"
+    threads_per_rank: int = 1
+
+
+@dataclasses.dataclass
+class TrackingSettings:
+    """MLflow: ``uri`` defaults to an embedded sqlite store ``sqlite:///<runs_dir>/mlflow.db``."""
+
+    enabled: bool = True
+    uri: str | None = None
+    runs_dir: str = "runs"
+    experiment: str = "swarmcast-simulate"
+    run_name: str | None = None
+
+
+@dataclasses.dataclass
+class SimulateConfig:
+    """Everything ``swarmcast simulate`` needs. Sections mirror the recipe's top-level keys."""
+
+    simulation: SimulationSettings = dataclasses.field(default_factory=SimulationSettings)
+    scenario: ScenarioConfig = dataclasses.field(default_factory=ScenarioConfig)
+    dmpc: DMPCConfig = dataclasses.field(default_factory=DMPCConfig)
+    model: ModelConfig = dataclasses.field(default_factory=ModelConfig)
+    sensing: SensingConfig = dataclasses.field(default_factory=SensingConfig)
+    channel: ComponentSpec = dataclasses.field(default_factory=lambda: ComponentSpec("Ideal"))
+    predictor: ComponentSpec = dataclasses.field(default_factory=lambda: ComponentSpec("Oracle"))
+    trainer: TrainerSettings = dataclasses.field(default_factory=TrainerSettings)
+    tracking: TrackingSettings = dataclasses.field(default_factory=TrackingSettings)
+    output_dir: str = "datasets/default"
+
+    def dataset_mapping(self) -> dict[str, Any]:
+        """The part of the config that determines the dataset's content (hashed into the manifest)."""
+        full = to_mapping(self)
+        return {k: full[k] for k in ("simulation", "scenario", "dmpc", "model", "sensing", "channel", "predictor")}
+
+    def dataset_hash(self) -> str:
+        return config_hash(self.dataset_mapping())
+
+
+def load_simulate_config(
+    path: str | Path | None,
+    out: str | None = None,
+    seed: int | None = None,
+    scenarios: int | None = None,
+    steps: int | None = None,
+) -> SimulateConfig:
+    """Parse a recipe and apply the command-line overrides.
+
+    ``scenarios`` sets the size of the first split (``train``); the other splits keep theirs.
+    """
+    data = load_yaml(path) if path is not None else {}
+    cfg = from_mapping(SimulateConfig, data)
+    if out is not None:
+        cfg.output_dir = out
+    if seed is not None:
+        cfg.simulation.seed = seed
+    if steps is not None:
+        cfg.simulation.steps = steps
+    if scenarios is not None:
+        first = next(iter(cfg.simulation.splits))
+        cfg.simulation.splits = {**cfg.simulation.splits, first: scenarios}
+    try:
+        cfg.simulation.validate()
+    except ValueError as err:
+        raise ConfigError(f"{err} (from the command line)") from err
+    return cfg
+
+
+def split_seeds(cfg: SimulateConfig) -> dict[str, list[int]]:
+    """Scenario seeds per split (see the module docstring)."""
+    base = cfg.simulation.seed * 1_000_000
+    return {name: [base + j * 100_000 + i for i in range(count)]
+            for j, (name, count) in enumerate(cfg.simulation.splits.items())}
+
+
+def shard_jobs(cfg: SimulateConfig) -> list[dict[str, Any]]:
+    """Every shard of every split: ``{"split", "index", "seeds"}`` in a fixed order."""
+    size = cfg.simulation.shard_size
+    jobs = []
+    for split, seeds in split_seeds(cfg).items():
+        for index in range(0, len(seeds), size):
+            jobs.append({"split": split, "index": index // size, "seeds": seeds[index : index + size]})
+    return jobs
+
+
+def simulate_shard(
+    cfg: SimulateConfig, seeds: list[int], on_step: Callable[[int], None] | None = None
+) -> TensorDict:
+    """Simulate the scenarios ``seeds`` as one batch; returns episodes ``[len(seeds)]`` (dataset layout)."""
+    from swarmcast.sim.metrics import MetricsConfig
+    from swarmcast.core.registry import resolve_class_path
+    from swarmcast.sim.rollout import make_env, make_policy, run_episodes, to_episodes
+    from swarmcast_plugins.channels.measurement_noise import MeasurementNoise
+    from swarmcast_plugins.controllers.dmpc import DMPC
+
+    scenarios = sample_scenarios(seeds, cfg.scenario)
+    channel_cls = resolve_class_path("channels", cfg.channel.class_path)
+    predictor_cls = resolve_class_path("predictors", cfg.predictor.class_path)
+    channel_args = {"n_neighbours": cfg.dmpc.n_neighbours, **cfg.channel.init_args}
+    transforms = [MeasurementNoise(cfg.sensing.sigma), channel_cls(**channel_args)]
+    env = make_env(scenarios, transforms, max_steps=cfg.simulation.steps, model=cfg.model, q_mig=cfg.dmpc.q_mig)
+    controller = DMPC(backend=cfg.simulation.backend, config=cfg.dmpc, model=cfg.model,
+                      solver_options=cfg.simulation.solver_options)
+    policy = make_policy(predictor_cls(**cfg.predictor.init_args), controller)
+    rollout = run_episodes(env, policy, cfg.simulation.steps, on_step=on_step)
+    return to_episodes(rollout, scenarios, MetricsConfig.from_dmpc(cfg.dmpc))

@@ -1,0 +1,341 @@
+"""The batched DMPC QP of every drone (paper Eq. obj–nonneg; dmpc.md §3), as a structured ``SoftQP``.
+
+Each drone's QP is centred on its own measured position ``p̂_i`` (so data are translation
+invariant and O(1–10)). Decision ``z = [w' (54) | ε (K·P) | δ (K·P) | ζ (M or M·P)]`` where
+``w' = w - 1₁₈ ⊗ p̂_i`` are the centred Bézier control points. Rows: hard dynamic bounds (96,
+pre-normalised), soft inter-agent safety (K·P), cohesion (K·P), obstacle (M or M·P), slacks ≥ 0.
+
+Neighbour plans enter through one tensor, ``DMPCInputs.neighbour_plans [B, K, P, 3]`` (world
+frame, the predicted ``Ũ_j``), so a predictor can replace the oracle without touching the builder.
+
+Example:
+    >>> from swarmcast.dmpc.problem import DMPCConfig, DMPCMatrices, example_inputs, build_dmpc_qp
+    >>> mats = DMPCMatrices.from_config(DMPCConfig())
+    >>> qp, info = build_dmpc_qp(example_inputs(batch=2), mats)
+    >>> qp.n_plan, qp.n_soft, qp.n_hard, tuple(qp.A.shape)
+    (54, 130, 96, (2, 27, 54))
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Literal
+
+import torch
+
+from swarmcast.sim.bezier import PlanLayout, shift_plan
+from swarmcast.sim.dynamics import ModelConfig, discrete_model, prediction_matrices
+from swarmcast.sim.geometry import ellipsoid_closest_point
+from swarmcast.qp.structured import SoftQP
+
+
+@dataclasses.dataclass(frozen=True)
+class DMPCConfig:
+    """Weights, radii and bounds of the DMPC QP (paper values; dmpc.md §3, §9 for the choices).
+
+    ``collision_scaling`` is Θ of the E-norm ``‖Θ⁻¹ d‖`` (downwash ellipsoid). ``dyn_samples``:
+    ``odd`` constrains samples h = 1, 3, …, 15; ``all`` h = 1..15. ``obstacle_rows``: ``kcoll`` one
+    row per obstacle at the first predicted violation; ``all_steps`` one row per obstacle and step.
+    """
+
+    n_neighbours: int = 4
+    q_mig: float = 1.0
+    l_saf: float = 1e4
+    q_saf: float = 1e2
+    l_coh: float = 1e3
+    q_coh: float = 10.0
+    q_eft: float = 70.0
+    r_min: float = 0.15
+    r_coh: float = 2.5
+    collision_scaling: tuple[float, float, float] = (1.0, 1.0, 2.0)
+    v_max: float = 1.5
+    a_max: float = 1.0
+    dyn_samples: Literal["odd", "all"] = "odd"
+    obstacle_rows: Literal["kcoll", "all_steps"] = "kcoll"
+    migration: Literal["literal", "carrot"] = "literal"
+    v_des: float = 0.5
+    neighbour_positions: Literal["model", "reference"] = "model"
+    n_obstacles: int = 2
+
+    def validate(self) -> None:
+        positive = ("q_mig", "q_saf", "q_coh", "q_eft", "r_min", "r_coh", "v_max", "a_max", "v_des")
+        for name in positive:
+            if not getattr(self, name) > 0:
+                raise ValueError(f"dmpc.{name} must be > 0, got {getattr(self, name)}")
+        for name in ("l_saf", "l_coh"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"dmpc.{name} must be >= 0, got {getattr(self, name)}")
+        if self.n_neighbours < 0 or self.n_obstacles < 0:
+            raise ValueError("dmpc.n_neighbours and dmpc.n_obstacles must be >= 0")
+        if len(self.collision_scaling) != 3 or min(self.collision_scaling) <= 0:
+            raise ValueError(f"dmpc.collision_scaling must be 3 positive numbers, got {self.collision_scaling}")
+        for name, allowed in (("dyn_samples", ("odd", "all")), ("obstacle_rows", ("kcoll", "all_steps")),
+                              ("migration", ("literal", "carrot")),
+                              ("neighbour_positions", ("model", "reference"))):
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"dmpc.{name} must be one of {allowed}, got {getattr(self, name)!r}")
+
+
+@dataclasses.dataclass
+class DMPCInputs:
+    """What drone ``i`` knows at step ``k`` (``B`` drones flattened; world frame, float64).
+
+    - ``pos [B,3]`` measured ``p̂_i``; ``vel [B,3]`` velocity (m/s)
+    - ``reference [B,3,3]`` ``(ρ0, ρ1, ρ2)``: pinned reference pos/vel/acc at t = 0
+    - ``own_plan [B,P,3]`` ``shift(U_i^{k-1})`` (linearisation of own motion)
+    - ``neighbour_plans [B,K,P,3]`` predicted ``Ũ_j``; ``neighbour_pos/vel [B,K,3]``; ``neighbour_valid [B,K]``
+    - ``obstacle_center/axes [B,M,3]``; ``goal [B,3]``
+    """
+
+    pos: torch.Tensor
+    vel: torch.Tensor
+    reference: torch.Tensor
+    own_plan: torch.Tensor
+    neighbour_plans: torch.Tensor
+    neighbour_pos: torch.Tensor
+    neighbour_vel: torch.Tensor
+    neighbour_valid: torch.Tensor
+    obstacle_center: torch.Tensor
+    obstacle_axes: torch.Tensor
+    goal: torch.Tensor
+
+    def check(self) -> None:
+        """Raise ``ValueError`` naming the field on NaN/inf (the env catches NaN states earlier)."""
+        for f in dataclasses.fields(self):
+            t = getattr(self, f.name)
+            if t.is_floating_point() and not torch.isfinite(t).all():
+                raise ValueError(f"DMPC input {f.name!r} contains NaN or inf; check the state and the predictor")
+
+
+@dataclasses.dataclass
+class BuildInfo:
+    """Side products of building: ``origin [B,3]`` (the centring point), ``constant [B]`` (the dropped
+    migration constant), ``k_coll [B,M]`` (obstacle row steps, 1-based)."""
+
+    origin: torch.Tensor
+    constant: torch.Tensor
+    k_coll: torch.Tensor
+
+
+@dataclasses.dataclass
+class DMPCMatrices:
+    """Constant matrices shared by every drone, step and scenario (built once, float64)."""
+
+    config: DMPCConfig
+    layout: PlanLayout
+    A: torch.Tensor  # [6,6]
+    B: torch.Tensor  # [6,3]
+    A0: torch.Tensor  # [3P, 6]
+    Lam: torch.Tensor  # [3P, 3P]
+    F: torch.Tensor  # [3P, 54] reference positions from control points
+    Phi: torch.Tensor  # [3P, 54] predicted positions from control points (Lam @ F)
+    G1: torch.Tensor  # [3P, 54] reference velocities
+    G2: torch.Tensor  # [3P, 54] reference accelerations
+    Aeq: torch.Tensor  # [27, 54]
+    Q: torch.Tensor  # [54, 54]
+    G_dyn: torch.Tensor  # [n_dyn, 54], rows normalised
+    h_dyn: torch.Tensor  # [n_dyn]
+
+    @staticmethod
+    def from_config(
+        config: DMPCConfig, model: ModelConfig | None = None, layout: PlanLayout | None = None
+    ) -> DMPCMatrices:
+        model = model or ModelConfig()
+        layout = layout or PlanLayout(dt=model.dt)
+        A, B = discrete_model(model)
+        A0, Lam = prediction_matrices(A, B, layout.horizon)
+        F = layout.sample_matrix_3d(0)
+        G1, G2 = layout.sample_matrix_3d(1), layout.sample_matrix_3d(2)
+        Phi = Lam @ F
+        Q = 2 * config.q_mig * Phi.T @ Phi + 2 * config.q_eft * G2.T @ G2
+        Q = 0.5 * (Q + Q.T)
+        samples = range(1, layout.horizon, 2) if config.dyn_samples == "odd" else range(1, layout.horizon)
+        rows, rhs = [], []
+        for M, bound in ((G1, config.v_max), (G2, config.a_max)):
+            for sign in (1.0, -1.0):
+                for h in samples:
+                    for axis in range(3):
+                        row = sign * M[3 * h + axis]
+                        norm = row.norm()
+                        rows.append(row / norm)
+                        rhs.append(bound / norm)
+        return DMPCMatrices(
+            config=config, layout=layout, A=A, B=B, A0=A0, Lam=Lam, F=F, Phi=Phi, G1=G1, G2=G2,
+            Aeq=layout.equality_matrix_3d(), Q=Q, G_dyn=torch.stack(rows), h_dyn=torch.stack(rhs),
+        )
+
+    @property
+    def n_soft(self) -> int:
+        c, P = self.config, self.layout.horizon
+        n_obs = c.n_obstacles * (P if c.obstacle_rows == "all_steps" else 1)
+        return 2 * c.n_neighbours * P + n_obs
+
+    def to(self, device: torch.device | str) -> DMPCMatrices:
+        moved = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        for k, v in moved.items():
+            if isinstance(v, torch.Tensor):
+                moved[k] = v.to(device)
+        return DMPCMatrices(**moved)
+
+
+def _predicted_positions(mats: DMPCMatrices, pos_c: torch.Tensor, vel: torch.Tensor, plan_c: torch.Tensor):
+    """Model-propagated positions ``[..., P, 3]`` from centred state and centred input plan."""
+    x = torch.cat([pos_c, vel], dim=-1)  # [..., 6]
+    out = x @ mats.A0.T + plan_c.flatten(-2) @ mats.Lam.T
+    return out.unflatten(-1, (-1, 3))
+
+
+def build_dmpc_qp(inputs: DMPCInputs, mats: DMPCMatrices) -> tuple[SoftQP, BuildInfo]:
+    """Build all ``B`` DMPC QPs at once. Returns the centred ``SoftQP`` and :class:`BuildInfo`.
+
+    Soft rows are ordered ``[saf (K,P) | coh (K,P) | obs (M[,P])]`` and so are the slacks.
+    """
+    c = mats.config
+    B, P = inputs.pos.shape[0], mats.layout.horizon
+    dt, dev = torch.float64, inputs.pos.device
+    origin = inputs.pos.to(dt)
+    zero_pos = torch.zeros_like(origin)
+    vel = inputs.vel.to(dt)
+
+    # Own linearisation p̄_i(τ), τ = 1..P, and the free response S_τ A0 x̂_i.
+    own_plan_c = inputs.own_plan.to(dt) - origin[:, None, :]
+    p_bar = _predicted_positions(mats, zero_pos, vel, own_plan_c)  # [B,P,3]
+    free = (torch.cat([zero_pos, vel], -1) @ mats.A0.T).unflatten(-1, (P, 3))  # [B,P,3]
+    Phi_t = mats.Phi.unflatten(0, (P, 3))  # [P,3,54]
+
+    # --- cost -------------------------------------------------------------------------------
+    goal_c = inputs.goal.to(dt) - origin  # [B,3]
+    if c.migration == "literal":
+        ref = goal_c[:, None, :].expand(B, P, 3)
+    else:
+        dist = goal_c.norm(dim=-1, keepdim=True).clamp_min(1e-9)
+        tau = torch.arange(1, P + 1, dtype=dt, device=dev)[None, :, None]
+        ref = torch.minimum(c.v_des * tau * mats.layout.dt, dist[:, None]) * (goal_c / dist)[:, None, :]
+    resid = (free - ref).flatten(-2)  # [B,3P]
+    q = 2 * c.q_mig * resid @ mats.Phi
+    constant = c.q_mig * (resid**2).sum(-1)
+
+    # --- neighbour rows (safety ε, cohesion δ) -------------------------------------------------
+    K = c.n_neighbours
+    nb_pos_c = inputs.neighbour_pos.to(dt) - origin[:, None, :]
+    nb_plan_c = inputs.neighbour_plans.to(dt) - origin[:, None, None, :]
+    if c.neighbour_positions == "model":
+        p_tilde = _predicted_positions(mats, nb_pos_c, inputs.neighbour_vel.to(dt), nb_plan_c)
+    else:
+        p_tilde = shift_plan(nb_plan_c, 1)
+    d_bar = p_bar[:, None] - p_tilde  # [B,K,P,3]
+    theta_inv = 1.0 / torch.tensor(c.collision_scaling, dtype=dt, device=dev)
+    # Degenerate linearisation point: fall back to the measured offset, then to straight up.
+    fallback = (-nb_pos_c)[:, :, None, :].expand_as(d_bar)
+    up = torch.tensor([0.0, 0.0, 1e-3], dtype=dt, device=dev).expand_as(d_bar)
+    fallback = torch.where((fallback * theta_inv).norm(dim=-1, keepdim=True) < 1e-6, up, fallback)
+    d_bar = torch.where((d_bar * theta_inv).norm(dim=-1, keepdim=True) < 1e-6, fallback, d_bar)
+    xi = (d_bar * theta_inv).norm(dim=-1, keepdim=True)
+    n_saf = d_bar * theta_inv**2 / xi  # ∇‖Θ⁻¹d‖
+    m_coh = d_bar / d_bar.norm(dim=-1, keepdim=True)
+    offset = free[:, None] - p_tilde  # S_τ A0 x̂_i - p̃_j(τ)
+    valid = inputs.neighbour_valid.to(torch.bool)[:, :, None]  # [B,K,1]
+    F_saf = -torch.einsum("bkpa,pan->bkpn", n_saf, Phi_t)
+    g_saf = -c.r_min + (n_saf * offset).sum(-1)
+    F_coh = torch.einsum("bkpa,pan->bkpn", m_coh, Phi_t)
+    g_coh = c.r_coh - (m_coh * offset).sum(-1)
+    # Empty slots: 0 on w, -1 on the slack, h = 1 (trivially satisfied, keeps shapes fixed).
+    F_saf = torch.where(valid[..., None], F_saf, 0.0)
+    F_coh = torch.where(valid[..., None], F_coh, 0.0)
+    g_saf = torch.where(valid, g_saf, 1.0)
+    g_coh = torch.where(valid, g_coh, 1.0)
+
+    # --- obstacle rows ζ ---------------------------------------------------------------------
+    centre_c = inputs.obstacle_center.to(dt) - origin[:, None, :]  # [B,M,3]
+    axes = inputs.obstacle_axes.to(dt)
+    M = centre_c.shape[1]
+    pts = p_bar[:, None].expand(B, M, P, 3)
+    closest, sd, normal = ellipsoid_closest_point(pts, centre_c[:, :, None], axes[:, :, None])
+    tau_idx = torch.arange(P, device=dev).expand(B, M, P)
+    if c.obstacle_rows == "kcoll":
+        violating = sd < c.r_min
+        first = torch.where(violating, tau_idx, P).amin(-1)
+        k_idx = torch.where(first < P, first, sd.argmin(-1))  # [B,M] 0-based
+        sel = k_idx[..., None, None].expand(B, M, 1, 3)
+        nu = normal.gather(2, sel)[:, :, 0]
+        qpt = closest.gather(2, sel)[:, :, 0]
+        free_k = free[:, None].expand(B, M, P, 3).gather(2, sel)[:, :, 0]
+        Phi_k = Phi_t[k_idx]  # [B,M,3,54]
+        F_obs = -torch.einsum("bma,bman->bmn", nu, Phi_k)
+        g_obs = -c.r_min + (nu * (free_k - qpt)).sum(-1)
+        k_coll = k_idx + 1
+    else:
+        F_obs = -torch.einsum("bmpa,pan->bmpn", normal, Phi_t).flatten(1, 2)
+        g_obs = (-c.r_min + (normal * (free[:, None] - closest)).sum(-1)).flatten(1, 2)
+        k_coll = tau_idx.amin(-1) + 1
+
+    F = torch.cat([F_saf.flatten(1, 2), F_coh.flatten(1, 2), F_obs], dim=1)
+    g = torch.cat([g_saf.flatten(1, 2), g_coh.flatten(1, 2), g_obs], dim=1)
+    n_pair = K * P
+    n_obs = F_obs.shape[1]
+    ones = torch.ones(B, 1, dtype=dt, device=dev)
+    slack_linear = torch.cat([c.l_saf * ones.expand(B, n_pair), c.l_coh * ones.expand(B, n_pair),
+                              c.l_saf * ones.expand(B, n_obs)], dim=1)
+    slack_quadratic = torch.cat([2 * c.q_saf * ones.expand(B, n_pair), 2 * c.q_coh * ones.expand(B, n_pair),
+                                 2 * c.q_saf * ones.expand(B, n_obs)], dim=1)
+
+    # --- equalities: pinned initial reference, C0..C2 continuity --------------------------------
+    rho = inputs.reference.to(dt).clone()
+    rho[:, 0] = rho[:, 0] - origin
+    n_eq = mats.Aeq.shape[0]
+    b = torch.zeros(B, n_eq, dtype=dt, device=dev)
+    b[:, :9] = rho.reshape(B, 9)
+    qp = SoftQP(
+        Q=mats.Q.expand(B, -1, -1), q=q, G=mats.G_dyn.expand(B, -1, -1), h=mats.h_dyn.expand(B, -1),
+        F=F, g=g, slack_linear=slack_linear, slack_quadratic=slack_quadratic,
+        A=mats.Aeq.expand(B, -1, -1), b=b,
+    )
+    return qp, BuildInfo(origin=origin, constant=constant, k_coll=k_coll)
+
+
+def plan_from_solution(
+    z: torch.Tensor, origin: torch.Tensor, mats: DMPCMatrices
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """World-frame ``(control_points [B,54], plan [B,P,3], next_reference [B,3,3])`` from ``z [B,nz]``.
+
+    ``next_reference`` is ``(f, ḟ, f̈)(ΔT)``: the pinned reference of the next step.
+    """
+    w_c = z[:, : mats.layout.n_control]
+    w = (w_c.unflatten(-1, (-1, 3)) + origin[:, None, :]).flatten(-2)
+    plan = (w @ mats.F.T).unflatten(-1, (-1, 3))
+    return w, plan, reference_at(w, mats, sample=1)
+
+
+def reference_at(w: torch.Tensor, mats: DMPCMatrices, sample: int | torch.Tensor) -> torch.Tensor:
+    """``[B,3,3]`` reference (position, velocity, acceleration) of control points ``w [B,54]`` at
+    input sample ``h`` (an int, or a ``[B]`` tensor of per-drone samples)."""
+    out = []
+    for M in (mats.F, mats.G1, mats.G2):
+        rows = M.unflatten(0, (-1, 3))  # [P,3,54]
+        if isinstance(sample, int):
+            out.append(w @ rows[sample].T)
+        else:
+            out.append(torch.einsum("ban,bn->ba", rows[sample.clamp(0, rows.shape[0] - 1)], w))
+    return torch.stack(out, dim=-2)
+
+
+def example_inputs(batch: int = 2, seed: int = 0, n_neighbours: int = 4, n_obstacles: int = 2) -> DMPCInputs:
+    """A plausible mid-flight input set near the funnel (for docs, tests and benchmarks)."""
+    gen = torch.Generator().manual_seed(seed)
+    dt = torch.float64
+    pos = torch.rand(batch, 3, generator=gen, dtype=dt) * torch.tensor([3.0, 4.0, 1.0], dtype=dt)
+    vel = torch.randn(batch, 3, generator=gen, dtype=dt) * 0.3
+    plan = pos[:, None, :] + vel[:, None, :] * 0.2 * torch.arange(16, dtype=dt)[None, :, None]
+    reference = torch.stack([pos, vel, torch.zeros_like(pos)], dim=1)
+    offsets = torch.randn(batch, n_neighbours, 3, generator=gen, dtype=dt) * 0.6
+    nb_pos = pos[:, None] + offsets
+    nb_plan = nb_pos[:, :, None, :] + vel[:, None, None, :] * 0.2 * torch.arange(16, dtype=dt)[None, None, :, None]
+    centres = torch.tensor([[12.0, 4.0, 0.0], [12.0, -4.0, 0.0]], dtype=dt)[:n_obstacles]
+    axes = torch.tensor([[6.0, 3.5, 6.0], [6.0, 3.5, 6.0]], dtype=dt)[:n_obstacles]
+    return DMPCInputs(
+        pos=pos, vel=vel, reference=reference, own_plan=plan, neighbour_plans=nb_plan, neighbour_pos=nb_pos,
+        neighbour_vel=vel[:, None].expand(batch, n_neighbours, 3).clone(),
+        neighbour_valid=torch.ones(batch, n_neighbours, dtype=torch.bool),
+        obstacle_center=centres.expand(batch, -1, -1).clone(), obstacle_axes=axes.expand(batch, -1, -1).clone(),
+        goal=torch.tensor([18.0, 0.0, 0.0], dtype=dt).expand(batch, 3).clone(),
+    )

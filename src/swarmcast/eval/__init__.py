@@ -1,0 +1,1 @@
+"""Closed-loop evaluation: predictors inside every drone's DMPC loop (``ClosedLoopEval``)."""

@@ -1,0 +1,425 @@
+"""``ClosedLoopEval``: a predictor in every drone's DMPC loop, episodes simulated to the end (Lightning).
+
+Every drone predicts its ≤ K neighbours' plans with the predictor under test (through
+:class:`swarmcast.eval.closed_loop.ClosedLoopPredictor` for learned ones) and feeds them to its own QP.
+The scenarios are the test split of a dataset (``ScenarioDataModule``), so every row of a table runs
+on the same seeds, the same obstacles and the same DMPC settings as the oracle that made the data.
+Batches are lists of seeds; under a Lightning strategy (e.g. ``ddp``) the distributed sampler
+shards them over ranks. Each finished episode is written to ``output_dir/episodes/<seed>.pt``
+(metrics, per-step distances, positions and per-step prediction-error sums), so an interrupted
+evaluation resumes where it stopped; rank 0 aggregates at the end::
+
+    logs    cost/{migration,effort,safe_agent,safe_obstacle,cohesion,total} (units of 1e5, scenario mean),
+            distance/{min,avg,max}_distance, distance/min_obstacle_distance (m), safety/collisions,
+            episode/success_rate, qp/failures, pred/fallbacks, pred/through_obstacle (predictions entering an
+            obstacle, counted, never passed on as such a failure), pred/error_step_{1..16}, pred/rmse_step_{h}
+            (m, against the plans the neighbours really computed), pred/ade; plots; summary.json
+
+Example:
+    >>> from swarmcast.eval.task import ClosedLoopEval
+    >>> ClosedLoopEval(row="DMPC", predictor={"class_path": "Oracle"}).row
+    'DMPC'
+"""
+
+from __future__ import annotations
+
+import copy
+import inspect
+import json
+from pathlib import Path
+from typing import Any
+
+import lightning as L
+import torch
+from torch.utils.data import DataLoader
+
+from swarmcast.core import keys
+from swarmcast.core.config import ConfigError, config_hash, from_mapping, to_mapping
+from swarmcast.data.manifest import DatasetError, read_manifest
+from swarmcast.qp.solve import Backend
+
+
+class ScenarioDataModule(L.LightningDataModule):
+    """Seeds of one split of a dataset, in batches of ``scenarios_per_batch`` (one env batch each).
+
+    Example:
+        >>> dm = ScenarioDataModule("datasets/tiny", scenarios_per_batch=2)
+        >>> dm.split
+        'test'
+    """
+
+    def __init__(self, dataset: str, split: str = "test", scenarios_per_batch: int = 4,
+                 max_scenarios: int | None = None) -> None:
+        super().__init__()
+        if scenarios_per_batch < 1:
+            raise ValueError(f"data.scenarios_per_batch must be >= 1, got {scenarios_per_batch}")
+        self.dataset, self.split = dataset, split
+        self.scenarios_per_batch, self.max_scenarios = scenarios_per_batch, max_scenarios
+        self.manifest: dict[str, Any] | None = None
+        self.sim_config = None
+        self.seeds: list[int] = []
+
+    def setup(self, stage: str | None = None) -> None:
+        from swarmcast.data.simulate import SimulateConfig
+
+        manifest = read_manifest(self.dataset)
+        if manifest.get("status") != "complete":
+            raise DatasetError(f"{self.dataset} is not complete; finish it with swarmcast simulate first")
+        seeds = manifest.get("seeds", {}).get(self.split)
+        if not seeds:
+            known = sorted(manifest.get("seeds", {}))
+            raise DatasetError(f"{self.dataset} has no {self.split!r} split (splits: {known}); "
+                               "set data.split to one of them")
+        self.manifest = manifest
+        self.sim_config = from_mapping(SimulateConfig, manifest["config"])
+        self.seeds = list(seeds[: self.max_scenarios] if self.max_scenarios else seeds)
+
+    @property
+    def dataset_hash(self) -> str:
+        return str((self.manifest or {}).get("config_hash", ""))
+
+    def test_dataloader(self) -> DataLoader:
+        size = self.scenarios_per_batch
+        chunks = [self.seeds[i : i + size] for i in range(0, len(self.seeds), size)]
+        return DataLoader(chunks, batch_size=None, shuffle=False, collate_fn=lambda seeds: seeds)
+
+
+def _check_init_args(kind: str, cls: type, args: dict[str, Any], where: str) -> None:
+    params = inspect.signature(cls).parameters
+    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values()):
+        params = {**params, **inspect.signature(cls.__mro__[1]).parameters}
+    known = [n for n, p in params.items() if p.kind not in (inspect.Parameter.VAR_KEYWORD,
+                                                           inspect.Parameter.VAR_POSITIONAL)]
+    for name in args:
+        if name not in known:
+            import difflib
+
+            hint = difflib.get_close_matches(name, known, n=1)
+            raise ConfigError(f"{where}.init_args.{name}: {kind[:-1]} {cls.__name__} has no argument {name!r}"
+                              + (f"; did you mean {hint[0]!r}?" if hint else "") + f" (known: {', '.join(known)})")
+
+
+class ClosedLoopEval(L.LightningModule):
+    """Closed-loop evaluation of one predictor under one channel condition (one table cell).
+
+    Args:
+        row: the name in tables (e.g. ``"VAE + EG + KKT"``).
+        recipe: the training recipe of a learned row: the predictor and its trained weights come from
+            it (:func:`swarmcast.core.recipes.trained_predictor`); ``checkpoint`` overrides the weights.
+        predictor: instead of a recipe, a ``{"class_path", "init_args"}`` spec (``Oracle``,
+            ``ConstantVelocity``, a plugin); env-level predictors (reading ``("message",·)``) run
+            as they are, per-sample ones through ``ClosedLoopPredictor``.
+        channels: channel transforms after the sensing noise, as class_path specs (default: the
+            dataset's channel, ``Ideal``); ``n_neighbours`` defaults to the dataset's DMPC's.
+        noise: sensing σ (m); default the dataset's.
+        fresh_age, max_message_age: see ``ClosedLoopPredictor``.
+        backend: the DMPC's QP backend.
+        output_dir: where episodes and the summary go (resumable).
+        steps: episode length (default the dataset's).
+        tags: extra tags for the tracking run (sweep, cell, L, period, p_loss, …).
+    """
+
+    def __init__(self, row: str, recipe: str | None = None, predictor: dict[str, Any] | None = None,
+                 checkpoint: str | None = None, channels: list[dict[str, Any]] | None = None,
+                 noise: float | None = None, fresh_age: int = 1, max_message_age: int = 8,
+                 backend: Backend = "condensed", output_dir: str = "runs/eval/default",
+                 steps: int | None = None, tags: dict[str, str] | None = None) -> None:
+        super().__init__()
+        if (recipe is None) == (predictor is None):
+            raise ConfigError(f"model: give exactly one of recipe (a trained row) or predictor (a class_path "
+                              f"spec) for row {row!r}")
+        if noise is not None and not noise >= 0:
+            raise ConfigError(f"model.noise must be >= 0 metres, got {noise}")
+        self.save_hyperparameters()
+        self.row = row
+        self._predictor = None
+        self._info: dict[str, Any] = {}
+        self._dm: ScenarioDataModule | None = None
+        self._cell_hash: str | None = None
+
+    # --- building ----------------------------------------------------------------------------
+    @property
+    def out_dir(self) -> Path:
+        return Path(self.hparams.output_dir)
+
+    def prepare(self, datamodule: ScenarioDataModule) -> None:
+        """Attach the scenarios (set up) and build the predictor and channels: fails early on bad input."""
+        if getattr(datamodule, "sim_config", None) is None:
+            datamodule.setup("test")
+        self._dm = datamodule
+        self._cell_hash = None
+        self.build_predictor()
+        self.build_transforms(self._sim_config())
+
+    def _sim_config(self):
+        dm = self._dm
+        if getattr(dm, "sim_config", None) is None:
+            raise DatasetError("ClosedLoopEval needs a ScenarioDataModule (data.dataset) to know the scenarios")
+        cfg = copy.deepcopy(dm.sim_config)
+        if self.hparams.steps is not None:
+            cfg.simulation.steps = int(self.hparams.steps)
+        return cfg
+
+    def build_predictor(self):
+        """The predictor under test as the env runs it (cached)."""
+        if self._predictor is not None:
+            return self._predictor
+        from swarmcast.eval.closed_loop import ClosedLoopPredictor
+        from swarmcast.data.features import FeatureConfig
+        from swarmcast.core.recipes import build_predictor, trained_predictor
+
+        if self.hparams.recipe is not None:
+            self._check_dataset(self.hparams.recipe)
+            predictor, info = trained_predictor(self.hparams.recipe, self.hparams.checkpoint)
+        else:
+            predictor = build_predictor(self.hparams.predictor)
+            info = {"predictor": type(predictor).__name__, "checkpoint": "", "features": {}}
+        env_keys = {keys.MSG_RECEIVED, keys.MSG_AGE, keys.MSG_VALID, keys.AGENT_POS_MEASURED, keys.AGENT_MASK,
+                    keys.AGENT_NEIGHBOURS, keys.AGENT_VEL, keys.STEP_COUNT, keys.SCENARIO_GOAL,
+                    keys.OBSTACLE_CENTER, keys.OBSTACLE_AXES, keys.AGENT_PREV_PLAN}
+        if not set(map(tuple, predictor.in_keys)) <= env_keys:
+            predictor = ClosedLoopPredictor(predictor, FeatureConfig(**info["features"]),
+                                            fresh_age=self.hparams.fresh_age,
+                                            max_message_age=self.hparams.max_message_age)
+        self._predictor, self._info = predictor, info
+        return predictor
+
+    def _check_dataset(self, recipe: str) -> None:
+        """The model must have been trained on scenarios like these (same scenario/DMPC/model config)."""
+        from swarmcast.core.recipes import load_recipe
+
+        trained_on = (load_recipe(recipe).get("data") or {}).get("dataset")
+        if not trained_on or not Path(trained_on, "manifest.json").is_file():
+            return
+        theirs = read_manifest(trained_on)["config"]
+        mine = self._dm.manifest["config"]
+        for section in ("scenario", "dmpc", "model"):
+            if config_hash(theirs.get(section, {})) != config_hash(mine.get(section, {})):
+                raise DatasetError(
+                    f"{recipe} was trained on {trained_on}, whose {section} settings differ from "
+                    f"{self._dm.dataset}'s; evaluate on a dataset of the same scenarios "
+                    f"(or retrain): {section} = {theirs.get(section)} vs {mine.get(section)}")
+
+    def build_transforms(self, cfg) -> list:
+        from swarmcast.sim.comm import MessageChannel
+        from swarmcast.core.contracts import Channel
+        from swarmcast.core.registry import resolve_class_path
+        from swarmcast_plugins.channels.measurement_noise import MeasurementNoise
+
+        sigma = cfg.sensing.sigma if self.hparams.noise is None else float(self.hparams.noise)
+        specs = self.hparams.channels or [to_mapping(cfg.channel)]
+        transforms = [MeasurementNoise(sigma)]
+        for n, spec in enumerate(specs):
+            if not isinstance(spec, dict) or "class_path" not in spec:
+                raise ConfigError(f"model.channels[{n}] needs class_path (and optional init_args), got {spec!r}")
+            cls = resolve_class_path("channels", spec["class_path"], base=Channel)
+            args = dict(spec.get("init_args") or {})
+            _check_init_args("channels", cls, args, f"model.channels[{n}]")
+            if issubclass(cls, MessageChannel):
+                args.setdefault("n_neighbours", cfg.dmpc.n_neighbours)
+            transforms.append(cls(**args))
+        return transforms
+
+    def cell_hash(self) -> str:
+        """What determines this cell's episodes (recipe content, weights' files, channel, noise …)."""
+        if self._cell_hash is None:
+            self._cell_hash = self._compute_cell_hash()
+        return self._cell_hash
+
+    def _compute_cell_hash(self) -> str:
+        from swarmcast.core.recipes import load_recipe
+
+        hp = dict(self.hparams)
+        hp.pop("output_dir", None)
+        hp.pop("tags", None)
+        hp.pop("row", None)
+        if hp.get("recipe"):
+            hp["recipe_content"] = load_recipe(hp["recipe"])
+        info = self._info or {}
+        stamps = []
+        for path in filter(None, str(info.get("checkpoint", "")).split(";")):
+            stat = Path(path).stat()
+            stamps.append([path, stat.st_size, int(stat.st_mtime)])
+        hp["weights"] = stamps
+        hp["dataset"] = self._dm.dataset_hash
+        cfg = self._sim_config()
+        hp["noise"] = cfg.sensing.sigma if hp.get("noise") is None else float(hp["noise"])
+        hp["channels"] = hp.get("channels") or [to_mapping(cfg.channel)]
+        hp["steps"] = cfg.simulation.steps
+        return config_hash(hp)
+
+    # --- Lightning hooks ---------------------------------------------------------------------
+    def setup(self, stage: str) -> None:
+        self.prepare(self.trainer.datamodule)
+        if self.trainer.is_global_zero:
+            (self.out_dir / "episodes").mkdir(parents=True, exist_ok=True)
+            stamp = self.out_dir / "cell.json"
+            mine = {"cell_hash": self.cell_hash(), "row": self.row, "hparams": _jsonable(dict(self.hparams))}
+            if stamp.is_file():
+                old = json.loads(stamp.read_text())
+                if old.get("cell_hash") != mine["cell_hash"]:
+                    for old_ep in (self.out_dir / "episodes").glob("*.pt"):
+                        old_ep.unlink()  # another configuration's episodes: not resumable
+            stamp.write_text(json.dumps(mine, indent=1))
+        self.trainer.strategy.barrier()
+
+    def _episode_path(self, seed: int) -> Path:
+        return self.out_dir / "episodes" / f"{seed}.pt"
+
+    def test_step(self, seeds: list[int], batch_idx: int) -> None:
+        todo = [int(s) for s in seeds if not self._episode_path(int(s)).is_file()]
+        if todo:
+            for seed, record in zip(todo, self.run_episodes(todo), strict=True):
+                tmp = self._episode_path(seed).with_suffix(".tmp")
+                torch.save(record, tmp)
+                tmp.replace(self._episode_path(seed))
+
+    def run_episodes(self, seeds: list[int]) -> list[dict[str, Any]]:
+        """Simulate ``seeds`` as one env batch with the predictor under test; one record per episode."""
+        from tensordict.nn import TensorDictSequential
+
+        from swarmcast.eval.closed_loop import PRED_FALLBACK, ClosedLoopPredictor, PredictionErrorProbe
+        from swarmcast.sim.metrics import MetricsConfig, episode_metrics
+        from swarmcast.sim.rollout import make_env, run_episodes, to_episodes
+        from swarmcast.sim.scenario import sample_scenarios
+        from swarmcast_plugins.controllers.dmpc import DMPC
+
+        cfg = self._sim_config()
+        scenarios = sample_scenarios(seeds, cfg.scenario)
+        env = make_env(scenarios, self.build_transforms(cfg), max_steps=cfg.simulation.steps, model=cfg.model,
+                       q_mig=cfg.dmpc.q_mig)
+        predictor = self.build_predictor()
+        if isinstance(predictor, ClosedLoopPredictor):
+            predictor._window = None  # a new batch of episodes
+        controller = DMPC(backend=self.hparams.backend, config=cfg.dmpc, model=cfg.model,
+                          solver_options=cfg.simulation.solver_options)
+        probe = PredictionErrorProbe()
+        policy = TensorDictSequential(predictor, controller, probe)
+        torch.manual_seed(int(seeds[0]))  # sampled VAE messages: reproducible per batch
+        rollout = run_episodes(env, policy, cfg.simulation.steps)
+        episodes = to_episodes(rollout, scenarios, MetricsConfig.from_dmpc(cfg.dmpc))
+        metrics = episode_metrics(episodes, MetricsConfig.from_dmpc(cfg.dmpc))
+        errors = probe.summary()
+        has_fallback = PRED_FALLBACK in rollout.keys(include_nested=True)
+        fallbacks = rollout.get(PRED_FALLBACK).sum((1, 2, 3)) if has_fallback else torch.zeros(len(seeds))
+        records = []
+        for n, seed in enumerate(seeds):
+            records.append({
+                "seed": seed,
+                "metrics": {k: v[n].clone() for k, v in metrics.items()},
+                "qp_failures": int(episodes[keys.EPISODE_QP_FAILURES][n]),
+                "fallbacks": int(fallbacks[n]),
+                "error_sum": errors["error"][n].clone(), "squared_sum": errors["squared"][n].clone(),
+                "error_count": float(errors["count"][n]), "inside_obstacle": float(errors["inside"][n]),
+                "pos": episodes[keys.AGENT_POS][n].clone(), "mask": episodes[keys.AGENT_MASK][n].clone(),
+                "obstacle_center": episodes[keys.OBSTACLE_CENTER][n].clone(),
+                "obstacle_axes": episodes[keys.OBSTACLE_AXES][n].clone(),
+                "goal": episodes[keys.SCENARIO_GOAL][n].clone(),
+            })
+        return records
+
+    def on_test_epoch_end(self) -> None:
+        self.trainer.strategy.barrier()
+        if not self.trainer.is_global_zero:
+            return
+        records = self.load_records()
+        summary = summarise_records(records)
+        cfg = self._sim_config()
+        summary_tags = {"row": self.row, "cell_hash": self.cell_hash(), "predictor": self._info.get("predictor", ""),
+                        "dataset_hash": self._dm.dataset_hash, **(self.hparams.tags or {})}
+        (self.out_dir / "summary.json").write_text(json.dumps({"tags": summary_tags, "metrics": summary}, indent=1))
+        self.summary = summary
+        print(format_summary(self.row, summary, self.out_dir))
+        logger = self.trainer.logger
+        if logger is not None:
+            logger.log_metrics({k: v for k, v in summary.items() if v == v and abs(v) != float("inf")})
+            experiment, run_id = getattr(logger, "experiment", None), getattr(logger, "run_id", None)
+            if experiment is not None and run_id and hasattr(experiment, "set_tag"):
+                from swarmcast.core.tracking import git_sha
+
+                for key, value in {**summary_tags, "job": "closed_loop_eval", "git_sha": git_sha(),
+                                   "checkpoint": self._info.get("checkpoint", "")[:5000]}.items():
+                    experiment.set_tag(run_id, key, str(value))
+                for fig, name in self.figures(records, cfg):
+                    experiment.log_figure(run_id, fig, name)
+                    import matplotlib.pyplot as plt
+
+                    plt.close(fig)
+
+    def load_records(self) -> list[dict[str, Any]]:
+        seeds = self._dm.seeds
+        missing = [s for s in seeds if not self._episode_path(s).is_file()]
+        if missing:
+            raise RuntimeError(f"episodes {missing[:5]} of {self.out_dir} were not simulated; rerun to finish them")
+        return [torch.load(self._episode_path(s), weights_only=False) for s in seeds]
+
+    def figures(self, records: list[dict[str, Any]], cfg) -> list[tuple[Any, str]]:
+        from tensordict import TensorDict
+
+        from swarmcast.sim.plotting import distance_over_time, error_vs_horizon
+
+        series = {k: torch.stack([r["metrics"][k] for r in records]) for k in
+                  ("min_distance_t", "avg_distance_t", "max_distance_t", "min_obstacle_distance_t")}
+        metrics = TensorDict(series, batch_size=[len(records)])
+        mean, _ = prediction_errors(records)
+        return [(distance_over_time(metrics, cfg.model.dt, cfg.dmpc.r_min, self.row), "plots/distance_over_time.png"),
+                (error_vs_horizon({self.row: mean}, "closed-loop prediction error"), "plots/error_vs_horizon.png")]
+
+    def configure_optimizers(self) -> None:
+        return None
+
+
+def format_summary(row: str, summary: dict[str, float], out_dir: Path) -> str:
+    """A few lines for the console: costs, safety, success and prediction error of one cell."""
+    return (f"\n{row}: total cost {summary['cost/total']:.3f}e5 (migration {summary['cost/migration']:.3f}, "
+            f"effort {summary['cost/effort']:.3f}, cohesion {summary['cost/cohesion']:.3f}), min/avg/max distance "
+            f"{summary['distance/min_distance']:.3f}/{summary['distance/avg_distance']:.3f}/"
+            f"{summary['distance/max_distance']:.3f} m, min obstacle {summary['distance/min_obstacle_distance']:.3f} m,"
+            f" collisions {summary['safety/collisions']:.0f}, success {summary['episode/success_rate']:.0%}, "
+            f"prediction ADE {summary['pred/ade']:.3f} m, QP failures {summary['qp/failures']:.0f}, "
+            f"fallbacks {summary['pred/fallbacks']:.0f}\n  episodes and summary.json: {out_dir}")
+
+
+def prediction_errors(records: list[dict[str, Any]]) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per-horizon-step mean Euclidean error and RMSE (m) over every prediction of the episodes."""
+    count = sum(r["error_count"] for r in records)
+    if count == 0:
+        P = records[0]["error_sum"].shape[0] if records else 16
+        return torch.full((P,), float("nan")), torch.full((P,), float("nan"))
+    total = torch.stack([r["error_sum"] for r in records]).sum(0)
+    squared = torch.stack([r["squared_sum"] for r in records]).sum(0)
+    return total / count, (squared / count).sqrt()
+
+
+def summarise_records(records: list[dict[str, Any]]) -> dict[str, float]:
+    """The logged summary (see the module docstring) of per-episode records."""
+    from tensordict import TensorDict
+
+    from swarmcast.sim.metrics import summarise
+
+    scalar = [k for k, v in records[0]["metrics"].items() if v.dim() == 0]
+    metrics = TensorDict({k: torch.stack([r["metrics"][k] for r in records]) for k in scalar},
+                         batch_size=[len(records)])
+    out = summarise(metrics)
+    out["qp/failures"] = float(sum(r["qp_failures"] for r in records))
+    out["pred/fallbacks"] = float(sum(r["fallbacks"] for r in records))
+    out["pred/through_obstacle"] = float(sum(r.get("inside_obstacle", 0.0) for r in records))
+    mean, rmse = prediction_errors(records)
+    for h in range(mean.shape[0]):
+        out[f"pred/error_step_{h + 1}"] = float(mean[h])
+        out[f"pred/rmse_step_{h + 1}"] = float(rmse[h])
+    out["pred/ade"] = float(mean.mean())
+    for k in ("total", "migration", "effort", "safe_agent", "safe_obstacle", "cohesion"):
+        values = metrics[k].double() / 1e5
+        out[f"cost_std/{k}"] = float(values.std()) if len(records) > 1 else 0.0
+    return out
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, str | int | float | bool) or value is None:
+        return value
+    return str(value)

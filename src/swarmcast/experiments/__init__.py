@@ -1,0 +1,1 @@
+"""Experiments: sweeps of closed-loop cells, the paper's tables, ``reproduce``."""

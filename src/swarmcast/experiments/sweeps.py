@@ -1,0 +1,223 @@
+"""Sweeps: many closed-loop cells on the same test seeds, one MLflow parent run, one child per cell.
+
+A sweep recipe (``recipes/<preset>/sweeps/*.yaml``)::
+
+    sweep: packet_loss            # which paper table it fills (see swarmcast.experiments.paper)
+    preset: small
+    dataset: datasets/small       # the scenarios (its test split)
+    scenarios_per_batch: 8
+    output_dir: runs/eval/small   # cells write to <output_dir>/cells/<cell hash>/, reports to <output_dir>/<sweep>/
+    defaults: {row: "VAE + EG + KKT", recipe: recipes/small/vae_eg_kkt.yaml}   # ClosedLoopEval args
+    cells:
+      - {label: "1/2", tags: {p_loss: "0.5"}, channels: [{class_path: Lossy, init_args: {p_loss: 0.5}}]}
+
+Each cell is ``defaults`` deep-merged with the cell (minus ``label``) and run by
+``trainer.test(ClosedLoopEval(...), ScenarioDataModule(...))`` under an ``MLFlowLogger`` whose run is
+a child of the sweep's parent run (tag ``mlflow.parentRunId``), tagged with sweep, cell, row,
+predictor, L, period, p_loss, noise, seed, dataset hash and git sha. A cell whose summary already
+holds the same cell hash (same recipe, weights, channel, noise, dataset) is skipped, so an
+interrupted sweep resumes; a half-finished cell resumes per episode.
+
+Example:
+    >>> from swarmcast.experiments.sweeps import SweepConfig
+    >>> SweepConfig(sweep="table1", dataset="datasets/tiny").scenarios_per_batch
+    8
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import re
+from pathlib import Path
+from typing import Any
+
+from swarmcast.core.config import ConfigError, from_mapping, load_yaml
+
+
+@dataclasses.dataclass
+class SweepConfig:
+    """One sweep recipe (see the module docstring)."""
+
+    sweep: str
+    dataset: str
+    preset: str = "custom"
+    split: str = "test"
+    scenarios_per_batch: int = 8
+    max_scenarios: int | None = None
+    output_dir: str = "runs/eval"
+    runs_dir: str = "runs"
+    experiment: str = "swarmcast-eval"
+    defaults: dict[str, Any] = dataclasses.field(default_factory=dict)
+    cells: list[dict[str, Any]] = dataclasses.field(default_factory=list)
+    devices: int = 1
+    strategy: str = "auto"
+
+    def validate(self) -> None:
+        if not self.cells:
+            raise ValueError(f"sweep {self.sweep}: cells must list at least one cell")
+        labels = [str(c.get("label", "")) for c in self.cells]
+        if any(not label for label in labels):
+            raise ValueError(f"sweep {self.sweep}: every cell needs a label (the table's row name)")
+        if len(set(labels)) != len(labels):
+            raise ValueError(f"sweep {self.sweep}: cell labels must be unique, got {labels}")
+
+
+def load_sweep(path: str | Path) -> SweepConfig:
+    cfg = from_mapping(SweepConfig, load_yaml(path))
+    try:
+        cfg.validate()
+    except ValueError as err:
+        raise ConfigError(f"{path}: {err}") from err
+    return cfg
+
+
+def slug(label: str) -> str:
+    return re.sub(r"[^A-Za-z0-9._-]+", "_", label).strip("_") or "cell"
+
+
+def cell_args(cfg: SweepConfig, cell: dict[str, Any]) -> dict[str, Any]:
+    """The ``ClosedLoopEval`` arguments of one cell (``defaults`` ⊕ cell) with its tags; the output
+    folder is set by :func:`run_sweep` from the cell hash."""
+    from swarmcast.core.recipes import deep_merge
+
+    body = {k: v for k, v in cell.items() if k != "label"}
+    args = deep_merge(cfg.defaults, body)
+    label = str(cell["label"])
+    args.setdefault("row", label)
+    args["tags"] = {"sweep": cfg.sweep, "preset": cfg.preset, "cell": label, **(args.get("tags") or {})}
+    return args
+
+
+def _cell_tags(args: dict[str, Any], module: Any, dataset_hash: str, seed: int) -> dict[str, str]:
+    from swarmcast.core.tracking import git_sha
+
+    channels = args.get("channels") or []
+    def find(name: str) -> str:
+        for spec in channels:
+            value = (spec.get("init_args") or {}).get(name)
+            if value is not None:
+                return str(value)
+        return ""
+
+    from swarmcast.core.recipes import load_recipe
+
+    predictor = module.build_predictor()
+    recipe = load_recipe(args["recipe"]) if args.get("recipe") else {}
+    trained_with = "kkt" if float((recipe.get("model") or {}).get("kkt_beta", 0) or 0) > 0 else (
+        "l2" if recipe else "none")
+    inner = getattr(predictor, "predictor", predictor)
+    latent = getattr(getattr(inner, "observation", inner), "latent_dim", "")
+    return {**{k: str(v) for k, v in (args.get("tags") or {}).items()},
+            "row": str(args["row"]), "predictor": type(inner).__name__, "latent_dim": str(latent), "loss": trained_with,
+            "period": find("period") or "1", "p_loss": find("p_loss") or "0",
+            "noise": str(args.get("noise") if args.get("noise") is not None else module._sim_config().sensing.sigma),
+            "channel": "+".join(str(c.get("class_path")) for c in channels) or "dataset",
+            "seed": str(seed), "dataset_hash": dataset_hash, "git_sha": git_sha(), "job": "closed_loop_eval"}
+
+
+def run_sweep(cfg: SweepConfig, show_progress: bool = True) -> list[dict[str, Any]]:
+    """Run (or resume) every cell; returns ``[{"label", "metrics", "tags", "skipped"}]`` in cell order."""
+    import lightning as L
+    import mlflow
+    from lightning.pytorch.loggers import MLFlowLogger
+
+    from swarmcast.eval.task import ClosedLoopEval, ScenarioDataModule
+    from swarmcast.core.tracking import default_tracking_uri, mlflow_run
+
+    uri = default_tracking_uri(cfg.runs_dir)
+    datamodule = ScenarioDataModule(cfg.dataset, cfg.split, cfg.scenarios_per_batch, cfg.max_scenarios)
+    datamodule.setup("test")
+    seed = int(datamodule.sim_config.simulation.seed)
+    modules, all_args = [], []
+    for cell in cfg.cells:  # build every cell first: a bad cell fails before any work is done
+        args = cell_args(cfg, cell)
+        try:
+            module = ClosedLoopEval(**args)
+        except TypeError as err:
+            raise ConfigError(f"sweep {cfg.sweep}, cell {cell['label']!r}: {err}") from err
+        module.prepare(datamodule)
+        # Content-addressed: the same cell in two sweeps (e.g. Table I's VAE + EG + KKT and the L = 24
+        # cell) is simulated once.
+        args["output_dir"] = str(Path(cfg.output_dir) / "cells" / module.cell_hash()[:16])
+        module.hparams.output_dir = args["output_dir"]
+        modules.append(module)
+        all_args.append(args)
+    parent_tags = {"sweep": cfg.sweep, "preset": cfg.preset, "job": "sweep", "dataset_hash": datamodule.dataset_hash,
+                   "dataset": str(Path(cfg.dataset).resolve()), "seed": str(seed)}
+    results = []
+    with mlflow_run(None, cfg.runs_dir, cfg.experiment, f"{cfg.preset}/{cfg.sweep}", parent_tags) as ml:
+        parent_id = ml.active_run().info.run_id
+        ml.log_dict(dataclasses.asdict(cfg), "sweep.yaml")
+        for module, args in zip(modules, all_args, strict=True):
+            label = args["tags"]["cell"]
+            tags = {**_cell_tags(args, module, datamodule.dataset_hash, seed), "mlflow.parentRunId": parent_id,
+                    "cell_hash": module.cell_hash()}
+            summary_path = Path(args["output_dir"]) / "summary.json"
+            done = summary_path.is_file() and json.loads(summary_path.read_text()).get("tags", {}).get(
+                "cell_hash") == tags["cell_hash"]
+            if done:
+                metrics = json.loads(summary_path.read_text())["metrics"]
+                _log_child(ml, cfg, label, tags, metrics, summary_path)
+                results.append({"label": label, "metrics": metrics, "tags": tags, "skipped": True})
+                print(f"{cfg.sweep}/{label}: already evaluated (same cell hash), logged from {summary_path}")
+                continue
+            logger = MLFlowLogger(experiment_name=cfg.experiment, tracking_uri=uri, run_name=f"{cfg.sweep}/{label}",
+                                  tags=tags, artifact_location=(Path(cfg.runs_dir).resolve() / "artifacts").as_uri())
+            trainer = L.Trainer(accelerator="cpu", devices=cfg.devices, strategy=cfg.strategy, logger=logger,
+                                enable_checkpointing=False, enable_model_summary=False,
+                                enable_progress_bar=show_progress)
+            trainer.test(module, datamodule=datamodule, verbose=False)
+            mlflow.set_tracking_uri(uri)  # the logger's client may have moved the global URI
+            results.append({"label": label, "metrics": module.summary, "tags": tags, "skipped": False})
+        figures_for_sweep(ml, cfg, modules, results)
+    return results
+
+
+def _log_child(ml: Any, cfg: SweepConfig, label: str, tags: dict[str, str], metrics: dict[str, float],
+               summary_path: Path) -> None:
+    """Log an already evaluated cell as a child run (so every sweep run has all its cells)."""
+    client = ml.tracking.MlflowClient()
+    experiment = ml.get_experiment_by_name(cfg.experiment)
+    run = client.create_run(experiment.experiment_id, tags={**tags, "resumed_from": str(summary_path)},
+                            run_name=f"{cfg.sweep}/{label}")
+    clean = {k: v for k, v in metrics.items() if v == v and abs(v) != float("inf")}
+    import time
+
+    from mlflow.entities import Metric
+
+    now = int(time.time() * 1000)
+    client.log_batch(run.info.run_id, metrics=[Metric(k, float(v), now, 0) for k, v in clean.items()])
+    client.set_terminated(run.info.run_id)
+
+
+def figures_for_sweep(ml: Any, cfg: SweepConfig, modules: list[Any], results: list[dict[str, Any]]) -> None:
+    """Fig. 4 (distance comparison), Fig. 5 (distances over time, first scenario), error against
+    horizon per cell and a GIF of the first scenario of the first and last cells, to the parent run
+    and ``<output_dir>/<sweep>/report/``."""
+    from swarmcast.sim.plotting import animate_episode, distance_comparison, distances_per_method, error_vs_horizon
+    from swarmcast.eval.task import prediction_errors
+    from swarmcast.core.tracking import log_figure
+
+    report = Path(cfg.output_dir) / cfg.sweep / "report"
+    report.mkdir(parents=True, exist_ok=True)
+    records = {r["label"]: m.load_records() for r, m in zip(results, modules, strict=True)}
+    dt = modules[0]._sim_config().model.dt
+    r_min = modules[0]._sim_config().dmpc.r_min
+    log_figure(ml, distance_comparison({r["label"]: r["metrics"] for r in results}), "plots/distance_comparison.png",
+               also_to=report)
+    first = {label: {k: recs[0]["metrics"][k].numpy() for k in ("min_distance_t", "avg_distance_t",
+                                                                 "max_distance_t", "min_obstacle_distance_t")}
+             for label, recs in records.items()}
+    log_figure(ml, distances_per_method(first, dt, r_min), "plots/distances_over_time.png", also_to=report)
+    errors = {label: prediction_errors(recs)[0].numpy() for label, recs in records.items()}
+    log_figure(ml, error_vs_horizon(errors, f"{cfg.sweep}: closed-loop prediction error"), "plots/error_vs_horizon.png",
+               also_to=report)
+    for label in dict.fromkeys([results[0]["label"], results[-1]["label"]]):
+        rec = records[label][0]
+        gif = report / f"episode_{slug(label)}_seed{rec['seed']}.gif"
+        animate_episode(rec["pos"], rec["mask"], rec["obstacle_center"], rec["obstacle_axes"], rec["goal"], gif,
+                        title=f"{label} (seed {rec['seed']})", every=3)
+        ml.log_artifact(str(gif), "animations")
+    summary = {r["label"]: r["metrics"] for r in results}
+    (report / "summary.json").write_text(json.dumps(summary, indent=1))

@@ -1,0 +1,173 @@
+"""``swarmcast tables``: the paper's Tables I–X rebuilt from the MLflow runs of the sweeps, with the
+paper's numbers beside ours and every total cost as a ratio to the DMPC oracle on the same seeds.
+
+Runs are found by tags: the latest parent run per (preset, sweep, seed) (``job = sweep``) and its
+children (one per cell, ``mlflow.parentRunId``). With several seeds, cells show ``mean ± std``
+over seeds. The oracle of a sweep is its cell labelled ``DMPC``/``DMPC (48)``, else Table I's.
+
+Example:
+    >>> from swarmcast.experiments.tables import format_value
+    >>> format_value([1.0, 3.0])
+    '2.000 ± 1.414'
+"""
+
+from __future__ import annotations
+
+import math
+import statistics
+from pathlib import Path
+from typing import Any, Literal
+
+from swarmcast.experiments.paper import COSTS, SAFETY, SWEEPS, TABLE_II
+
+Format = Literal["markdown", "latex"]
+ORACLE_LABELS = ("DMPC", "DMPC (48)")
+
+
+def format_value(values: list[float], digits: int = 3) -> str:
+    values = [v for v in values if v is not None and not math.isnan(v)]
+    if not values:
+        return "–"
+    if len(values) == 1:
+        return f"{values[0]:.{digits}f}"
+    return f"{statistics.mean(values):.{digits}f} ± {statistics.stdev(values):.{digits}f}"
+
+
+def collect(runs_dir: str | Path, preset: str, sweep: str, experiment: str = "swarmcast-eval"
+            ) -> dict[str, list[dict[str, float]]]:
+    """``{cell label: [metrics of each seed's latest run]}`` in cell order (empty if never run)."""
+    import mlflow
+
+    from swarmcast.core.tracking import default_tracking_uri
+
+    mlflow.set_tracking_uri(default_tracking_uri(runs_dir))
+    client = mlflow.tracking.MlflowClient()
+    exp = client.get_experiment_by_name(experiment)
+    if exp is None:
+        return {}
+    parents = client.search_runs([exp.experiment_id], f"tags.job = 'sweep' and tags.sweep = '{sweep}' and "
+                                 f"tags.preset = '{preset}'", order_by=["attributes.start_time DESC"])
+    latest: dict[str, Any] = {}
+    for run in parents:
+        latest.setdefault(run.data.tags.get("seed", "0"), run)
+    cells: dict[str, list[dict[str, float]]] = {}
+    for parent in sorted(latest.values(), key=lambda r: r.info.start_time):
+        children = client.search_runs([exp.experiment_id], f"tags.mlflow.parentRunId = '{parent.info.run_id}'",
+                                      order_by=["attributes.start_time ASC"])
+        for child in children:
+            cells.setdefault(child.data.tags.get("cell", child.info.run_name), []).append(dict(child.data.metrics))
+    return cells
+
+
+def _table(header: list[str], rows: list[list[str]], fmt: Format, caption: str) -> str:
+    if fmt == "latex":
+        spec = "l" + "r" * (len(header) - 1)
+        lines = [f"% {caption}", f"\\begin{{tabular}}{{{spec}}}", "\\hline",
+                 " & ".join(header) + " \\\\", "\\hline"]
+        lines += [" & ".join(r).replace("±", "$\\pm$") + " \\\\" for r in rows]
+        return "\n".join([*lines, "\\hline", "\\end{tabular}"])
+    lines = [f"**{caption}**", "", "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    return "\n".join(lines + ["| " + " | ".join(r) + " |" for r in rows])
+
+
+def _oracle_total(cells: dict[str, list[dict[str, float]]], fallback: list[dict[str, float]] | None) -> float | None:
+    for label in ORACLE_LABELS:
+        if label in cells:
+            return statistics.mean(m["cost/total"] for m in cells[label])
+    if fallback:
+        return statistics.mean(m["cost/total"] for m in fallback)
+    return None
+
+
+def cost_table(sweep: str, cells: dict[str, list[dict[str, float]]], fmt: Format = "markdown",
+               oracle: list[dict[str, float]] | None = None) -> str:
+    """Costs (1e5) per cell with the paper's total beside ours and the ratio to the oracle."""
+    number, title, paper_costs, _ = SWEEPS[sweep]
+    reference = _oracle_total(cells, oracle)
+    paper_ref = (paper_costs.get("DMPC") or paper_costs.get("DMPC (48)") or {}).get("total") or 3.24
+    header = ["cell", "safe-agent", "safe-obs", "migration", "effort", "cohesion", "total", "total / oracle",
+              "paper total", "paper / DMPC", "collisions", "success"]
+    rows = []
+    for label, runs in cells.items():
+        row = [label] + [format_value([m.get(f"cost/{c}", math.nan) for m in runs]) for c in COSTS]
+        ratio = [m["cost/total"] / reference for m in runs] if reference else []
+        paper = paper_costs.get(label, {}).get("total")
+        row += [format_value(ratio, 2), f"{paper:.2f}" if paper is not None else "–",
+                f"{paper / paper_ref:.2f}" if paper is not None else "–",
+                format_value([m.get("safety/collisions", math.nan) for m in runs], 0),
+                format_value([100 * m.get("episode/success_rate", math.nan) for m in runs], 0) + " %"]
+        rows.append(row)
+    return _table(header, rows, fmt, f"Table {number.split('/')[0]} — {title}: control performance "
+                  "(costs in units of 1e5; ours beside the paper's)")
+
+
+def safety_table(sweep: str, cells: dict[str, list[dict[str, float]]], fmt: Format = "markdown") -> str:
+    """Min/avg/max agent–agent and min agent–obstacle distance per cell, ours (paper)."""
+    number, title, _, paper_safety = SWEEPS[sweep]
+    header = ["cell", "min agent–agent", "avg agent–agent", "max agent–agent", "min agent–obstacle"]
+    rows = []
+    for label, runs in cells.items():
+        row = [label]
+        for key in SAFETY:
+            ours = format_value([m.get(f"distance/{key}", math.nan) for m in runs])
+            paper = paper_safety.get(label, {}).get(key)
+            row.append(f"{ours} ({paper:.2f})" if paper is not None else ours)
+        rows.append(row)
+    table_no = number.split("/")[-1] if "/" in number else number
+    return _table(header, rows, fmt, f"Table {table_no} — {title}: safety performance (m; paper in brackets)")
+
+
+def error_table(cells: dict[str, list[dict[str, float]]], fmt: Format = "markdown") -> str:
+    """Table II: closed-loop prediction error per horizon step, ours (paper)."""
+    labels = [label for label in cells if label not in ORACLE_LABELS]
+    header = ["step", *labels]
+    rows = []
+    for h in range(1, 17):
+        row = [str(h)]
+        for label in labels:
+            ours = format_value([m.get(f"pred/error_step_{h}", math.nan) for m in cells[label]], 2)
+            paper = TABLE_II.get(label)
+            row.append(f"{ours} ({paper[h - 1]:.2f})" if paper else ours)
+        rows.append(row)
+    return _table(header, rows, fmt, "Table II — Trajectory prediction error (m, mean Euclidean, against the plans "
+                  "the neighbours computed in the same closed loop; paper in brackets)")
+
+
+def build_tables(runs_dir: str | Path, preset: str, out_dir: str | Path | None = None,
+                 fmt: Format = "markdown", only: tuple[str, ...] | None = None) -> str:
+    """All tables of the sweeps found for ``preset`` (or of the sweeps ``only``); also written to
+    ``out_dir/tables.{md,tex}``."""
+    found = {sweep: collect(runs_dir, preset, sweep) for sweep in SWEEPS if only is None or sweep in only}
+    oracle = (found["table1"] if "table1" in found else collect(runs_dir, preset, "table1")).get("DMPC")
+    parts: dict[Format, list[str]] = {"markdown": [], "latex": []}
+    for sweep, cells in found.items():
+        if not cells:
+            continue
+        for kind in ("markdown", "latex"):
+            parts[kind].append(cost_table(sweep, cells, kind, oracle))
+            if sweep == "table1":
+                parts[kind].append(safety_table_i(cells, kind))
+                parts[kind].append(error_table(cells, kind))
+            else:
+                parts[kind].append(safety_table(sweep, cells, kind))
+    if not parts["markdown"]:
+        return (f"no sweep runs for preset {preset!r} in {runs_dir}/mlflow.db; run `swarmcast reproduce --preset "
+                f"{preset}` (or `swarmcast sweep --config recipes/{preset}/sweeps/table1.yaml`) first")
+    if out_dir is not None:
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "tables.md").write_text("\n\n".join(parts["markdown"]) + "\n")
+        (out / "tables.tex").write_text("\n\n".join(parts["latex"]) + "\n")
+    return "\n\n".join(parts[fmt])
+
+
+def safety_table_i(cells: dict[str, list[dict[str, float]]], fmt: Format = "markdown") -> str:
+    """Fig. 4 as a table: distances per algorithm (the paper gives them only as a figure)."""
+    header = ["algorithm", "min agent–agent", "avg agent–agent", "max agent–agent", "min agent–obstacle",
+              "QP failures", "prediction fallbacks", "predictions through an obstacle"]
+    rows = [[label] + [format_value([m.get(f"distance/{k}", math.nan) for m in runs]) for k in SAFETY]
+            + [format_value([m.get("qp/failures", math.nan) for m in runs], 0),
+               format_value([m.get("pred/fallbacks", math.nan) for m in runs], 0),
+               format_value([m.get("pred/through_obstacle", math.nan) for m in runs], 0)]
+            for label, runs in cells.items()]
+    return _table(header, rows, fmt, "Table I (safety) — agent–agent and agent–obstacle distances (m), cf. Fig. 4")

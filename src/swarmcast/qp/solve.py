@@ -1,0 +1,119 @@
+"""One entry point for every QP backend: ``solve`` (qpth's dense convention) and ``solve_soft``.
+
+Backends (``Backend``): ``piqp`` (sparse interior point, CPU), ``clarabel`` (robust interior point,
+CPU), ``qpth`` (batched dense PDIPM with KKT backward, CPU/GPU; always run with tuned settings) and
+``condensed`` (ours: slacks eliminated in closed form, batched torch, differentiable). Each backend
+module exposes ``solve_dense(Q, q, G, h, A, b, **options) -> QPSolution``; ``condensed`` also
+exposes ``solve_structured(SoftQP, **options)``. Modules are imported lazily so that importing
+``swarmcast.qp`` stays cheap.
+
+Shapes (qpth convention; an argument without the batch dim is shared across the batch):
+``Q [B,n,n] | [n,n]``, ``q [B,n] | [n]``, ``G [B,m,n] | [m,n]``, ``h [B,m] | [m]``,
+``A [B,p,n] | [p,n] | None``, ``b [B,p] | [p] | None``.
+
+Example:
+    >>> import torch
+    >>> from swarmcast.qp import solve
+    >>> Q = torch.eye(2, dtype=torch.float64); q = -torch.ones(1, 2, dtype=torch.float64)
+    >>> G = torch.eye(2, dtype=torch.float64); h = 0.5 * torch.ones(2, dtype=torch.float64)
+    >>> sol = solve(Q, q, G, h, backend="clarabel")
+    >>> [round(v, 6) for v in sol.x[0].tolist()]
+    [0.5, 0.5]
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Literal, get_args
+
+import torch
+
+from swarmcast.qp.solution import QPSolution
+from swarmcast.qp.structured import SoftQP
+
+Backend = Literal["piqp", "clarabel", "qpth", "condensed"]
+BACKENDS: tuple[str, ...] = get_args(Backend)
+_MODULES = {
+    "piqp": "swarmcast.qp.piqp_backend",
+    "clarabel": "swarmcast.qp.clarabel_backend",
+    "qpth": "swarmcast.qp.qpth_backend",
+    "condensed": "swarmcast.qp.condensed.solver",
+}
+
+
+def _backend_module(backend: str):
+    if backend not in _MODULES:
+        raise ValueError(f"unknown QP backend {backend!r}; choose one of {list(BACKENDS)}")
+    return importlib.import_module(_MODULES[backend])
+
+
+def broadcast_dense(
+    Q: torch.Tensor,
+    q: torch.Tensor,
+    G: torch.Tensor,
+    h: torch.Tensor,
+    A: torch.Tensor | None,
+    b: torch.Tensor | None,
+) -> tuple[torch.Tensor, ...]:
+    """Give every argument the batch dimension (expanded views, no copies); empty A/b if None.
+
+    An argument with one dimension fewer than its batched form (``Q [n,n]``, ``q [n]``, ...) is
+    shared across the batch, and so is a batched argument of batch size 1. Any other number of
+    dimensions, or two different batch sizes, raises ``ValueError`` naming the argument.
+    """
+    if A is None or b is None:
+        A, b = q.new_zeros(0, q.shape[-1]), q.new_zeros(0)
+    args = {"Q": (Q, 3), "q": (q, 2), "G": (G, 3), "h": (h, 2), "A": (A, 3), "b": (b, 2)}
+    batch, batch_of = 1, "q"
+    for name, (t, nd) in args.items():
+        if t.dim() not in (nd - 1, nd):
+            raise ValueError(f"QP argument {name} has shape {tuple(t.shape)}: expected {nd} dimensions "
+                             f"(batched) or {nd - 1} (shared across the batch)")
+        if t.dim() == nd and t.shape[0] != 1:
+            if batch != 1 and t.shape[0] != batch:
+                raise ValueError(f"QP argument {name} has batch size {t.shape[0]} but {batch_of} has {batch}")
+            batch, batch_of = int(t.shape[0]), name
+
+    def lift(t: torch.Tensor, nd: int) -> torch.Tensor:
+        core = t.shape[1:] if t.dim() == nd else t.shape
+        return t.expand(batch, *core) if t.dim() == nd else t.unsqueeze(0).expand(batch, *core)
+
+    return tuple(lift(t, nd) for t, nd in args.values())
+
+
+def solve(
+    Q: torch.Tensor,
+    q: torch.Tensor,
+    G: torch.Tensor,
+    h: torch.Tensor,
+    A: torch.Tensor | None = None,
+    b: torch.Tensor | None = None,
+    backend: Backend = "piqp",
+    **options: object,
+) -> QPSolution:
+    """Solve ``min ½xᵀQx + qᵀx s.t. Gx ≤ h, Ax = b`` for a batch; never raises on a bad sample.
+
+    Invalid arguments for the whole call (wrong shapes, unknown backend) raise ``ValueError``;
+    a bad *sample* (NaN, infeasible, non-convex) becomes its :class:`QPStatus`.
+    """
+    Q, q, G, h, A, b = broadcast_dense(Q, q, G, h, A, b)
+    _check_dense_shapes(Q, q, G, h, A, b)
+    return _backend_module(backend).solve_dense(Q, q, G, h, A, b, **options)
+
+
+def solve_soft(qp: SoftQP, backend: Backend = "piqp", **options: object) -> QPSolution:
+    """Solve a structured :class:`SoftQP`; ``x`` is ``z = [w; s]`` as in :meth:`SoftQP.to_dense`."""
+    module = _backend_module(backend)
+    if hasattr(module, "solve_structured"):
+        return module.solve_structured(qp, **options)
+    return module.solve_dense(*qp.to_dense(), **options)
+
+
+def _check_dense_shapes(Q, q, G, h, A, b) -> None:
+    B, n = q.shape
+    expected = {"Q": (Q, (B, n, n)), "G": (G, (B, G.shape[1], n)), "h": (h, (B, G.shape[1])),
+                "A": (A, (B, A.shape[1], n)), "b": (b, (B, A.shape[1]))}
+    for name, (t, shape) in expected.items():
+        if tuple(t.shape) != shape:
+            raise ValueError(f"QP argument {name} has shape {tuple(t.shape)}, expected {shape} "
+                             f"(batch {B}, {n} variables); see swarmcast.qp.solve's docstring")

@@ -1,0 +1,159 @@
+"""The paper's closed-loop metrics (dmpc.md §5): incurred costs, distances, collisions, success.
+
+Everything is computed from an episode TensorDict in the dataset layout (batch ``[S]``)::
+
+    reads  ("agents","pos") [S,T+1,N,3] true positions, ("agents","mask") [S,N],
+           ("agents","reference") [S,T,N,3,3] (ρ2 = executed reference acceleration f̈ᵏ(0)),
+           ("scenario","goal") [S,3], ("scenario","obstacle_center"|"obstacle_axes") [S,M,3],
+           optionally ("qp","planned_cost") [S,T,N]
+
+Costs are summed over steps k = 1..T (positions) or 0..T-1 (effort, the executed input) and
+drones. Neighbour sets for the pair terms are each drone's K nearest real drones by true
+position at step k. Distances follow Swarmlab: min / mean / max over the directed neighbour pairs.
+
+Example:
+    >>> from swarmcast.sim.metrics import MetricsConfig
+    >>> MetricsConfig().r_coll
+    0.07
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+
+from swarmcast.core import keys
+from swarmcast.sim.geometry import ellipsoid_closest_point
+from swarmcast.sim.neighbours import nearest_neighbours
+
+COST_NAMES = ("migration", "effort", "safe_agent", "safe_obstacle", "cohesion")
+
+
+@dataclasses.dataclass(frozen=True)
+class MetricsConfig:
+    """Weights and radii (defaults = the paper's DMPC weights; see :class:`DMPCConfig`)."""
+
+    q_mig: float = 1.0
+    q_eft: float = 70.0
+    l_saf: float = 1e4
+    q_saf: float = 1e2
+    l_coh: float = 1e3
+    q_coh: float = 10.0
+    r_min: float = 0.15
+    r_coh: float = 2.5
+    r_coll: float = 0.07
+    collision_scaling: tuple[float, float, float] = (1.0, 1.0, 2.0)
+    n_neighbours: int = 4
+    goal_tolerance: float = 1.0
+
+    @staticmethod
+    def from_dmpc(dmpc_config: object, **overrides: float) -> MetricsConfig:
+        names = {f.name for f in dataclasses.fields(MetricsConfig)}
+        values = {k: v for k, v in dataclasses.asdict(dmpc_config).items() if k in names}
+        values.update(overrides)
+        return MetricsConfig(**values)
+
+
+def _penalty(violation: torch.Tensor, linear: float, quadratic: float) -> torch.Tensor:
+    v = violation.clamp_min(0)
+    return linear * v + quadratic * v**2
+
+
+def pair_distances(pos: torch.Tensor, mask: torch.Tensor, scaling: tuple[float, float, float]):
+    """Euclidean and E-norm distances of all pairs: ``([S,T,N,N], [S,T,N,N])``, inf on invalid pairs."""
+    theta_inv = 1.0 / torch.tensor(scaling, dtype=pos.dtype, device=pos.device)
+    diff = pos[:, :, :, None, :] - pos[:, :, None, :, :]
+    N = pos.shape[2]
+    valid = mask[:, None, :, None] & mask[:, None, None, :] & ~torch.eye(N, dtype=torch.bool, device=pos.device)
+    eucl = torch.where(valid, diff.norm(dim=-1), torch.inf)
+    enorm = torch.where(valid, (diff * theta_inv).norm(dim=-1), torch.inf)
+    return eucl, enorm
+
+
+def episode_metrics(episodes: TensorDictBase, config: MetricsConfig | None = None) -> TensorDict:
+    """Per-episode metrics ``[S]`` (costs in raw units; divide by 1e5 for the paper's tables).
+
+    Keys: the five incurred costs and ``total``; ``planned_total`` (when the episodes carry it);
+    ``min_distance``, ``avg_distance``, ``max_distance`` (m, neighbour pairs), ``min_distance_e``
+    (E-norm, all pairs), ``min_obstacle_distance`` (m), ``collisions`` (pairs·steps below r_coll
+    plus drone·steps with obstacle distance below r_coll), ``goal_distance`` (min over time of the
+    centroid's distance to the goal), ``reached``, ``success``; and per step ``min_distance_t``,
+    ``avg_distance_t``, ``max_distance_t``, ``min_obstacle_distance_t`` ``[S,T]``.
+    """
+    c = config or MetricsConfig()
+    pos_all = episodes[keys.AGENT_POS].to(torch.float64)
+    mask = episodes[keys.AGENT_MASK]
+    pos = pos_all[:, 1:]  # p(k), k = 1..T
+    S, T, N, _ = pos.shape
+    m = mask[:, None, :].to(torch.float64)
+    goal = episodes[keys.SCENARIO_GOAL].to(torch.float64)
+
+    migration = (c.q_mig * ((pos - goal[:, None, None]) ** 2).sum(-1) * m).sum((1, 2))
+    accel = episodes[keys.AGENT_REFERENCE][..., 2, :].to(torch.float64)
+    effort = (c.q_eft * (accel**2).sum(-1) * m).sum((1, 2))
+
+    eucl, enorm = pair_distances(pos, mask, c.collision_scaling)
+    flat_mask = mask[:, None].expand(S, T, N).reshape(S * T, N)
+    nbr = nearest_neighbours(pos.reshape(S * T, N, 3), flat_mask, c.n_neighbours).reshape(S, T, N, -1)
+    nvalid = nbr >= 0
+    d_nb = torch.gather(eucl, 3, nbr.clamp_min(0))
+    e_nb = torch.gather(enorm, 3, nbr.clamp_min(0))
+    safe_agent = torch.where(nvalid, _penalty(c.r_min - e_nb, c.l_saf, c.q_saf), 0.0).sum((1, 2, 3))
+    cohesion = torch.where(nvalid, _penalty(d_nb - c.r_coh, c.l_coh, c.q_coh), 0.0).sum((1, 2, 3))
+
+    centre = episodes[keys.OBSTACLE_CENTER].to(torch.float64)
+    axes = episodes[keys.OBSTACLE_AXES].to(torch.float64)
+    M = centre.shape[1]
+    _, sd, _ = ellipsoid_closest_point(pos[:, :, :, None, :], centre[:, None, None], axes[:, None, None])
+    sd = torch.where(mask[:, None, :, None], sd, torch.inf)  # [S,T,N,M]
+    safe_obstacle = torch.where(torch.isfinite(sd), _penalty(c.r_min - sd, c.l_saf, c.q_saf), 0.0).sum((1, 2, 3))
+
+    d_min_t = torch.where(nvalid, d_nb, torch.inf).amin((2, 3))
+    d_max_t = torch.where(nvalid, d_nb, -torch.inf).amax((2, 3))
+    count = nvalid.sum((2, 3)).clamp_min(1)
+    d_avg_t = torch.where(nvalid, d_nb, 0.0).sum((2, 3)) / count
+    obs_min_t = sd.amin((2, 3)) if M > 0 else torch.full((S, T), torch.inf, dtype=pos.dtype)
+    upper = torch.triu(torch.ones(N, N, dtype=torch.bool, device=pos.device), 1)
+    pair_coll = ((enorm < c.r_coll) & upper).sum((1, 2, 3))
+    obs_coll = (sd < c.r_coll).sum((1, 2, 3))
+    n_real = mask.sum(-1).clamp_min(1).to(torch.float64)
+    centroid = (pos * m[..., None]).sum(2) / n_real[:, None, None]
+    goal_distance = (centroid - goal[:, None]).norm(dim=-1).amin(-1)
+    collisions = pair_coll + obs_coll
+    reached = goal_distance <= c.goal_tolerance
+    out = {
+        "migration": migration, "effort": effort, "safe_agent": safe_agent,
+        "safe_obstacle": safe_obstacle, "cohesion": cohesion,
+        "total": migration + effort + safe_agent + safe_obstacle + cohesion,
+        "min_distance": d_min_t.amin(-1), "avg_distance": d_avg_t.mean(-1), "max_distance": d_max_t.amax(-1),
+        "min_distance_e": enorm.amin((1, 2, 3)), "min_obstacle_distance": obs_min_t.amin(-1),
+        "collisions": collisions, "goal_distance": goal_distance, "reached": reached,
+        "success": reached & (collisions == 0),
+        "min_distance_t": d_min_t, "avg_distance_t": d_avg_t, "max_distance_t": d_max_t,
+        "min_obstacle_distance_t": obs_min_t,
+    }
+    if keys.QP_PLANNED_COST in episodes.keys(include_nested=True):
+        planned = episodes[keys.QP_PLANNED_COST].to(torch.float64)
+        out["planned_total"] = torch.where(mask[:, None], torch.nan_to_num(planned), 0.0).sum((1, 2))
+    return TensorDict(out, batch_size=[S])
+
+
+def summarise(metrics: TensorDictBase) -> dict[str, float]:
+    """Scenario means (and worst cases) of the per-episode metrics, as plain floats for logging."""
+    out: dict[str, float] = {}
+    for name in (*COST_NAMES, "total", "planned_total"):
+        if name in metrics.keys():
+            out[f"cost/{name}"] = float(metrics[name].mean()) / 1e5
+    for name in ("min_distance", "avg_distance", "max_distance", "min_distance_e", "min_obstacle_distance"):
+        out[f"distance/{name}"] = float(metrics[name].mean())
+    out["distance/min_distance_worst"] = float(metrics["min_distance"].min())
+    out["distance/min_distance_e_worst"] = float(metrics["min_distance_e"].min())
+    out["distance/min_obstacle_distance_worst"] = float(metrics["min_obstacle_distance"].min())
+    out["safety/collisions"] = float(metrics["collisions"].sum())
+    out["episode/success_rate"] = float(metrics["success"].double().mean())
+    out["episode/reached_rate"] = float(metrics["reached"].double().mean())
+    out["episode/goal_distance"] = float(metrics["goal_distance"].mean())
+    out["episode/count"] = float(metrics.batch_size[0])
+    return out

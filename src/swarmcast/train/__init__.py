@@ -1,0 +1,1 @@
+"""Training predictors with Lightning: ``PredictionTask``, the loss helpers and the ``fit`` CLI."""

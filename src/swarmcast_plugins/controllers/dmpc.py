@@ -1,0 +1,156 @@
+"""``DMPC`` controller: every real drone solves its QP (dmpc.md §3) from the same information set.
+
+Synchronous Jacobi DMPC: all QPs of all scenarios are built and solved as one batch. A failed
+solve never raises: the drone repeats its previous plan shifted (and, after 3 consecutive
+failures, hovers), and the failure is recorded in ``("agents","qp_status")``::
+
+    reads   ("agents","pos_measured"|"vel") [S,N,3], ("agents","reference") [S,N,3,3],
+            ("agents","prev_plan") [S,N,P,3], ("agents","control_points") [S,N,54],
+            ("agents","fail_streak") [S,N], ("agents","mask") [S,N], ("agents","neighbours") [S,N,K],
+            ("pred","mean") [S,N,K,P,3], ("scenario","goal"|"obstacle_center"|"obstacle_axes")
+    writes  ("agents","plan") [S,N,P,3] m, ("agents","next_reference") [S,N,3,3],
+            ("agents","control_points") [S,N,54] (last successful, world frame, float64),
+            ("agents","qp_status") [S,N], ("agents","fail_streak") [S,N],
+            ("qp","iterations") [S,N], ("qp","primal_residual") [S,N], ("qp","planned_cost") [S,N]
+
+Example:
+    >>> from swarmcast_plugins.controllers.dmpc import DMPC
+    >>> DMPC(backend="clarabel").backend
+    'clarabel'
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import torch
+from tensordict import TensorDictBase
+
+from swarmcast.core import keys
+from swarmcast.sim.bezier import shift_plan
+from swarmcast.sim.comm import gather_neighbour_states
+from swarmcast.sim.dynamics import ModelConfig
+from swarmcast.core.contracts import CONTROLLER_OUT_KEYS, Controller
+from swarmcast.qp import Backend, QPStatus, solve_soft
+from swarmcast.dmpc.problem import (
+    DMPCConfig,
+    DMPCInputs,
+    DMPCMatrices,
+    build_dmpc_qp,
+    plan_from_solution,
+    reference_at,
+)
+
+HOVER_AFTER_FAILURES = 3
+PLANNED_COST = keys.QP_PLANNED_COST
+
+
+class DMPC(Controller):
+    """Batched DMPC policy. ``backend`` picks the QP solver (see :mod:`swarmcast.qp.solve`).
+
+    Args:
+        backend: QP backend name; ``solver_options`` are passed to it.
+        config: QP weights and options (:class:`swarmcast.dmpc.problem.DMPCConfig`), or a dict of them.
+        model: drone model (:class:`swarmcast.sim.dynamics.ModelConfig`), or a dict of its fields.
+    """
+
+    in_keys = [
+        keys.AGENT_POS_MEASURED, keys.AGENT_VEL, keys.AGENT_REFERENCE, keys.AGENT_PREV_PLAN,
+        keys.AGENT_CONTROL_POINTS, keys.AGENT_FAIL_STREAK, keys.AGENT_MASK, keys.AGENT_NEIGHBOURS,
+        keys.PRED_MEAN, keys.SCENARIO_GOAL, keys.OBSTACLE_CENTER, keys.OBSTACLE_AXES,
+    ]
+    out_keys = [*CONTROLLER_OUT_KEYS, keys.QP_ITERATIONS, keys.QP_PRIMAL_RESIDUAL, PLANNED_COST]
+
+    def __init__(
+        self,
+        backend: Backend = "condensed",
+        config: DMPCConfig | dict[str, Any] | None = None,
+        model: ModelConfig | dict[str, Any] | None = None,
+        solver_options: dict[str, Any] | None = None,
+    ) -> None:
+        super().__init__()
+        self.backend = backend
+        self.config = DMPCConfig(**config) if isinstance(config, dict) else (config or DMPCConfig())
+        self.model = ModelConfig(**model) if isinstance(model, dict) else (model or ModelConfig())
+        self.config.validate()
+        self.model.validate()
+        self.solver_options = dict(solver_options or {})
+        self.matrices = DMPCMatrices.from_config(self.config, self.model)
+        self.failures = 0  # QPs failed since construction (also per step in qp_status)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        td = tensordict
+        mask = td[keys.AGENT_MASK]
+        S, N = mask.shape
+        sel = mask.nonzero(as_tuple=True)  # (scenario, drone) of every real drone
+        scen = sel[0]
+        nb_pos, nb_vel = gather_neighbour_states(td)
+        ids = td[keys.AGENT_NEIGHBOURS]
+        pred = td[keys.PRED_MEAN]
+        # A predictor that returns NaN must not take the DMPC down: hold that neighbour in place.
+        finite = torch.isfinite(pred).flatten(-2).all(-1)
+        pred = torch.where(finite[..., None, None], pred, nb_pos[..., None, :])
+        prev_plan = td[keys.AGENT_PREV_PLAN]
+        inputs = DMPCInputs(
+            pos=td[keys.AGENT_POS_MEASURED][sel].double(), vel=td[keys.AGENT_VEL][sel].double(),
+            reference=td[keys.AGENT_REFERENCE][sel].double(),
+            own_plan=shift_plan(prev_plan[sel]).double(),
+            neighbour_plans=pred[sel].double(), neighbour_pos=nb_pos[sel].double(),
+            neighbour_vel=nb_vel[sel].double(), neighbour_valid=ids[sel] >= 0,
+            obstacle_center=td[keys.OBSTACLE_CENTER][scen].double(),
+            obstacle_axes=td[keys.OBSTACLE_AXES][scen].double(),
+            goal=td[keys.SCENARIO_GOAL][scen].double(),
+        )
+        inputs.check()
+        mats = self.matrices if self.matrices.Q.device == inputs.pos.device else self.matrices.to(inputs.pos.device)
+        qp, info = build_dmpc_qp(inputs, mats)
+        sol = solve_soft(qp, backend=self.backend, **self.solver_options)
+        w, plan, next_ref = plan_from_solution(sol.x.detach(), info.origin, mats)
+        ok = sol.ok
+
+        # Fallback on failure: repeat the previous plan shifted; hover after repeated failures.
+        streak = torch.where(ok, 0, td[keys.AGENT_FAIL_STREAK][sel] + 1)
+        last_w = td[keys.AGENT_CONTROL_POINTS][sel].double()
+        fb_plan = shift_plan(prev_plan[sel]).double()
+        fb_ref = reference_at(last_w, mats, sample=(streak + 1).clamp(max=mats.layout.horizon - 1))
+        hover = streak >= HOVER_AFTER_FAILURES
+        rho0 = inputs.reference[:, 0]
+        hover_ref = torch.stack([rho0, torch.zeros_like(rho0), torch.zeros_like(rho0)], dim=-2)
+        fb_plan = torch.where(hover[:, None, None], rho0[:, None, :].expand_as(fb_plan), fb_plan)
+        fb_ref = torch.where(hover[:, None, None], hover_ref, fb_ref)
+        plan = torch.where(ok[:, None, None], plan, fb_plan)
+        next_ref = torch.where(ok[:, None, None], next_ref, fb_ref)
+        w = torch.where(ok[:, None], w, last_w)
+        self.failures += int((~ok).sum())
+
+        out_plan = td[keys.AGENT_POS_MEASURED][:, :, None, :].expand(S, N, mats.layout.horizon, 3).clone()
+        out_plan[sel] = plan.to(out_plan.dtype)
+        out_ref = td[keys.AGENT_REFERENCE].clone()
+        out_ref[sel] = next_ref.to(out_ref.dtype)
+        out_w = td[keys.AGENT_CONTROL_POINTS].clone().double()
+        out_w[sel] = w
+        planned = sol.objective.detach() + info.constant
+        results = {
+            keys.AGENT_PLAN: out_plan, keys.AGENT_NEXT_REFERENCE: out_ref, keys.AGENT_CONTROL_POINTS: out_w,
+            keys.AGENT_QP_STATUS: (sol.status, torch.int64), keys.AGENT_FAIL_STREAK: (streak, torch.int64),
+            keys.QP_ITERATIONS: (sol.iterations, torch.int64),
+            keys.QP_PRIMAL_RESIDUAL: (sol.primal_residual.detach(), torch.float64),
+            PLANNED_COST: (torch.where(ok, planned, float("nan")), torch.float64),
+        }
+        for key, value in results.items():
+            if isinstance(value, tuple):
+                values, dtype = value
+                full = torch.zeros(S, N, dtype=dtype, device=mask.device)
+                full[sel] = values.to(dtype)
+                value = full
+            td.set(key, value)
+        return td
+
+    def describe(self) -> dict[str, Any]:
+        """Resolved configuration (for run configs and manifests)."""
+        return {"backend": self.backend, "config": dataclasses.asdict(self.config),
+                "model": dataclasses.asdict(self.model), "solver_options": self.solver_options}
+
+
+__all__ = ["DMPC", "HOVER_AFTER_FAILURES", "PLANNED_COST", "QPStatus"]

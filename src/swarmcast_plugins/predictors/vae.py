@@ -1,0 +1,174 @@
+"""``VAE`` predictor (predictors.md §2.4): j compresses its plan to an L-dim message, i reconstructs it.
+
+The encoder φ_e runs on the *sender* j (:meth:`VAE.encode`), the decoder φ_d on the *receiver* i
+(:meth:`VAE.decode`); :meth:`VAE.forward` chains them when no message is present, so training runs
+end to end through the reparameterisation ``z = μ_z + σ_z ε``::
+
+    encode  reads   ("sender","plan") [*B,P,3] (U_j^k - p_j(k)) / S_P
+            writes  ("message","z") [*B,L], ("vae","mu_z") [*B,L], ("vae","logvar_z") [*B,L]
+    decode  reads   ("message","z") [*B,L], ("message","origin") [*B,3] m world,
+                    optional ("message","age") [*B] (closed loop: shift the plan by its age)
+            writes  ("vae","mean") [*B,P,3] m world, ("vae","std") [*B,P,3] m = sqrt(Σ_VAE),
+                    ("pred","mean"), ("pred","std") (copies)
+
+``Σ_VAE`` is the buffer ``sigma2`` ``[P,3]`` (m², no gradient): a constant until
+:meth:`VAE.estimate_sigma` sets it from held-out residuals (§2.5, second moment, floor 1e-6 m²).
+The message is sampled in training *and* deployment by default (the paper's; Σ_VAE is estimated
+with sampled messages too); ``deterministic_message=True`` sends ``z = μ_z`` instead.
+
+Parameters (total): L=6 47,932; L=18 52,564; L=24 54,880; L=30 57,196; L=42 61,828.
+
+Example:
+    >>> import torch
+    >>> from tensordict import TensorDict
+    >>> from swarmcast.core import keys
+    >>> from swarmcast_plugins.predictors.vae import VAE
+    >>> vae = VAE(latent_dim=24)
+    >>> sum(p.numel() for p in vae.parameters())
+    54880
+    >>> td = TensorDict({keys.SENDER_PLAN: torch.zeros(5, 16, 3), keys.MSG_ORIGIN: torch.zeros(5, 3)}, [5])
+    >>> tuple(vae(td)[keys.PRED_MEAN].shape), tuple(td[keys.MSG_Z].shape)
+    ((5, 16, 3), (5, 24))
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import torch
+from tensordict import TensorDictBase
+from torch import nn
+
+from swarmcast.core import keys
+from swarmcast.sim.bezier import shift_plan
+from swarmcast.core.contracts import Predictor
+from swarmcast.core.keys import NestedKey
+from swarmcast.nn.blocks import flat, unflat
+
+MessageSource = Literal["auto", "encode", "received"]
+
+
+class VAE(Predictor):
+    """Joint 48-d trajectory VAE: FC encoder (sender) and FC decoder (receiver), hidden 128, ReLU.
+
+    Args:
+        latent_dim: L, the message length (paper: 6, 18, 24, 30, 42; nominal 24).
+        hidden: width of the two hidden FC layers on each side (128).
+        horizon: P plan samples (16).
+        deterministic_message: send ``z = μ_z`` instead of a sample (§2.4 option, §8 item 7).
+        sigma_init: initial ``sqrt(Σ_VAE)`` per element, metres (until :meth:`estimate_sigma`).
+        message_source: what :meth:`forward` decodes. ``"auto"``: ``("message","z")`` if the
+            tensordict has it, else encode ``("sender","plan")`` first. ``"encode"``: always
+            encode (training; safe with a reused tensordict). ``"received"``: always decode the
+            received message (closed-loop receiver; never reads the sender's plan).
+    """
+
+    probabilistic = True
+    in_keys = (keys.SENDER_PLAN, keys.MSG_ORIGIN)
+    out_keys = (
+        keys.PRED_MEAN,
+        keys.PRED_STD,
+        keys.VAE_MEAN,
+        keys.VAE_STD,
+        keys.MSG_Z,
+        keys.VAE_MU_Z,
+        keys.VAE_LOGVAR_Z,
+    )
+    # The two halves run on different drones: the sender's encoder, the receiver's decoder.
+    encoder_in_keys: tuple[NestedKey, ...] = (keys.SENDER_PLAN,)
+    decoder_in_keys: tuple[NestedKey, ...] = (keys.MSG_Z, keys.MSG_ORIGIN)
+    decoder_out_keys: tuple[NestedKey, ...] = (keys.PRED_MEAN, keys.PRED_STD, keys.VAE_MEAN, keys.VAE_STD)
+
+    sigma2: torch.Tensor
+
+    def __init__(
+        self,
+        latent_dim: int = 24,
+        hidden: int = 128,
+        horizon: int = 16,
+        deterministic_message: bool = False,
+        sigma_init: float = 0.05,
+        message_source: MessageSource = "auto",
+    ) -> None:
+        super().__init__()
+        if message_source not in ("auto", "encode", "received"):
+            raise ValueError(f"message_source must be 'auto', 'encode' or 'received', got {message_source!r}")
+        self.latent_dim, self.horizon = latent_dim, horizon
+        self.deterministic_message = deterministic_message
+        self.message_source = message_source
+        if message_source == "received":
+            self.in_keys = list(self.decoder_in_keys)
+        d = 3 * horizon
+        self.encoder = nn.Sequential(nn.Linear(d, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU())
+        self.mu_head = nn.Linear(hidden, latent_dim)
+        self.logvar_head = nn.Linear(hidden, latent_dim)
+        self.decoder = nn.Sequential(
+            nn.Linear(latent_dim, hidden),
+            nn.ReLU(),
+            nn.Linear(hidden, hidden),
+            nn.ReLU(),
+            nn.Linear(hidden, d),
+        )
+        self.register_buffer("sigma2", torch.full((horizon, 3), float(sigma_init) ** 2))
+
+    # --- sender ---------------------------------------------------------------------------------
+
+    def encode(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Sender side: ``("sender","plan")`` → ``("message","z")``, ``("vae","mu_z"|"logvar_z")``."""
+        plan = tensordict.get(keys.SENDER_PLAN)
+        batch_shape = plan.shape[:-2]
+        h = self.encoder(flat(tensordict, keys.SENDER_PLAN, batch_shape).flatten(1))
+        mu, logvar = self.mu_head(h), self.logvar_head(h)
+        if self.deterministic_message:
+            z = mu
+        else:
+            # Clamped only inside the sample: the raw logvar still goes to the KL term.
+            z = mu + torch.exp(0.5 * logvar.clamp(-30.0, 20.0)) * torch.randn_like(mu)
+        tensordict.set(keys.VAE_MU_Z, unflat(mu, batch_shape))
+        tensordict.set(keys.VAE_LOGVAR_Z, unflat(logvar, batch_shape))
+        tensordict.set(keys.MSG_Z, unflat(z, batch_shape))
+        return tensordict
+
+    # --- receiver -------------------------------------------------------------------------------
+
+    def decode(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Receiver side: ``("message","z")`` + ``("message","origin")`` → world-frame reconstruction.
+
+        If the tensordict carries ``("message","age")`` (closed loop: the plan was made ``age`` steps
+        ago), the reconstruction is re-aligned to now with :func:`swarmcast.sim.bezier.shift_plan`.
+        """
+        origin = tensordict.get(keys.MSG_ORIGIN)
+        batch_shape = origin.shape[:-1]
+        offset = self.decoder(flat(tensordict, keys.MSG_Z, batch_shape)).reshape(-1, self.horizon, 3)
+        mean = origin[..., None, :] + keys.S_P * unflat(offset, batch_shape)
+        age = tensordict.get(keys.MSG_AGE, None)
+        if age is not None:
+            mean = shift_plan(mean, age.clamp_min(0))
+        std = self.sigma2.sqrt().to(mean.dtype).expand(*batch_shape, self.horizon, 3)
+        tensordict.set(keys.VAE_MEAN, mean)
+        tensordict.set(keys.VAE_STD, std)
+        tensordict.set(keys.PRED_MEAN, mean)
+        tensordict.set(keys.PRED_STD, std)
+        return tensordict
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        source = self.message_source
+        if source == "encode" or (
+            source == "auto" and keys.MSG_Z not in tensordict.keys(include_nested=True)
+        ):
+            self.encode(tensordict)
+        return self.decode(tensordict)
+
+    # --- Σ_VAE ----------------------------------------------------------------------------------
+
+    @torch.no_grad()
+    def estimate_sigma(self, residuals: torch.Tensor, floor: float = 1e-6) -> torch.Tensor:
+        """Set ``Σ_VAE`` from validation residuals ``Ũ_VAE − U`` ``[n, P, 3]`` (m); returns it ``[P, 3]`` m².
+
+        Second moment per element (bias included), floored at ``floor`` m² (§2.5).
+        """
+        if residuals.shape[-2:] != self.sigma2.shape:
+            raise ValueError(f"residuals must be [n, {self.horizon}, 3], got {tuple(residuals.shape)}")
+        second = residuals.reshape(-1, self.horizon, 3).to(self.sigma2.dtype).pow(2).mean(0)
+        self.sigma2.copy_(second.clamp_min(floor))
+        return self.sigma2.clone()
