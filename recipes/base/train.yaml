@@ -1,5 +1,6 @@
 # Shared training defaults for every predictor recipe (predictors.md §0, §2.6): Adam 1e-4,
-# hidden 128, the losses' weights. A recipe names this file as `__base__` and overrides it.
+# hidden 128, the KKT weights (each predictor brings its own loss terms and their default weights;
+# override them with model.loss_weights: {name: weight}). A recipe names this file as `__base__` and overrides it.
 seed_everything: 0
 trainer:
   accelerator: cpu
@@ -9,9 +10,6 @@ trainer:
   enable_checkpointing: true
 model:
   lr: 1.0e-4
-  l2_weight: 1.0
-  nll_weight: 1.0
-  kl_weight: 1.0e-3
   kkt_alpha: 1.0
   kkt_beta: 0.0
   kkt_backend: condensed

@@ -1,5 +1,5 @@
 # Y-Net extended to 3-D (predictors.md §2.2): the spec's full model (16×32×32 voxels, encoder
-# [16,32,32,64], decoders [64,32,32,16], 3,285,802 parameters), heatmap BCE × 1000 only (l2_weight 0,
+# [16,32,32,64], decoders [64,32,32,16], 3,285,802 parameters), heatmap BCE × 1000 only (l2 weighted 0 by YNet3D,
 # as the reference), Adam lr 1e-4 (base), on the GPU schedule of train_base.yaml.
 # Deviation from §2.2, argued from the data: the box is shifted 1.2 m along +x and uses 0.3 m voxels
 # (x ∈ [-3.6, 6.0], y ∈ [-4.8, 4.8], z ∈ [-2.4, 2.4] m around p̂_j(k)) instead of a centred ±3.2 m box
@@ -20,8 +20,6 @@ trainer:
       save_last: true
 model:
   lr: 1.0e-4
-  l2_weight: 0.0
-  bce_weight: 1.0
   predictor:
     class_path: YNet3D
     init_args:

@@ -1,6 +1,6 @@
 # Y-Net extended to 3-D (predictors.md §2.2), sized for this 2-core CPU: the spec's channels
 # (3,285,802 parameters) on a coarser 8×16×16 grid of 0.6 m voxels, one epoch on a 5,000-sample
-# subsample, batch 32, lr 1e-3 (as the other small recipes). Heatmap BCE only (l2_weight 0, as the
+# subsample, batch 32, lr 1e-3 (as the other small recipes). Heatmap BCE only (YNet3D weighs its l2 term 0, as the
 # reference). Measured on 1 thread: ≈0.05 s per training sample, ≈0.018 s per evaluated sample; the
 # whole `swarmcast fit` (setup, sanity check, 157 steps, 1,400 validation samples) took 4 min 39 s
 # wall (182 s of CPU: the shared box gave it 2/3 of a core), `swarmcast test` 75 s
@@ -20,8 +20,6 @@ trainer:
       mode: min
       save_last: true
 model:
-  l2_weight: 0.0
-  bce_weight: 1.0
   predictor:
     class_path: YNet3D
     init_args:

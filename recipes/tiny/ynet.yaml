@@ -1,5 +1,5 @@
 # Y-Net extended to 3-D (predictors.md §2.2): voxel U-Net with goal and waypoint-conditioned trajectory
-# decoders, trained on heatmap BCE only (l2_weight 0, as the reference). CI-sized grid and channels.
+# decoders, trained on heatmap BCE only (YNet3D weighs its l2 term 0, as the reference). CI-sized grid and channels.
 __base__: train_base.yaml
 trainer:
   callbacks:
@@ -11,8 +11,6 @@ trainer:
       mode: min
       save_last: true
 model:
-  l2_weight: 0.0
-  bce_weight: 1.0
   predictor:
     class_path: YNet3D
     init_args:

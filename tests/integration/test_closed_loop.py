@@ -7,6 +7,7 @@ import pytest
 import torch
 
 from swarmcast.core import keys
+from swarmcast.core.contracts import Predictor
 
 REPO = Path(__file__).resolve().parents[2]
 STEPS = 30
@@ -69,7 +70,7 @@ def test_finished_episodes_are_not_simulated_again(workdir, monkeypatch):
     assert again.summary["episode/count"] == 2
 
 
-class _NaNPredictor(torch.nn.Module):
+class _NaNPredictor(Predictor):
     """Test-only predictor that fails: NaN for every second sample (exercises our containment path)."""
 
     in_keys = [keys.TARGET_POS_HIST, keys.FRAME_ORIGIN]
@@ -214,7 +215,7 @@ def test_sweep_with_an_unknown_channel_argument_is_refused(workdir):
 
 def test_checkpoint_of_another_predictor_is_refused(tmp_path):
     from swarmcast.core.config import ConfigError
-    from swarmcast.core.recipes import trained_predictor
+    from swarmcast.train.weights import trained_predictor
     from swarmcast.train.task import PREDICTOR_TAG
 
     ckpt = tmp_path / "vae.ckpt"

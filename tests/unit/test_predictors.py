@@ -19,10 +19,10 @@ from swarmcast.core import keys
 from swarmcast.core.contracts import Predictor
 from swarmcast.nn.egcn import EGCNOInteraction, normalized_adjacency
 from swarmcast.core.registry import resolve_class_path
-from swarmcast_plugins.predictors.evolvegcn import EvolveGCN
+from swarmcast_plugins.predictors.evolvegcn import EG_MEAN, EG_STD, EvolveGCN
 from swarmcast_plugins.predictors.fusion import BayesFusion, fuse_gaussians
 from swarmcast_plugins.predictors.lia import LIA
-from swarmcast_plugins.predictors.vae import VAE
+from swarmcast_plugins.predictors.vae import VAE, VAE_LOGVAR_Z, VAE_MEAN, VAE_MU_Z, VAE_STD
 from swarmcast_plugins.predictors.ynet import YNet3D
 
 H, P, NODES, OTHERS, L = 20, 16, 5, 13, 24
@@ -221,7 +221,7 @@ def test_vae_gradient_goes_through_the_reparameterisation():
     out.get(keys.PRED_MEAN).sum().backward()
     # The log-variance head only influences the mean through the sampled z.
     assert bool(model.logvar_head.weight.grad.abs().sum() > 0)
-    z, mu = out.get(keys.MSG_Z), out.get(keys.VAE_MU_Z)
+    z, mu = out.get(keys.MSG_Z), out.get(VAE_MU_Z)
     assert not torch.allclose(z, mu)
 
 
@@ -314,7 +314,7 @@ def test_vae_encode_then_decode_equals_forward_and_reads_a_received_message():
     td = make_td((5,), seed=9)
     full = model(td.select(keys.SENDER_PLAN, keys.MSG_ORIGIN).clone())
     sender = model.encode(td.select(*model.encoder_in_keys).clone())
-    torch.testing.assert_close(sender.get(keys.MSG_Z), sender.get(keys.VAE_MU_Z))
+    torch.testing.assert_close(sender.get(keys.MSG_Z), sender.get(VAE_MU_Z))
     receiver = td.select(keys.MSG_ORIGIN).clone().set(keys.MSG_Z, sender.get(keys.MSG_Z))
     decoded = model.decode(receiver)
     torch.testing.assert_close(decoded.get(keys.PRED_MEAN), full.get(keys.PRED_MEAN))
@@ -323,7 +323,7 @@ def test_vae_encode_then_decode_equals_forward_and_reads_a_received_message():
     received.load_state_dict(model.state_dict())
     assert keys.SENDER_PLAN not in received.in_keys
     out = received(receiver.clone())
-    torch.testing.assert_close(out.get(keys.VAE_MEAN), full.get(keys.VAE_MEAN))
+    torch.testing.assert_close(out.get(VAE_MEAN), full.get(VAE_MEAN))
 
 
 def test_vae_std_is_sqrt_of_sigma2_and_estimate_sigma_floors():
@@ -361,8 +361,8 @@ def test_fusion_matches_the_closed_form_and_keeps_the_prior_without_a_message():
     valid = td.get(keys.MSG_VALID)
     assert bool(valid.any()) and bool((~valid).any())
     out = run(fusion, td)
-    mu_p, s_p = out.get(keys.EG_MEAN), out.get(keys.EG_STD)
-    mu_o, s_o = out.get(keys.VAE_MEAN), out.get(keys.VAE_STD)
+    mu_p, s_p = out.get(EG_MEAN), out.get(EG_STD)
+    mu_o, s_o = out.get(VAE_MEAN), out.get(VAE_STD)
     var_p, var_o = s_p**2, s_o**2
     mean = (var_o * mu_p + var_p * mu_o) / (var_p + var_o)
     std = (var_p * var_o / (var_p + var_o)).sqrt()
@@ -405,8 +405,8 @@ def test_fusion_max_age_and_config_dicts():
     out = run(fusion, td)
     fresh = td.get(keys.MSG_VALID) & (td.get(keys.MSG_AGE) == 0)
     stale = ~fresh
-    torch.testing.assert_close(out.get(keys.PRED_MEAN)[stale], out.get(keys.EG_MEAN)[stale], rtol=0, atol=0)
-    assert not torch.allclose(out.get(keys.PRED_MEAN)[fresh], out.get(keys.EG_MEAN)[fresh])
+    torch.testing.assert_close(out.get(keys.PRED_MEAN)[stale], out.get(EG_MEAN)[stale], rtol=0, atol=0)
+    assert not torch.allclose(out.get(keys.PRED_MEAN)[fresh], out.get(EG_MEAN)[fresh])
     with pytest.raises(ValueError):
         BayesFusion(prior={"init_args": {}})
 
@@ -417,10 +417,10 @@ def test_fusion_encode_mode_trains_both_halves_end_to_end():
     assert keys.SENDER_PLAN in fusion.in_keys and keys.MSG_Z not in fusion.in_keys
     td = make_td((8,), seed=18)
     out = fusion(td.select(*fusion.in_keys).clone())
-    for key in (keys.VAE_MU_Z, keys.VAE_LOGVAR_Z, keys.MSG_Z, keys.EG_MEAN, keys.VAE_MEAN):
+    for key in (VAE_MU_Z, VAE_LOGVAR_Z, keys.MSG_Z, EG_MEAN, VAE_MEAN):
         assert key in out.keys(include_nested=True)
     mean, std = fuse_gaussians(
-        out.get(keys.EG_MEAN), out.get(keys.EG_STD), out.get(keys.VAE_MEAN), out.get(keys.VAE_STD)
+        out.get(EG_MEAN), out.get(EG_STD), out.get(VAE_MEAN), out.get(VAE_STD)
     )
     torch.testing.assert_close(out.get(keys.PRED_MEAN), mean)
     torch.testing.assert_close(out.get(keys.PRED_STD), std)
@@ -429,8 +429,8 @@ def test_fusion_encode_mode_trains_both_halves_end_to_end():
 
 
 def test_a_fused_predictor_keeps_its_priors_own_l2():
-    """The task adds L2(μ_EG, U) for a fusion: the prior's mean head gets the prior's own error, not
-    only the (1 − gain)-scaled share of the fused error; prior_weight = 0 removes it."""
+    """A fusion's loss has the prior's own L2(μ_EG, U) (``prior.l2``): the prior's mean head gets the
+    prior's own error, not only the (1 − gain)-scaled share of the fused error; prior_weight = 0 removes it."""
     from swarmcast.train.task import PredictionTask
 
     torch.manual_seed(0)
@@ -439,17 +439,17 @@ def test_a_fused_predictor_keeps_its_priors_own_l2():
     grads = {}
     for weight in (0.0, 1.0):
         torch.manual_seed(0)
-        task = PredictionTask(BayesFusion(message_source="encode"), prior_weight=weight)
+        task = PredictionTask(BayesFusion(message_source="encode", prior_weight=weight))
         terms = task._losses(td.clone())
-        assert ("prior_l2" in terms) == (weight > 0)
+        assert {"l2", "prior.l2", "prior.nll", "observation.kl"} <= set(terms)
         terms["loss"].backward()
         grads[weight] = torch.cat([p.grad.flatten() for p in task.predictor.prior.parameters() if p.grad is not None])
         if weight:
-            expected = ((task.predictor.prior(td.clone())[keys.EG_MEAN] - td[keys.TARGET_PLAN]) ** 2).mean()
-            torch.testing.assert_close(terms["prior_l2"], expected)
+            expected = ((task.predictor.prior(td.clone())[EG_MEAN] - td[keys.TARGET_PLAN]) ** 2).mean()
+            torch.testing.assert_close(terms["prior.l2"], expected)
     assert (grads[1.0] - grads[0.0]).abs().max() > 1e-3 * grads[0.0].abs().max()
     plain = PredictionTask(EvolveGCN())._losses(td.clone())
-    assert "prior_l2" not in plain  # a single EG trains on its own L2 already
+    assert not any(k.startswith("prior.") for k in plain)  # a single EG trains on its own L2 already
 
 
 def test_fuse_gaussians_edge_cases():

@@ -17,11 +17,11 @@ from swarmcast.train.losses import ynet_bce
 from swarmcast.nn.unet import UNetDecoder3d, UNetEncoder3d, soft_argmax3d
 from swarmcast.train.task import PredictionTask
 from swarmcast.testing import tiny_samples
-from swarmcast_plugins.predictors.ynet import YNet3D
+from swarmcast_plugins.predictors.ynet import YNET_GOAL_LOGITS, YNET_TARGET_HEATMAP, YNET_TRAJ_LOGITS, YNet3D
 
 P = 16
 SMALL = {"grid": (4, 8, 8), "voxel": 0.8, "encoder_channels": (8, 16), "decoder_channels": (16, 8)}
-YNET_KEYS = (keys.YNET_GOAL_LOGITS, keys.YNET_TRAJ_LOGITS, keys.YNET_TARGET_HEATMAP)
+YNET_KEYS = (YNET_GOAL_LOGITS, YNET_TRAJ_LOGITS, YNET_TARGET_HEATMAP)
 
 
 pytestmark = pytest.mark.usefixtures("one_thread")
@@ -199,7 +199,7 @@ def test_world_frame_offset(samples):
     moved.set(keys.TARGET_PLAN, td[keys.TARGET_PLAN] + shift)
     a, b = model(td.clone()), model(moved)
     torch.testing.assert_close(b[keys.PRED_MEAN], a[keys.PRED_MEAN] + shift, rtol=0, atol=1e-4)
-    torch.testing.assert_close(b[keys.YNET_TARGET_HEATMAP], a[keys.YNET_TARGET_HEATMAP], rtol=0, atol=1e-5)
+    torch.testing.assert_close(b[YNET_TARGET_HEATMAP], a[YNET_TARGET_HEATMAP], rtol=0, atol=1e-5)
 
 
 def test_teacher_forcing_only_in_training_mode(samples):
@@ -222,7 +222,7 @@ def test_teacher_forcing_only_in_training_mode(samples):
     c, d = model(td.clone()), model(other_plan.clone())
     # Evaluation: waypoints come from the goal decoder; the plan only changes the loss targets.
     torch.testing.assert_close(c[keys.PRED_MEAN], d[keys.PRED_MEAN], rtol=0, atol=0)
-    assert not torch.allclose(c[keys.YNET_TARGET_HEATMAP], d[keys.YNET_TARGET_HEATMAP])
+    assert not torch.allclose(c[YNET_TARGET_HEATMAP], d[YNET_TARGET_HEATMAP])
     no_plan = model(inputs(model, samples, with_plan=False))
     torch.testing.assert_close(no_plan[keys.PRED_MEAN], c[keys.PRED_MEAN], rtol=0, atol=0)
     assert not torch.allclose(c[keys.PRED_MEAN], a[keys.PRED_MEAN])
@@ -235,7 +235,7 @@ def test_gradients_reach_every_parameter(samples):
     # Training batch: the BCE on both decoders trains the encoder and both decoders.
     model = small().train()
     out = model(inputs(model, samples, with_plan=True))
-    ynet_bce(out[keys.YNET_GOAL_LOGITS], out[keys.YNET_TRAJ_LOGITS], out[keys.YNET_TARGET_HEATMAP]).backward()
+    ynet_bce(out[YNET_GOAL_LOGITS], out[YNET_TRAJ_LOGITS], out[YNET_TARGET_HEATMAP]).backward()
     for name, p in model.named_parameters():
         assert p.grad is not None and bool(p.grad.abs().sum() > 0), name
     # No ground truth: the prediction reaches the goal decoder through the soft-argmax waypoints.
@@ -258,21 +258,25 @@ def test_ynet_bce_matches_torch_and_scales():
 
 def test_prediction_task_adds_the_bce_term_and_calibrates_the_std(samples):
     model = small(loss_scale=10.0)
-    task = PredictionTask(model, l2_weight=0.0, bce_weight=2.0)
+    task = PredictionTask(model, loss_weights={"bce": 2.0})  # YNet3D weighs its own l2 term 0
     model.train()
     terms = task._losses(samples.clone())
     assert "bce" in terms and "nll" not in terms and "kl" not in terms
     torch.testing.assert_close(terms["loss"], 2.0 * terms["bce"])
+    with pytest.raises(ValueError, match="bcee"):
+        PredictionTask(small(), loss_weights={"bcee": 1.0})._losses(samples.clone())
     out = model(samples.clone())
-    expected = ynet_bce(out[keys.YNET_GOAL_LOGITS], out[keys.YNET_TRAJ_LOGITS], out[keys.YNET_TARGET_HEATMAP], 10.0)
+    expected = ynet_bce(out[YNET_GOAL_LOGITS], out[YNET_TRAJ_LOGITS], out[YNET_TARGET_HEATMAP], 10.0)
     torch.testing.assert_close(terms["bce"], expected)
-    # Other predictors write no Y-Net keys, so they get no bce term.
+    # Other predictors own other terms, so they get no bce term.
     from swarmcast_plugins.predictors.lia import LIA
 
     assert "bce" not in PredictionTask(LIA(hidden=8))._losses(samples.clone())
-    # Validation residuals set the std buffer (as LIA).
+    # Validation residuals of its own prediction set the std buffer (as LIA).
+    out = model.eval()(samples.clone())
+    assert set(model.calibration_residuals(out, samples)) == {"prediction"}
     residuals = torch.full((10, P, 3), 0.3)
-    task.calibrate({keys.PRED_MEAN: residuals})
+    task.calibrate({"prediction": residuals})
     out = model.eval()(inputs(model, samples, with_plan=False))
     torch.testing.assert_close(out[keys.PRED_STD], torch.full((8, P, 3), 0.3))
     with pytest.raises(ValueError):
@@ -297,12 +301,12 @@ def test_overfits_a_tiny_batch(samples):
     losses = []
     for _ in range(200):
         out = model(inputs(model, samples, with_plan=True))
-        loss = ynet_bce(out[keys.YNET_GOAL_LOGITS], out[keys.YNET_TRAJ_LOGITS], out[keys.YNET_TARGET_HEATMAP])
+        loss = ynet_bce(out[YNET_GOAL_LOGITS], out[YNET_TRAJ_LOGITS], out[YNET_TARGET_HEATMAP])
         opt.zero_grad()
         loss.backward()
         opt.step()
         losses.append(loss.item())
-    t = out[keys.YNET_TARGET_HEATMAP]
+    t = out[YNET_TARGET_HEATMAP]
     floor = 2 * model.loss_scale * (-(torch.xlogy(t, t) + torch.xlogy(1 - t, 1 - t))).mean().item()
     first, last = losses[0] - floor, min(losses[-10:]) - floor
     after = eval_error()

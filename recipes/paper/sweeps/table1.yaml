@@ -8,6 +8,7 @@ scenarios_per_batch: 10
 output_dir: runs/eval/paper
 cells:
 - label: DMPC
+  reference: true
   predictor:
     class_path: Oracle
 - label: CV

@@ -30,6 +30,7 @@ cells:
     latent_dim: '42'
   recipe: recipes/small/vae_eg_kkt_L42.yaml
 - label: DMPC (48)
+  reference: true
   row: DMPC
   recipe: null
   predictor:

@@ -8,6 +8,7 @@ scenarios_per_batch: 8
 output_dir: runs/eval/small
 cells:
 - label: DMPC
+  reference: true
   predictor:
     class_path: Oracle
 - label: CV

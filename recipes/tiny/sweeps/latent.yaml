@@ -18,6 +18,7 @@ cells:
     latent_dim: '24'
   recipe: recipes/tiny/vae_eg_kkt.yaml
 - label: DMPC (48)
+  reference: true
   row: DMPC
   recipe: null
   predictor:

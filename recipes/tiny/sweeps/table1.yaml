@@ -8,6 +8,7 @@ scenarios_per_batch: 1
 output_dir: runs/eval/tiny
 cells:
 - label: DMPC
+  reference: true
   predictor:
     class_path: Oracle
 - label: CV

@@ -82,17 +82,3 @@ SAMPLE_INDEX: NestedKey = ("sample", "index")  # [*B, 4] int64 (scenario, step k
 
 S_P = 2.0  # m, position scale of the target frame
 S_V = 1.5  # m/s, velocity scale
-
-# --- intermediate predictor outputs (world frame, m) -------------------------------------------
-EG_MEAN: NestedKey = ("eg", "mean")  # [*B, P, 3] EvolveGCN prior mean
-EG_STD: NestedKey = ("eg", "std")  # [*B, P, 3] EvolveGCN prior std
-VAE_MEAN: NestedKey = ("vae", "mean")  # [*B, P, 3] VAE reconstruction
-VAE_STD: NestedKey = ("vae", "std")  # [*B, P, 3] sqrt(Sigma_VAE) from validation residuals
-VAE_MU_Z: NestedKey = ("vae", "mu_z")  # [*B, L] encoder mean
-VAE_LOGVAR_Z: NestedKey = ("vae", "logvar_z")  # [*B, L] encoder log variance
-
-# --- Y-Net voxel volumes (predictors.md §2.2; written only when ("target","plan") is present) ----
-# D, H, W = voxels along z, y, x of the box around p_hat_j(k) (default 16 x 32 x 32 of 0.2 m, centred).
-YNET_GOAL_LOGITS: NestedKey = ("ynet", "goal_logits")  # [*B, P, D, H, W] goal/waypoint decoder logits
-YNET_TRAJ_LOGITS: NestedKey = ("ynet", "traj_logits")  # [*B, P, D, H, W] trajectory decoder logits
-YNET_TARGET_HEATMAP: NestedKey = ("ynet", "target_heatmap")  # [*B, P, D, H, W] Gaussian of the plan, peak 1

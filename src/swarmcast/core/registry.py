@@ -32,11 +32,12 @@ import difflib
 import functools
 import importlib
 import importlib.metadata as metadata
+import inspect
 import re
 import threading
 import warnings
 from collections.abc import Iterable
-from typing import Literal, get_args
+from typing import Any, Literal, get_args
 
 Kind = Literal["predictors", "controllers", "channels"]
 Status = Literal["ok", "error", "not loaded"]
@@ -45,11 +46,13 @@ KINDS: tuple[Kind, ...] = get_args(Kind)
 GROUP_PREFIX = "swarmcast"
 
 
-class PluginError(LookupError):
-    """A plugin was asked for and cannot be provided (unknown, broken or ambiguous name).
+class PluginError(LookupError, ValueError):
+    """A plugin was asked for and cannot be provided (unknown, broken or ambiguous name), or a
+    component spec cannot be built (unknown argument, rejected value).
 
-    A :class:`LookupError` so ``except LookupError`` callers keep working, but not a
-    :class:`KeyError`, whose ``str`` would wrap this multi-part message in quotes.
+    A :class:`LookupError` so ``except LookupError`` callers keep working, and a :class:`ValueError`
+    like every other bad-input error; not a :class:`KeyError`, whose ``str`` would wrap this
+    multi-part message in quotes.
     """
 
 
@@ -335,6 +338,7 @@ def registry(kind: Kind) -> Registry:
 def clear_cache() -> None:
     """Forget discovered plugins, so newly installed distributions (or test fixtures) are seen."""
     registry.cache_clear()
+    role_class.cache_clear()
     importlib.invalidate_caches()  # also drops importlib.metadata's per-path directory caches
 
 
@@ -380,3 +384,130 @@ def plugin_versions(kinds: Iterable[Kind] | None = None) -> dict[str, str]:
             if pin not in pins:
                 pins.append(pin)
     return {name: ", ".join(pins) for name, pins in sorted(providers.items())}
+
+
+# --- building components from specs ------------------------------------------------------------
+
+ROLE_GROUP = f"{GROUP_PREFIX}.roles"
+
+
+def _kind_base(kind: Kind) -> type:
+    from swarmcast.core import contracts
+
+    return {"predictors": contracts.Predictor, "controllers": contracts.Controller,
+            "channels": contracts.Channel}[kind]
+
+
+@functools.cache
+def role_class(role: str) -> type:
+    """The plugin class that fills a framework role (``controller``, ``sensing``, ``channel``,
+    ``oracle``; :data:`swarmcast.core.contracts.ROLES`), declared under the entry-point group
+    ``swarmcast.roles`` by whichever distribution provides it. The class must also be a registered
+    plugin of its kind, under its own name. Raises :class:`PluginError`."""
+    from swarmcast.core.contracts import ROLES
+
+    if role not in ROLES:
+        raise PluginError(f"unknown role {role!r}; roles are {', '.join(ROLES)}")
+    kind: Kind = ROLES[role]  # type: ignore[assignment]
+    declared = [ep for ep in metadata.entry_points(group=ROLE_GROUP) if ep.name == role]
+    values = sorted({ep.value for ep in declared})
+    if not values:
+        raise PluginError(f"no distribution declares the {role!r} role (entry-point group {ROLE_GROUP!r}); install "
+                          f"swarmcast's first-party plugins or name a {kind[:-1]} class_path explicitly")
+    if len(values) > 1:
+        raise PluginError(f"the {role!r} role is declared more than once in {ROLE_GROUP!r} ({', '.join(values)}); "
+                          "uninstall one of the distributions or name the class_path explicitly")
+    name = values[0].rsplit(":", 1)[-1].rsplit(".", 1)[-1]
+    cls = registry(kind).get(name)
+    if f"{cls.__module__}:{cls.__qualname__}" != values[0]:
+        raise PluginError(f"the {role!r} role points to {values[0]} but the {kind} plugin {name!r} is "
+                          f"{_qualified(cls)}; the role must name a registered plugin")
+    return cls
+
+
+def _spec_parts(spec: Any, where: str) -> tuple[str | None, dict[str, Any]]:
+    if isinstance(spec, str):
+        return spec, {}
+    if isinstance(spec, dict):
+        unknown = sorted(set(spec) - {"class_path", "init_args"})
+        if unknown:
+            raise PluginError(f"{where}: a component spec has keys class_path and init_args, got {unknown}; "
+                              "write {class_path: Name, init_args: {...}}")
+        args = spec.get("init_args") or {}
+        if not isinstance(args, dict):
+            raise PluginError(f"{where}.init_args must be a mapping of constructor arguments, got {args!r}")
+        return spec.get("class_path"), dict(args)
+    if hasattr(spec, "class_path"):
+        return spec.class_path, dict(getattr(spec, "init_args", None) or {})
+    raise PluginError(f"{where}: expected a {{class_path, init_args}} spec, got {type(spec).__name__} {spec!r}")
+
+
+def constructor_arguments(cls: type) -> tuple[list[str], bool]:
+    """``(names, takes **kwargs)`` of ``cls(...)``'s keyword arguments (following ``**kwargs`` to bases)."""
+    names: list[str] = []
+    var_kw = False
+    for klass in cls.__mro__:
+        init = klass.__dict__.get("__init__")
+        if init is None:
+            continue
+        params = inspect.signature(init).parameters
+        for pname, param in list(params.items())[1:]:
+            if param.kind in (inspect.Parameter.POSITIONAL_OR_KEYWORD, inspect.Parameter.KEYWORD_ONLY):
+                if pname not in names:
+                    names.append(pname)
+        if not any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values()):
+            return names, False
+        var_kw = True
+    return names, var_kw
+
+
+def check_init_args(cls: type, args: dict[str, Any], where: str, kind: str = "component") -> None:
+    """:class:`PluginError` naming the argument, a close name and the known ones if ``cls`` lacks it."""
+    known, open_kwargs = constructor_arguments(cls)
+    if open_kwargs and not known:
+        return
+    for name in args:
+        if name not in known:
+            hint = _suggest(name, known)
+            raise PluginError(f"{where}.init_args.{name}: {kind} {cls.__name__} has no argument {name!r}"
+                              + (f"; did you mean {hint!r}?" if hint else "")
+                              + f" (known: {', '.join(known) or 'none'})")
+
+
+def instantiate(spec: Any, kind: Kind, *, role: str | None = None, where: str | None = None,
+                defaults: dict[str, Any] | None = None, context: dict[str, Any] | None = None) -> Any:
+    """Build a plugin from ``{"class_path", "init_args"}`` (a dict, a dataclass with those fields, a
+    bare class-path string, or an already built instance, returned as is).
+
+    ``class_path`` None (or no spec) takes the class of ``role``. ``defaults`` fill init_args the spec
+    leaves out (only those the constructor accepts); ``context`` is passed unconditionally (the
+    framework's construction contract, e.g. :func:`swarmcast.core.contracts.controller_context`).
+    Every problem — unknown plugin (with a suggestion), unknown argument, a constructor that
+    rejects its arguments — is one :class:`PluginError` naming ``where``.
+    """
+    _check_kind(kind)
+    base = _kind_base(kind)
+    where = where or kind[:-1]
+    if isinstance(spec, base):
+        return spec
+    class_path, args = _spec_parts(spec, where) if spec is not None else (None, {})
+    if class_path is None:
+        if role is None:
+            raise PluginError(f"{where}: no class_path given; name a {kind[:-1]} plugin "
+                              f"(known: {', '.join(registry(kind).names())})")
+        cls = role_class(role)
+    else:
+        try:
+            cls = resolve_class_path(kind, str(class_path), base=base)
+        except PluginError as err:
+            raise PluginError(f"{where}.class_path: {err}") from err
+    check_init_args(cls, args, where, kind[:-1])
+    known, open_kwargs = constructor_arguments(cls)
+    for name, value in (defaults or {}).items():
+        if name not in args and (name in known or open_kwargs):
+            args[name] = value
+    try:
+        return cls(**args, **(context or {}))
+    except (TypeError, ValueError) as err:
+        raise PluginError(f"{where}: {cls.__name__}({', '.join(f'{k}={v!r}' for k, v in args.items())}) "
+                          f"failed: {err}") from err

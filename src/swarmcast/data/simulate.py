@@ -30,9 +30,10 @@ from swarmcast.sim.scenario import ScenarioConfig, sample_scenarios
 
 @dataclasses.dataclass
 class ComponentSpec:
-    """A plugin by its short ``class_path`` (entry-point name) or dotted path, with ``init_args``."""
+    """A plugin by its short ``class_path`` (entry-point name) or dotted path, with ``init_args``;
+    ``class_path: null`` takes the plugin that fills the framework's role for that slot."""
 
-    class_path: str
+    class_path: str | None = None
     init_args: dict[str, Any] = dataclasses.field(default_factory=dict)
 
 
@@ -67,9 +68,15 @@ class SimulationSettings:
 
 @dataclasses.dataclass
 class SensingConfig:
-    """Measurement noise σ (m) on sensed positions (0 disables it)."""
+    """Measurement noise σ (m) on sensed positions (0 disables it), applied by the sensing model
+    ``class_path`` (default: the ``sensing`` role) built as ``cls(sigma=σ, **init_args)``."""
 
     sigma: float = 0.004
+    class_path: str | None = None
+    init_args: dict[str, Any] = dataclasses.field(default_factory=dict)
+
+    def component(self) -> ComponentSpec:
+        return ComponentSpec(self.class_path, dict(self.init_args))
 
     def validate(self) -> None:
         if not self.sigma >= 0:
@@ -107,8 +114,9 @@ class SimulateConfig:
     dmpc: DMPCConfig = dataclasses.field(default_factory=DMPCConfig)
     model: ModelConfig = dataclasses.field(default_factory=ModelConfig)
     sensing: SensingConfig = dataclasses.field(default_factory=SensingConfig)
-    channel: ComponentSpec = dataclasses.field(default_factory=lambda: ComponentSpec("Ideal"))
-    predictor: ComponentSpec = dataclasses.field(default_factory=lambda: ComponentSpec("Oracle"))
+    channel: ComponentSpec = dataclasses.field(default_factory=ComponentSpec)  # role "channel"
+    predictor: ComponentSpec = dataclasses.field(default_factory=ComponentSpec)  # role "oracle"
+    controller: ComponentSpec = dataclasses.field(default_factory=ComponentSpec)  # role "controller"
     trainer: TrainerSettings = dataclasses.field(default_factory=TrainerSettings)
     tracking: TrackingSettings = dataclasses.field(default_factory=TrackingSettings)
     output_dir: str = "datasets/default"
@@ -116,7 +124,8 @@ class SimulateConfig:
     def dataset_mapping(self) -> dict[str, Any]:
         """The part of the config that determines the dataset's content (hashed into the manifest)."""
         full = to_mapping(self)
-        return {k: full[k] for k in ("simulation", "scenario", "dmpc", "model", "sensing", "channel", "predictor")}
+        return {k: full[k] for k in ("simulation", "scenario", "dmpc", "model", "sensing", "channel", "predictor",
+                                     "controller")}
 
     def dataset_hash(self) -> str:
         return config_hash(self.dataset_mapping())
@@ -172,20 +181,15 @@ def simulate_shard(
     cfg: SimulateConfig, seeds: list[int], on_step: Callable[[int], None] | None = None
 ) -> TensorDict:
     """Simulate the scenarios ``seeds`` as one batch; returns episodes ``[len(seeds)]`` (dataset layout)."""
+    from swarmcast.core.registry import instantiate
     from swarmcast.sim.metrics import MetricsConfig
-    from swarmcast.core.registry import resolve_class_path
-    from swarmcast.sim.rollout import make_env, make_policy, run_episodes, to_episodes
-    from swarmcast_plugins.channels.measurement_noise import MeasurementNoise
-    from swarmcast_plugins.controllers.dmpc import DMPC
+    from swarmcast.sim.rollout import build_rollout, run_episodes, to_episodes
 
     scenarios = sample_scenarios(seeds, cfg.scenario)
-    channel_cls = resolve_class_path("channels", cfg.channel.class_path)
-    predictor_cls = resolve_class_path("predictors", cfg.predictor.class_path)
-    channel_args = {"n_neighbours": cfg.dmpc.n_neighbours, **cfg.channel.init_args}
-    transforms = [MeasurementNoise(cfg.sensing.sigma), channel_cls(**channel_args)]
-    env = make_env(scenarios, transforms, max_steps=cfg.simulation.steps, model=cfg.model, q_mig=cfg.dmpc.q_mig)
-    controller = DMPC(backend=cfg.simulation.backend, config=cfg.dmpc, model=cfg.model,
-                      solver_options=cfg.simulation.solver_options)
-    policy = make_policy(predictor_cls(**cfg.predictor.init_args), controller)
+    predictor = instantiate(cfg.predictor, "predictors", role="oracle", where="predictor")
+    env, policy = build_rollout(
+        scenarios, cfg.simulation.steps, predictor, model=cfg.model, dmpc=cfg.dmpc, sigma=cfg.sensing.sigma,
+        sensing=cfg.sensing.component(), channels=[cfg.channel], controller=cfg.controller,
+        backend=cfg.simulation.backend, solver_options=cfg.simulation.solver_options)
     rollout = run_episodes(env, policy, cfg.simulation.steps, on_step=on_step)
     return to_episodes(rollout, scenarios, MetricsConfig.from_dmpc(cfg.dmpc))

@@ -147,7 +147,10 @@ def _log_run(cfg, root, manifest, per_split, all_metrics, all_episodes) -> tuple
             fig.savefig(report_dir / Path(name).name, dpi=120, bbox_inches="tight")
             plt.close(fig)
         return None, report_dir
-    tags = {"job": "simulate", "predictor": cfg.predictor.class_path, "channel": cfg.channel.class_path,
+    from swarmcast.core.registry import role_class
+
+    tags = {"job": "simulate", "predictor": cfg.predictor.class_path or role_class("oracle").__name__,
+            "channel": cfg.channel.class_path or role_class("channel").__name__,
             "noise": str(cfg.sensing.sigma), "seed": str(cfg.simulation.seed),
             "dataset_hash": manifest["config_hash"], "dataset": str(root.resolve()),
             "qp_backend": cfg.simulation.backend}

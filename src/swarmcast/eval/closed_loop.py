@@ -1,23 +1,26 @@
 """Learned predictors inside the env: per-step features from a rolling history window (closed loop).
 
-Learned predictors are trained on per-sample features ``[B]`` (``predictors.md`` §1) built from
+Learned predictors are trained on per-sample features ``[B]`` (docs/predictors.md §1) built from
 stored episodes by :func:`swarmcast.data.features.build_features`. :class:`ClosedLoopPredictor` keeps
 the last ``H + 1`` steps of what every drone senses in the same episode layout (a window
 ``[S, H+1, N, ...]``), builds the features of every (ego ``i``, neighbour slot) pair of the current
 step with that same builder, runs the wrapped predictor, and scatters its predictions back to the
-env's neighbour slots. What it adds for the closed loop (§3):
+env's neighbour slots. What it adds for the closed loop (docs/predictors.md §3):
 
 - ``("prev_pred", ·)`` is ``i``'s own previous final prediction of ``j`` (shifted one step), not the
   ground truth the dataset features use; a pair seen for the first time gets the constant-velocity
   fallback, as in training.
 - Messages: what the channel delivered (``("message","received"|"age"|"valid")``, a plan sent
   ``age`` steps ago) is what the sender's VAE encoder would have compressed; it is encoded here on
-  the sender's behalf (the bits on the radio are the latent ``z``, the receiver never sees the plan),
-  with the sender's sensed position at sending time as origin, and given to the predictor as
+  the sender's behalf by the predictor's codec (:func:`swarmcast.core.contracts.message_codec`: the
+  bits on the radio are the latent ``z``, the receiver never sees the plan), with the sender's sensed
+  position at sending time as origin, and given to the predictor as
   ``("message","z"|"origin"|"age"|"valid")``; the decoder re-aligns the plan by its age.
-  A predictor with a sensing prior (``BayesFusion``) fuses only messages with
-  ``age <= fresh_age`` (the §3 default); a message-only predictor (``VAE``) uses messages up to
-  ``max_message_age`` old and falls back to constant velocity where there is none.
+  A :class:`~swarmcast.core.contracts.FusedPredictor` fuses only messages with ``age <= fresh_age``
+  and otherwise keeps its sensing prior; a :class:`~swarmcast.core.contracts.MessagePredictor`
+  alone uses messages up to ``max_message_age`` old and falls back to constant velocity where there
+  is none.
+- The wrapped predictor's :meth:`~swarmcast.core.contracts.Predictor.reset` runs at every episode start.
 - The ground truth keys (``("target","plan")``, ``("sender","plan")``) are removed before the
   predictor runs, so no predictor can read what it must predict.
 
@@ -31,9 +34,9 @@ Keys::
             ("pred","fallback") [S,N,K] bool (a non-finite prediction was replaced by constant velocity)
 
 Example:
+    >>> from swarmcast.core.registry import role_class
     >>> from swarmcast.eval.closed_loop import ClosedLoopPredictor
-    >>> from swarmcast_plugins.predictors.constant_velocity import ConstantVelocity
-    >>> ClosedLoopPredictor(ConstantVelocity()).features.history
+    >>> ClosedLoopPredictor(role_class("oracle")()).features.history
     20
 """
 
@@ -45,25 +48,17 @@ from tensordict import TensorDict, TensorDictBase
 from swarmcast.core import keys
 from swarmcast.sim.bezier import shift_plan
 from swarmcast.data.features import FeatureConfig, build_features
-from swarmcast.core.contracts import Predictor
+from swarmcast.core.contracts import FusedPredictor, Predictor, message_codec
 from swarmcast.nn.blocks import constant_velocity_offsets
 
 PRED_FALLBACK = ("pred", "fallback")  # [S,N,K] bool, closed loop only
-
-
-def message_encoder(predictor: Predictor) -> Predictor | None:
-    """The module whose ``encode`` turns a plan into a message (the predictor or its ``observation``)."""
-    for owner in (predictor, getattr(predictor, "observation", None)):
-        if owner is not None and callable(getattr(owner, "encode", None)):
-            return owner
-    return None
 
 
 class ClosedLoopPredictor(Predictor):
     """Wrap a per-sample predictor so the env can run it (see the module docstring).
 
     Args:
-        predictor: a predictor reading §1 per-sample keys (EvolveGCN, VAE, BayesFusion, LIA, …).
+        predictor: a predictor reading per-sample keys (docs/predictors.md §1).
         features: the feature builder's settings (must match training: history, max_swarm, goal).
         fresh_age: messages at most this old are fused by a predictor with a prior (1 = sent at
             the end of the previous step, the freshest a synchronous DMPC can have).
@@ -85,13 +80,17 @@ class ClosedLoopPredictor(Predictor):
         self.features = features or FeatureConfig()
         self.fresh_age = fresh_age
         self.max_message_age = max_message_age
-        self._encoder = message_encoder(predictor)  # sender side of the messages, if any
-        self._has_prior = getattr(predictor, "prior", None) is not None  # falls back on sensing
+        self._encoder = message_codec(predictor)  # sender side of the messages, if any
+        self._has_prior = isinstance(predictor, FusedPredictor)  # falls back on its sensing prior
         self._window: TensorDict | None = None
         self._prev: torch.Tensor | None = None  # [S,N,N,P,3] i's last prediction of j (world)
         self._prev_valid: torch.Tensor | None = None  # [S,N,N] bool, made at the previous step
 
     # --- state ---------------------------------------------------------------------------------
+    def reset(self) -> None:
+        """Forget the episode (the next step restarts the window and the wrapped predictor)."""
+        self._window = None
+
     def _update_window(self, td: TensorDictBase) -> TensorDict:
         pos, nbr = td[keys.AGENT_POS_MEASURED].to(torch.float32), td[keys.AGENT_NEIGHBOURS]
         S, N = pos.shape[:2]
@@ -106,6 +105,7 @@ class ClosedLoopPredictor(Predictor):
             }, batch_size=[S])
             self._prev = torch.zeros(S, N, N, P, 3, device=pos.device)
             self._prev_valid = torch.zeros(S, N, N, dtype=torch.bool, device=pos.device)
+            self.predictor.reset()
         else:
             for key, now in ((keys.AGENT_POS_MEASURED, pos), (keys.AGENT_NEIGHBOURS, nbr)):
                 old = self._window.get(key)

@@ -16,15 +16,15 @@ evaluation resumes where it stopped; rank 0 aggregates at the end::
             (m, against the plans the neighbours really computed), pred/ade; plots; summary.json
 
 Example:
+    >>> from swarmcast.core.registry import role_class
     >>> from swarmcast.eval.task import ClosedLoopEval
-    >>> ClosedLoopEval(row="DMPC", predictor={"class_path": "Oracle"}).row
-    'DMPC'
+    >>> ClosedLoopEval(row="oracle", predictor={"class_path": role_class("oracle").__name__}).row
+    'oracle'
 """
 
 from __future__ import annotations
 
 import copy
-import inspect
 import json
 from pathlib import Path
 from typing import Any
@@ -84,33 +84,18 @@ class ScenarioDataModule(L.LightningDataModule):
         return DataLoader(chunks, batch_size=None, shuffle=False, collate_fn=lambda seeds: seeds)
 
 
-def _check_init_args(kind: str, cls: type, args: dict[str, Any], where: str) -> None:
-    params = inspect.signature(cls).parameters
-    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values()):
-        params = {**params, **inspect.signature(cls.__mro__[1]).parameters}
-    known = [n for n, p in params.items() if p.kind not in (inspect.Parameter.VAR_KEYWORD,
-                                                           inspect.Parameter.VAR_POSITIONAL)]
-    for name in args:
-        if name not in known:
-            import difflib
-
-            hint = difflib.get_close_matches(name, known, n=1)
-            raise ConfigError(f"{where}.init_args.{name}: {kind[:-1]} {cls.__name__} has no argument {name!r}"
-                              + (f"; did you mean {hint[0]!r}?" if hint else "") + f" (known: {', '.join(known)})")
-
-
 class ClosedLoopEval(L.LightningModule):
     """Closed-loop evaluation of one predictor under one channel condition (one table cell).
 
     Args:
         row: the name in tables (e.g. ``"VAE + EG + KKT"``).
         recipe: the training recipe of a learned row: the predictor and its trained weights come from
-            it (:func:`swarmcast.core.recipes.trained_predictor`); ``checkpoint`` overrides the weights.
-        predictor: instead of a recipe, a ``{"class_path", "init_args"}`` spec (``Oracle``,
-            ``ConstantVelocity``, a plugin); env-level predictors (reading ``("message",·)``) run
-            as they are, per-sample ones through ``ClosedLoopPredictor``.
-        channels: channel transforms after the sensing noise, as class_path specs (default: the
-            dataset's channel, ``Ideal``); ``n_neighbours`` defaults to the dataset's DMPC's.
+            it (:func:`swarmcast.train.weights.trained_predictor`); ``checkpoint`` overrides the weights.
+        predictor: instead of a recipe, a ``{"class_path", "init_args"}`` spec of a parameter-free
+            predictor (the oracle, constant velocity, a plugin); env-level predictors (reading
+            ``("message",·)``) run as they are, per-sample ones through ``ClosedLoopPredictor``.
+        channels: channel transforms after the sensing model, as class_path specs (default: the
+            dataset's channel); ``n_neighbours`` defaults to the dataset's DMPC's.
         noise: sensing σ (m); default the dataset's.
         fresh_age, max_message_age: see ``ClosedLoopPredictor``.
         backend: the DMPC's QP backend.
@@ -166,7 +151,7 @@ class ClosedLoopEval(L.LightningModule):
             return self._predictor
         from swarmcast.eval.closed_loop import ClosedLoopPredictor
         from swarmcast.data.features import FeatureConfig
-        from swarmcast.core.recipes import build_predictor, trained_predictor
+        from swarmcast.train.weights import build_predictor, trained_predictor
 
         if self.hparams.recipe is not None:
             self._check_dataset(self.hparams.recipe)
@@ -200,25 +185,28 @@ class ClosedLoopEval(L.LightningModule):
                     f"{self._dm.dataset}'s; evaluate on a dataset of the same scenarios "
                     f"(or retrain): {section} = {theirs.get(section)} vs {mine.get(section)}")
 
-    def build_transforms(self, cfg) -> list:
-        from swarmcast.sim.comm import MessageChannel
-        from swarmcast.core.contracts import Channel
-        from swarmcast.core.registry import resolve_class_path
-        from swarmcast_plugins.channels.measurement_noise import MeasurementNoise
+    def channel_specs(self, cfg) -> list[dict[str, Any]]:
+        """The cell's channel specs (default: the dataset's channel), each checked against the plugin."""
+        from swarmcast.core.registry import check_init_args, resolve_class_path
 
-        sigma = cfg.sensing.sigma if self.hparams.noise is None else float(self.hparams.noise)
         specs = self.hparams.channels or [to_mapping(cfg.channel)]
-        transforms = [MeasurementNoise(sigma)]
         for n, spec in enumerate(specs):
-            if not isinstance(spec, dict) or "class_path" not in spec:
-                raise ConfigError(f"model.channels[{n}] needs class_path (and optional init_args), got {spec!r}")
-            cls = resolve_class_path("channels", spec["class_path"], base=Channel)
-            args = dict(spec.get("init_args") or {})
-            _check_init_args("channels", cls, args, f"model.channels[{n}]")
-            if issubclass(cls, MessageChannel):
-                args.setdefault("n_neighbours", cfg.dmpc.n_neighbours)
-            transforms.append(cls(**args))
-        return transforms
+            if not isinstance(spec, dict) or not set(spec) <= {"class_path", "init_args"}:
+                raise ConfigError(f"model.channels[{n}] must be {{class_path: Name, init_args: {{...}}}}, got {spec!r}")
+            if spec.get("class_path") is not None:
+                cls = resolve_class_path("channels", str(spec["class_path"]))
+                check_init_args(cls, dict(spec.get("init_args") or {}), f"model.channels[{n}]", "channel")
+        return specs
+
+    def sigma(self, cfg) -> float:
+        return cfg.sensing.sigma if self.hparams.noise is None else float(self.hparams.noise)
+
+    def build_transforms(self, cfg) -> list:
+        """Sensing and channel transforms of this cell (built once up front to fail early)."""
+        from swarmcast.sim.rollout import build_transforms
+
+        return build_transforms(self.sigma(cfg), cfg.sensing.component(), self.channel_specs(cfg),
+                                {"n_neighbours": cfg.dmpc.n_neighbours})
 
     def cell_hash(self) -> str:
         """What determines this cell's episodes (recipe content, weights' files, channel, noise …)."""
@@ -276,25 +264,20 @@ class ClosedLoopEval(L.LightningModule):
 
     def run_episodes(self, seeds: list[int]) -> list[dict[str, Any]]:
         """Simulate ``seeds`` as one env batch with the predictor under test; one record per episode."""
-        from tensordict.nn import TensorDictSequential
-
-        from swarmcast.eval.closed_loop import PRED_FALLBACK, ClosedLoopPredictor, PredictionErrorProbe
+        from swarmcast.eval.closed_loop import PRED_FALLBACK, PredictionErrorProbe
         from swarmcast.sim.metrics import MetricsConfig, episode_metrics
-        from swarmcast.sim.rollout import make_env, run_episodes, to_episodes
+        from swarmcast.sim.rollout import build_rollout, run_episodes, to_episodes
         from swarmcast.sim.scenario import sample_scenarios
-        from swarmcast_plugins.controllers.dmpc import DMPC
 
         cfg = self._sim_config()
         scenarios = sample_scenarios(seeds, cfg.scenario)
-        env = make_env(scenarios, self.build_transforms(cfg), max_steps=cfg.simulation.steps, model=cfg.model,
-                       q_mig=cfg.dmpc.q_mig)
         predictor = self.build_predictor()
-        if isinstance(predictor, ClosedLoopPredictor):
-            predictor._window = None  # a new batch of episodes
-        controller = DMPC(backend=self.hparams.backend, config=cfg.dmpc, model=cfg.model,
-                          solver_options=cfg.simulation.solver_options)
+        predictor.reset()  # a new batch of episodes
         probe = PredictionErrorProbe()
-        policy = TensorDictSequential(predictor, controller, probe)
+        env, policy = build_rollout(
+            scenarios, cfg.simulation.steps, predictor, model=cfg.model, dmpc=cfg.dmpc, sigma=self.sigma(cfg),
+            sensing=cfg.sensing.component(), channels=self.channel_specs(cfg), controller=cfg.controller,
+            backend=self.hparams.backend, solver_options=cfg.simulation.solver_options, probes=[probe])
         torch.manual_seed(int(seeds[0]))  # sampled VAE messages: reproducible per batch
         rollout = run_episodes(env, policy, cfg.simulation.steps)
         episodes = to_episodes(rollout, scenarios, MetricsConfig.from_dmpc(cfg.dmpc))
@@ -351,7 +334,7 @@ class ClosedLoopEval(L.LightningModule):
         missing = [s for s in seeds if not self._episode_path(s).is_file()]
         if missing:
             raise RuntimeError(f"episodes {missing[:5]} of {self.out_dir} were not simulated; rerun to finish them")
-        return [torch.load(self._episode_path(s), weights_only=False) for s in seeds]
+        return [torch.load(self._episode_path(s), weights_only=True) for s in seeds]
 
     def figures(self, records: list[dict[str, Any]], cfg) -> list[tuple[Any, str]]:
         from tensordict import TensorDict

@@ -81,3 +81,13 @@ SWEEPS: dict[str, tuple[str, str, dict[str, dict[str, float]], dict[str, dict[st
     "packet_loss": ("VII/VIII", "Sensitivity to the packet loss probability", LOSS_COSTS, LOSS_SAFETY),
     "noise": ("IX/X", "Sensitivity to the measurement noise (m)", NOISE_COSTS, NOISE_SAFETY),
 }
+
+#: The paper's reference (DMPC oracle) row per sweep: its label in the paper's tables.
+REFERENCE_ROWS = {"latent": "DMPC (48)"}
+
+
+def paper_reference_total(sweep: str) -> float:
+    """The paper's oracle total cost (1e5) a sweep's paper ratios divide by (Table I's if the table has none)."""
+    costs = SWEEPS[sweep][2]
+    row = REFERENCE_ROWS.get(sweep, "DMPC")
+    return (costs.get(row) or TABLE_I["DMPC"])["total"]

@@ -81,39 +81,45 @@ def cell_args(cfg: SweepConfig, cell: dict[str, Any]) -> dict[str, Any]:
     folder is set by :func:`run_sweep` from the cell hash."""
     from swarmcast.core.recipes import deep_merge
 
-    body = {k: v for k, v in cell.items() if k != "label"}
+    body = {k: v for k, v in cell.items() if k not in ("label", "reference")}
     args = deep_merge(cfg.defaults, body)
     label = str(cell["label"])
     args.setdefault("row", label)
     args["tags"] = {"sweep": cfg.sweep, "preset": cfg.preset, "cell": label, **(args.get("tags") or {})}
+    if cell.get("reference"):
+        args["tags"]["reference"] = "true"  # the oracle: tables divide every total by this cell's
     return args
 
 
 def _cell_tags(args: dict[str, Any], module: Any, dataset_hash: str, seed: int) -> dict[str, str]:
+    """Run tags of one cell: the row, the predictor and its message size, the training loss, each
+    channel by its own ``class_path`` and ``init_args`` (``channel.<arg>``), noise, seed, provenance."""
+    from swarmcast.core.contracts import message_codec
+    from swarmcast.core.recipes import load_recipe
     from swarmcast.core.tracking import git_sha
 
-    channels = args.get("channels") or []
-    def find(name: str) -> str:
-        for spec in channels:
-            value = (spec.get("init_args") or {}).get(name)
-            if value is not None:
-                return str(value)
-        return ""
-
-    from swarmcast.core.recipes import load_recipe
-
+    channels = module.channel_specs(module._sim_config())
     predictor = module.build_predictor()
+    inner = getattr(predictor, "predictor", predictor)  # the closed-loop wrapper's predictor
+    codec = message_codec(inner)
     recipe = load_recipe(args["recipe"]) if args.get("recipe") else {}
     trained_with = "kkt" if float((recipe.get("model") or {}).get("kkt_beta", 0) or 0) > 0 else (
         "l2" if recipe else "none")
-    inner = getattr(predictor, "predictor", predictor)
-    latent = getattr(getattr(inner, "observation", inner), "latent_dim", "")
-    return {**{k: str(v) for k, v in (args.get("tags") or {}).items()},
-            "row": str(args["row"]), "predictor": type(inner).__name__, "latent_dim": str(latent), "loss": trained_with,
-            "period": find("period") or "1", "p_loss": find("p_loss") or "0",
-            "noise": str(args.get("noise") if args.get("noise") is not None else module._sim_config().sensing.sigma),
-            "channel": "+".join(str(c.get("class_path")) for c in channels) or "dataset",
+    tags = {**{k: str(v) for k, v in (args.get("tags") or {}).items()},
+            "row": str(args["row"]), "predictor": type(inner).__name__,
+            "latent_dim": str(codec.latent_dim) if codec is not None else "", "loss": trained_with,
+            "noise": str(module.sigma(module._sim_config())),
+            "channel": "+".join(_describe(spec) for spec in channels),
             "seed": str(seed), "dataset_hash": dataset_hash, "git_sha": git_sha(), "job": "closed_loop_eval"}
+    for spec in channels:
+        for name, value in (spec.get("init_args") or {}).items():
+            tags.setdefault(f"channel.{name}", str(value))
+    return tags
+
+
+def _describe(spec: dict[str, Any]) -> str:
+    args = ", ".join(f"{k}={v}" for k, v in (spec.get("init_args") or {}).items())
+    return f"{spec.get('class_path') or 'dataset channel'}({args})"
 
 
 def run_sweep(cfg: SweepConfig, show_progress: bool = True) -> list[dict[str, Any]]:

@@ -3,7 +3,7 @@ paper's numbers beside ours and every total cost as a ratio to the DMPC oracle o
 
 Runs are found by tags: the latest parent run per (preset, sweep, seed) (``job = sweep``) and its
 children (one per cell, ``mlflow.parentRunId``). With several seeds, cells show ``mean ± std``
-over seeds. The oracle of a sweep is its cell labelled ``DMPC``/``DMPC (48)``, else Table I's.
+over seeds. The reference (oracle) of a sweep is its cell marked ``reference: true``, else Table I's.
 
 Example:
     >>> from swarmcast.experiments.tables import format_value
@@ -18,10 +18,10 @@ import statistics
 from pathlib import Path
 from typing import Any, Literal
 
-from swarmcast.experiments.paper import COSTS, SAFETY, SWEEPS, TABLE_II
+from swarmcast.experiments.paper import COSTS, SAFETY, SWEEPS, TABLE_II, paper_reference_total
 
 Format = Literal["markdown", "latex"]
-ORACLE_LABELS = ("DMPC", "DMPC (48)")
+REFERENCE = "_reference"  # 1.0 in the metrics of a sweep's reference cell (``reference: true``: the oracle)
 
 
 def format_value(values: list[float], digits: int = 3) -> str:
@@ -55,7 +55,9 @@ def collect(runs_dir: str | Path, preset: str, sweep: str, experiment: str = "sw
         children = client.search_runs([exp.experiment_id], f"tags.mlflow.parentRunId = '{parent.info.run_id}'",
                                       order_by=["attributes.start_time ASC"])
         for child in children:
-            cells.setdefault(child.data.tags.get("cell", child.info.run_name), []).append(dict(child.data.metrics))
+            metrics = dict(child.data.metrics)
+            metrics[REFERENCE] = 1.0 if child.data.tags.get("reference") == "true" else 0.0
+            cells.setdefault(child.data.tags.get("cell", child.info.run_name), []).append(metrics)
     return cells
 
 
@@ -70,10 +72,15 @@ def _table(header: list[str], rows: list[list[str]], fmt: Format, caption: str) 
     return "\n".join(lines + ["| " + " | ".join(r) + " |" for r in rows])
 
 
+def reference_cell(cells: dict[str, list[dict[str, float]]]) -> str | None:
+    """The label of the cell marked ``reference: true`` (the oracle), if any."""
+    return next((label for label, runs in cells.items() if runs and runs[0].get(REFERENCE)), None)
+
+
 def _oracle_total(cells: dict[str, list[dict[str, float]]], fallback: list[dict[str, float]] | None) -> float | None:
-    for label in ORACLE_LABELS:
-        if label in cells:
-            return statistics.mean(m["cost/total"] for m in cells[label])
+    label = reference_cell(cells)
+    if label is not None:
+        return statistics.mean(m["cost/total"] for m in cells[label])
     if fallback:
         return statistics.mean(m["cost/total"] for m in fallback)
     return None
@@ -84,7 +91,7 @@ def cost_table(sweep: str, cells: dict[str, list[dict[str, float]]], fmt: Format
     """Costs (1e5) per cell with the paper's total beside ours and the ratio to the oracle."""
     number, title, paper_costs, _ = SWEEPS[sweep]
     reference = _oracle_total(cells, oracle)
-    paper_ref = (paper_costs.get("DMPC") or paper_costs.get("DMPC (48)") or {}).get("total") or 3.24
+    paper_ref = paper_reference_total(sweep)
     header = ["cell", "safe-agent", "safe-obs", "migration", "effort", "cohesion", "total", "total / oracle",
               "paper total", "paper / DMPC", "collisions", "success"]
     rows = []
@@ -119,7 +126,7 @@ def safety_table(sweep: str, cells: dict[str, list[dict[str, float]]], fmt: Form
 
 def error_table(cells: dict[str, list[dict[str, float]]], fmt: Format = "markdown") -> str:
     """Table II: closed-loop prediction error per horizon step, ours (paper)."""
-    labels = [label for label in cells if label not in ORACLE_LABELS]
+    labels = [label for label in cells if label != reference_cell(cells)]
     header = ["step", *labels]
     rows = []
     for h in range(1, 17):
@@ -138,7 +145,8 @@ def build_tables(runs_dir: str | Path, preset: str, out_dir: str | Path | None =
     """All tables of the sweeps found for ``preset`` (or of the sweeps ``only``); also written to
     ``out_dir/tables.{md,tex}``."""
     found = {sweep: collect(runs_dir, preset, sweep) for sweep in SWEEPS if only is None or sweep in only}
-    oracle = (found["table1"] if "table1" in found else collect(runs_dir, preset, "table1")).get("DMPC")
+    table1 = found["table1"] if "table1" in found else collect(runs_dir, preset, "table1")
+    oracle = table1.get(reference_cell(table1) or "", None)
     parts: dict[Format, list[str]] = {"markdown": [], "latex": []}
     for sweep, cells in found.items():
         if not cells:

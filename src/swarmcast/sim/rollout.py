@@ -1,6 +1,10 @@
 """Run closed-loop episodes: build the transformed env and the policy, roll out, and reshape the
 rollout into the dataset's episode layout.
 
+:func:`build_rollout` is the one place where an env and a policy are assembled from component specs
+(``{"class_path", "init_args"}``; sensing model, channels, controller through the registry, with the
+framework's roles as defaults): ``swarmcast simulate`` and closed-loop evaluation both use it.
+
 A rollout TensorDict has batch ``[S, T]`` (time last, TorchRL's convention). :func:`to_episodes`
 turns it into batch ``[S]`` with time as the second dimension of each entry, adding the final
 state so that ``("agents","pos")`` is ``[S, T+1, N, 3]`` (see ``docs/dataset.md``).
@@ -13,7 +17,8 @@ Example:
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
+from typing import Any
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -48,9 +53,63 @@ def make_env(scenarios: TensorDictBase, transforms: list[Channel], max_steps: in
     return TransformedEnv(SwarmEnv(scenarios, max_steps=max_steps, **env_kwargs), Compose(*transforms))
 
 
-def make_policy(predictor: TensorDictModuleBase, controller: TensorDictModuleBase) -> TensorDictSequential:
-    """Predict neighbours' plans, then plan: the policy the env rolls out."""
-    return TensorDictSequential(predictor, controller)
+def make_policy(predictor: TensorDictModuleBase, controller: TensorDictModuleBase,
+                *probes: TensorDictModuleBase) -> TensorDictSequential:
+    """Predict neighbours' plans, then plan (then any probes): the policy the env rolls out."""
+    return TensorDictSequential(predictor, controller, *probes)
+
+
+def build_transforms(sigma: float, sensing: Any = None, channels: Sequence[Any] | None = None,
+                     channel_defaults: dict[str, Any] | None = None) -> list[Channel]:
+    """The env's transforms: the sensing model (role ``sensing`` unless ``sensing`` names one, built
+    with ``sigma``), then the channels (role ``channel`` if none), with ``channel_defaults`` (e.g.
+    ``n_neighbours``) filling arguments the specs leave out."""
+    from swarmcast.core.registry import instantiate
+
+    sensing_spec = sensing if sensing is not None else {}
+    transforms = [instantiate(sensing_spec, "channels", role="sensing", where="sensing",
+                              context={"sigma": float(sigma)})]
+    for n, spec in enumerate(channels or [None]):
+        transforms.append(instantiate(spec, "channels", role="channel", where=f"channels[{n}]",
+                                      defaults=channel_defaults))
+    return transforms
+
+
+def build_controller(spec: Any, config: Any, model: Any, backend: str,
+                     solver_options: dict[str, Any] | None = None) -> TensorDictModuleBase:
+    """The controller of ``spec`` (role ``controller`` if None) with the framework's construction context."""
+    from swarmcast.core.contracts import controller_context
+    from swarmcast.core.registry import instantiate
+
+    return instantiate(spec, "controllers", role="controller", where="controller",
+                       context=controller_context(config, model, backend, solver_options))
+
+
+def build_rollout(
+    scenarios: TensorDictBase,
+    steps: int,
+    predictor: TensorDictModuleBase,
+    *,
+    model: Any,
+    dmpc: Any,
+    sigma: float,
+    sensing: Any = None,
+    channels: Sequence[Any] | None = None,
+    controller: Any = None,
+    backend: str = "condensed",
+    solver_options: dict[str, Any] | None = None,
+    channel_defaults: dict[str, Any] | None = None,
+    probes: Sequence[TensorDictModuleBase] = (),
+) -> tuple[EnvBase, TensorDictSequential]:
+    """``(env, policy)`` for ``scenarios``: sensing + channels as transforms, the controller from its
+    spec, the given ``predictor`` first and ``probes`` last in the policy. ``dmpc`` (the problem's
+    :class:`~swarmcast.dmpc.problem.DMPCConfig`) gives the reward weight, the channels' default
+    ``n_neighbours`` and the controller's problem."""
+    defaults = {"n_neighbours": dmpc.n_neighbours, **(channel_defaults or {})}
+    env = make_env(scenarios, build_transforms(sigma, sensing, channels, defaults), max_steps=steps, model=model,
+                   q_mig=dmpc.q_mig)
+    policy = make_policy(predictor, build_controller(controller, dmpc, model, backend, solver_options), *probes)
+    return env, policy
 
 
 def run_episodes(

@@ -15,12 +15,12 @@ import sys
 from pathlib import Path
 from typing import Any
 
-import torch
 from lightning.pytorch.cli import LightningCLI, SaveConfigCallback
 
-from swarmcast.data.datamodule import PredictionDataModule
-from swarmcast.train.task import RUN_ID_TAG, PredictionTask
 from swarmcast.core.tracking import default_tracking_uri
+from swarmcast.data.datamodule import PredictionDataModule
+from swarmcast.train.task import PredictionTask
+from swarmcast.train.weights import RUN_ID_TAG, CheckpointError, load_checkpoint
 
 
 def default_logger(runs_dir: str = "runs", experiment: str = "swarmcast-train") -> dict[str, Any]:
@@ -96,30 +96,45 @@ class SwarmcastCLI(LightningCLI):
     def before_instantiate_classes(self) -> None:
         # Resuming from a checkpoint continues the MLflow run it came from.
         sub = self.config.get(self.subcommand, self.config) if self.subcommand else self.config
-        ckpt = sub.get("ckpt_path") if hasattr(sub, "get") else None
-        logger = sub.get("trainer", {}).get("logger") if hasattr(sub, "get") else None
-        if ckpt and Path(str(ckpt)).is_file() and isinstance(logger, dict) and "MLFlowLogger" in str(
-                logger.get("class_path", "")):
-            run_id = torch.load(str(ckpt), map_location="cpu", weights_only=False).get(RUN_ID_TAG)
-            if run_id:
-                logger.setdefault("init_args", {})["run_id"] = run_id
+        ckpt = _get(sub, "ckpt_path")
+        logger = _get(_get(sub, "trainer"), "logger")
+        if not ckpt or not Path(str(ckpt)).is_file() or "MLFlowLogger" not in str(_get(logger, "class_path") or ""):
+            return
+        try:
+            run_id = load_checkpoint(str(ckpt), "--ckpt_path").get(RUN_ID_TAG)
+        except CheckpointError:
+            return  # Lightning reports the unusable file itself, when it loads it
+        if run_id:
+            init_args = _get(logger, "init_args")
+            if init_args is None:
+                logger["init_args"] = init_args = {}
+            init_args["run_id"] = run_id
 
 
-def expand_bases(argv: list[str], scratch: Path | None = None) -> list[str]:
-    """Expand ``--config X`` whose YAML has ``__base__: path`` into ``--config base --config X'``.
+def _get(node: Any, key: str) -> Any:
+    """``node[key]`` for dicts and jsonargparse Namespaces alike (None when absent)."""
+    if node is None:
+        return None
+    try:
+        return node[key] if key in node else None
+    except (TypeError, KeyError):
+        return getattr(node, key, None)
 
-    The base path is relative to X; bases may chain. ``X'`` (X without the ``__base__`` key) is
-    written next to the scratch folder so jsonargparse sees plain LightningCLI configs.
-    """
+
+def merged_config_args(argv: list[str], scratch: Path | None = None) -> tuple[list[str], str | None]:
+    """Replace every ``--config X`` by one file holding X with its ``__base__`` chain merged
+    (:func:`swarmcast.core.recipes.resolve_recipe`); returns ``(argv, __task__)``."""
     import tempfile
 
     import yaml
 
+    from swarmcast.core.recipes import resolve_recipe
+
     out: list[str] = []
+    task: str | None = None
     i = 0
     while i < len(argv):
         arg = argv[i]
-        value = None
         if arg == "--config" and i + 1 < len(argv):
             value, i = argv[i + 1], i + 2
         elif arg.startswith("--config="):
@@ -128,49 +143,17 @@ def expand_bases(argv: list[str], scratch: Path | None = None) -> list[str]:
             out.append(arg)
             i += 1
             continue
-        chain: list[str] = []
         path = Path(value)
-        while path.is_file():
-            data = yaml.safe_load(path.read_text()) or {}
-            base = data.pop("__base__", None) if isinstance(data, dict) else None
-            task = data.pop("__task__", None) if isinstance(data, dict) else None
-            if base is None and task is None:
-                chain.insert(0, str(path))
-                break
-            if base is None:  # only the task marker to strip
-                folder = Path(tempfile.mkdtemp(prefix="swarmcast-config-", dir=scratch))
-                (folder / path.name).write_text(yaml.safe_dump(data, sort_keys=False))
-                chain.insert(0, str(folder / path.name))
-                break
-            folder = Path(tempfile.mkdtemp(prefix="swarmcast-config-", dir=scratch))
-            stripped = folder / path.name
-            stripped.write_text(yaml.safe_dump(data, sort_keys=False))
-            chain.insert(0, str(stripped))
-            path = (path.parent / base).resolve()
-        else:
-            chain.insert(0, str(path))  # let jsonargparse report the missing file
-        for item in chain:
-            out += ["--config", item]
-    return out
-
-
-def recipe_task(argv: list[str]) -> str | None:
-    """The ``__task__`` marker of the recipes named by ``--config`` (or their bases), if any."""
-    import yaml
-
-    for n, arg in enumerate(argv):
-        value = argv[n + 1] if arg == "--config" and n + 1 < len(argv) else (
-            arg.split("=", 1)[1] if arg.startswith("--config=") else None)
-        path = Path(value) if value else None
-        while path is not None and path.is_file():
-            data = yaml.safe_load(path.read_text()) or {}
-            if not isinstance(data, dict):
-                break
-            if data.get("__task__"):
-                return str(data["__task__"])
-            base = data.get("__base__")
-            path = (path.parent / base) if base else None
-    return None
+        if not path.is_file():
+            out += ["--config", value]  # jsonargparse reports the missing file
+            continue
+        merged, found = resolve_recipe(path)
+        task = task or found
+        folder = Path(tempfile.mkdtemp(prefix="swarmcast-config-", dir=scratch))
+        target = folder / path.name
+        target.write_text(yaml.safe_dump(merged, sort_keys=False))
+        out += ["--config", str(target)]
+    return out, task
 
 
 class ClosedLoopCLI(LightningCLI):
@@ -192,11 +175,10 @@ class ClosedLoopCLI(LightningCLI):
 def main(argv: list[str] | None = None) -> int:
     import warnings
 
-    # We pass the expanded argv ourselves (``__base__`` chains), which LightningCLI warns about.
+    # We pass the merged argv ourselves (``__base__`` chains), which LightningCLI warns about.
     warnings.filterwarnings("ignore", message=".*LightningCLI's args parameter.*")
     raw = list(argv if argv is not None else sys.argv[1:])
-    task = recipe_task(raw)
-    args = expand_bases(raw)
+    args, task = merged_config_args(raw)
     if task == "closed_loop":
         if args and args[0] != "test":
             raise SystemExit(f"swarmcast {args[0]}: closed-loop recipes run with `swarmcast test`")

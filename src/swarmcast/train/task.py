@@ -1,22 +1,25 @@
-"""``PredictionTask``: a predictor plugin trained with the paper's losses (Lightning).
+"""``PredictionTask``: a predictor plugin trained with its own loss terms and the paper's KKT loss (Lightning).
 
-Loss = ``l2_weight·L2(Ũ, U) + nll_weight·NLL(σ_EG) + kl_weight·KL(VAE) + bce_weight·BCE(Y-Net)``
-(+ ``prior_weight·L2(μ_EG, U)`` for a fused predictor: its prior keeps its own loss) and, when
-``kkt_beta > 0``, the KKT loss ``kkt_alpha·‖Ũ−U‖² + kkt_beta·‖Ũ−U*_QP‖²`` where ``U*_QP`` solves
-the target's DMPC QP rebuilt with the *predicted* plans of the target's neighbours (the batch must
-then carry the ``("kkt", ...)`` entries built by ``PredictionDataModule(kkt=True)``)::
+Loss = ``Σ_name w_name · term_name`` over the predictor's :meth:`~swarmcast.core.contracts.Predictor.loss_terms`
+(weights: the predictor's ``loss_weights``, overridden by ``loss_weights`` here; a missing name
+weighs 1) and, when ``kkt_beta > 0``, the ``l2`` term is replaced by the KKT loss
+``kkt_alpha·‖Ũ−U‖² + kkt_beta·‖Ũ−U*_QP‖²`` where ``U*_QP`` solves the target's DMPC QP rebuilt with
+the *predicted* plans of the target's neighbours (the batch must then carry the ``("kkt", ...)``
+entries built by ``PredictionDataModule(kkt=True)``; docs/predictors.md §4). After every validation
+epoch the predictor calibrates itself on its own residuals
+(:meth:`~swarmcast.core.contracts.Predictor.calibration_residuals`)::
 
     reads   the predictor's in_keys [b], ("target","plan") [b,16,3] (m, world)
             optionally ("kkt","slots") TensorDict [b,K] of the neighbours' predictor inputs,
             ("kkt","slot_valid"|"slot_is_ego") [b,K], ("kkt","ego_plan") [b,16,3], ("kkt","qp",·) [b,...]
-    logs    train/loss, train/l2, train/nll, train/kl, train/bce, train/prior_l2, train/kkt, train/qp_fail_rate,
-            val/loss, val/error_step_{1..16} (mean Euclidean error, m), val/rmse_step_{h}, val/ade,
+    logs    train/loss, train/<term> for every loss term, train/kkt, train/qp_fail_rate,
+            val/loss, val/l2, val/error_step_{1..16} (mean Euclidean error, m), val/rmse_step_{h}, val/ade,
             and the same under test/; a plot of error against horizon step at test time
 
 Example:
     >>> from swarmcast.train.task import PredictionTask
-    >>> from swarmcast_plugins.predictors.constant_velocity import ConstantVelocity
-    >>> PredictionTask(ConstantVelocity()).hparams.lr
+    >>> from swarmcast.core.registry import role_class
+    >>> PredictionTask(role_class("oracle")()).hparams.lr
     0.0001
 """
 
@@ -31,11 +34,10 @@ from tensordict import TensorDict, TensorDictBase
 
 from swarmcast.core import keys
 from swarmcast.core.contracts import Predictor
-from swarmcast.train.losses import gaussian_nll, kkt_loss, l2, vae_kl, ynet_bce
+from swarmcast.train.losses import kkt_loss
 from swarmcast.qp.solve import Backend
 
-PREDICTOR_TAG = "swarmcast_predictor"
-RUN_ID_TAG = "swarmcast_mlflow_run_id"  # resuming continues the same MLflow run
+from swarmcast.train.weights import PREDICTOR_TAG, RUN_ID_TAG, load_weights
 
 
 class PredictionTask(L.LightningModule):
@@ -45,22 +47,23 @@ class PredictionTask(L.LightningModule):
         self,
         predictor: Predictor,
         lr: float = 1e-4,
-        l2_weight: float = 1.0,
-        nll_weight: float = 1.0,
-        kl_weight: float = 1e-3,
-        bce_weight: float = 1.0,
+        loss_weights: dict[str, float] | None = None,
         kkt_alpha: float = 1.0,
         kkt_beta: float = 0.0,
         kkt_backend: Backend = "condensed",
-        prior_weight: float = 1.0,
         init_from: str | dict[str, str] | None = None,
     ) -> None:
         super().__init__()
+        for name, weight in (loss_weights or {}).items():
+            if not isinstance(weight, int | float) or weight < 0:
+                raise ValueError(f"model.loss_weights.{name} must be a number >= 0, got {weight!r}")
         self.save_hyperparameters(ignore=["predictor"])
         self.predictor = predictor
+        self._weights = {**predictor.loss_weights, **(loss_weights or {})}
+        self._checked_weights = False
         self._kkt_layer = None
         self._errors: dict[str, list[torch.Tensor]] = {"val": [], "test": []}
-        self._residuals: dict[tuple[str, ...], list[torch.Tensor]] = {}
+        self._residuals: dict[str, list[torch.Tensor]] = {}
         if isinstance(init_from, str):
             self.load_predictor_weights(init_from)
         elif init_from:
@@ -70,19 +73,11 @@ class PredictionTask(L.LightningModule):
     # --- checkpoints -------------------------------------------------------------------------
     def load_predictor_weights(self, path: str, submodule: str | None = None) -> None:
         """Load a checkpoint's predictor weights into the predictor (or into one of its sub-predictors,
-        e.g. ``prior``/``observation`` of ``BayesFusion``, trained separately as the paper does)."""
-        if not Path(path).is_file():
-            raise FileNotFoundError(f"model.init_from: checkpoint {path!r} does not exist; train that row first")
-        ckpt = torch.load(path, map_location="cpu", weights_only=False)
+        e.g. ``prior``/``observation`` of a fusion, trained separately as the paper does)."""
         target = self.predictor if submodule is None else getattr(self.predictor, submodule, None)
         if target is None:
             raise ValueError(f"model.init_from: {type(self.predictor).__name__} has no sub-predictor {submodule!r}")
-        saved = ckpt.get(PREDICTOR_TAG)
-        if saved is not None and saved != type(target).__name__:
-            raise ValueError(f"checkpoint {path} holds a {saved} predictor but {submodule or 'the recipe'} builds "
-                             f"{type(target).__name__}; point init_from to a {type(target).__name__} checkpoint")
-        state = {k.removeprefix("predictor."): v for k, v in ckpt["state_dict"].items() if k.startswith("predictor.")}
-        target.load_state_dict(state)
+        load_weights(target, path, "model.init_from" + (f".{submodule}" if submodule else ""))
 
     def _check_predictor_class(self, checkpoint: dict[str, Any]) -> None:
         saved = checkpoint.get(PREDICTOR_TAG)
@@ -114,34 +109,27 @@ class PredictionTask(L.LightningModule):
         out = self.predictor(batch)
         target = batch[keys.TARGET_PLAN]
         mean = out[keys.PRED_MEAN]
-        terms = {"l2": l2(mean, target)}
-        names = set(out.keys(include_nested=True))
-        if keys.EG_STD in names and self.hparams.nll_weight > 0:
-            terms["nll"] = gaussian_nll(out[keys.EG_MEAN], out[keys.EG_STD], target)
-        if keys.VAE_MU_Z in names and self.hparams.kl_weight > 0:
-            terms["kl"] = vae_kl(out[keys.VAE_MU_Z], out[keys.VAE_LOGVAR_Z])
-        if keys.YNET_GOAL_LOGITS in names and self.hparams.bce_weight > 0:
-            # Y-Net's heatmap BCE on both decoders, × the predictor's loss_scale (predictors.md §2.2).
-            terms["bce"] = ynet_bce(out[keys.YNET_GOAL_LOGITS], out[keys.YNET_TRAJ_LOGITS],
-                                    out[keys.YNET_TARGET_HEATMAP], getattr(self.predictor, "loss_scale", 1.0))
-        fused = getattr(self.predictor, "prior", None) is not None
-        if keys.EG_MEAN in names and fused and self.hparams.prior_weight > 0:
-            # A fused predictor keeps its prior's own L2: through the fusion the prior's mean gets a
-            # gradient scaled by (1 - Kalman gain) ≈ 0.03, which Adam renormalises to full-size steps
-            # in the direction of the *observation's* residual — the prior drifts (small: ADE 0.28 -> 0.99)
-            # and stale or lost messages, which leave the prior alone, then fail.
-            terms["prior_l2"] = l2(out[keys.EG_MEAN], target)
-        loss = self.hparams.l2_weight * terms["l2"] + self.hparams.nll_weight * terms.get("nll", 0.0) + \
-            self.hparams.kl_weight * terms.get("kl", 0.0) + self.hparams.bce_weight * terms.get("bce", 0.0) + \
-            self.hparams.prior_weight * terms.get("prior_l2", 0.0)
+        terms = dict(self.predictor.loss_terms(out, batch))
+        if "l2" not in terms:
+            terms["l2"] = ((mean - target) ** 2).mean()
+        if not self._checked_weights:
+            unknown = sorted(set(self.hparams.loss_weights or {}) - set(terms))
+            if unknown:
+                raise ValueError(f"model.loss_weights names {unknown}, which {type(self.predictor).__name__} does not "
+                                 f"return; its loss terms are {sorted(terms)}")
+            self._checked_weights = True
+        weight = lambda name: float(self._weights.get(name, 1.0))  # noqa: E731
+        loss = sum(weight(name) * value for name, value in terms.items() if name != "l2")
         if self.hparams.kkt_beta > 0:
             qp_plan, ok = self._kkt_plan(batch)
             terms["kkt"] = kkt_loss(mean, target, qp_plan, ok, self.hparams.kkt_alpha, self.hparams.kkt_beta)
             terms["qp_fail_rate"] = 1.0 - ok.double().mean()
-            loss = loss - self.hparams.l2_weight * terms["l2"] + terms["kkt"]
+            loss = loss + terms["kkt"]
+        else:
+            loss = loss + weight("l2") * terms["l2"]
         terms["loss"] = loss
         terms["_mean"] = mean.detach()
-        terms["_outputs"] = {k: out[k].detach() for k in (keys.PRED_MEAN, keys.VAE_MEAN) if k in names}
+        terms["_outputs"] = out
         return terms
 
     def _kkt_plan(self, batch: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
@@ -172,7 +160,7 @@ class PredictionTask(L.LightningModule):
                              "learning rate or check the predictor's std head")
         size = batch.batch_size[0]
         for name, value in terms.items():
-            if not name.startswith("_"):
+            if not name.startswith("_") and torch.is_tensor(value):
                 self.log(f"train/{name}", value, batch_size=size, prog_bar=name == "loss")
         return terms["loss"]
 
@@ -184,8 +172,8 @@ class PredictionTask(L.LightningModule):
         self.log(f"{stage}/l2", terms["l2"], batch_size=size)
         self._errors[stage].append((terms["_mean"] - batch[keys.TARGET_PLAN]).norm(dim=-1).cpu())
         if stage == "val":
-            for key, value in terms["_outputs"].items():
-                self._residuals.setdefault(key, []).append((value - batch[keys.TARGET_PLAN]).cpu())
+            for name, value in self.predictor.calibration_residuals(terms["_outputs"], batch).items():
+                self._residuals.setdefault(name, []).append(value.detach().cpu())
 
     def validation_step(self, batch: TensorDictBase, batch_idx: int) -> None:
         self._eval_step(batch, "val", batch_idx)
@@ -218,15 +206,9 @@ class PredictionTask(L.LightningModule):
         if not self.trainer.sanity_checking and residuals:
             self.calibrate(residuals)
 
-    def calibrate(self, residuals: dict[tuple[str, ...], torch.Tensor]) -> None:
-        """Set the empirical std buffers from validation residuals ``[n,16,3]``: Σ_VAE (VAE, also inside a
-        fusion) and LIA's per-step RMSE (predictors.md §2.1, §2.5). They are saved with the checkpoint."""
-        vae = residuals.get(keys.VAE_MEAN, residuals.get(keys.PRED_MEAN))
-        for module in (self.predictor, getattr(self.predictor, "observation", None)):
-            if module is not None and hasattr(module, "estimate_sigma") and vae is not None:
-                module.estimate_sigma(vae.to(self.device))
-        if hasattr(self.predictor, "estimate_std") and keys.PRED_MEAN in residuals:
-            self.predictor.estimate_std(residuals[keys.PRED_MEAN].to(self.device))
+    def calibrate(self, residuals: dict[str, torch.Tensor]) -> None:
+        """Hand a validation epoch's residuals to the predictor's own calibration (saved with the checkpoint)."""
+        self.predictor.calibrate({name: value.to(self.device) for name, value in residuals.items()})
 
     def on_test_epoch_end(self) -> None:
         self._end_epoch("test")

@@ -1,4 +1,4 @@
-"""``EvolveGCN`` predictor ("EG", the paper's core prior; predictors.md §2.3): sensing-only, probabilistic.
+"""``EvolveGCN`` predictor ("EG", the paper's core prior; docs/predictors.md §2.3): sensing-only, probabilistic.
 
 Four parts: (i) query LSTM over i's previous prediction of j (constant-velocity extrapolation of
 j's sensed history when there is none), (ii) EvolveGCN-O interaction module on j's dynamic comm
@@ -14,7 +14,7 @@ to the world frame at the end::
     writes  ("eg","mean") [*B,P,3] m world, ("eg","std") [*B,P,3] m,
             ("pred","mean"), ("pred","std") (copies of the EG pair)
 
-Parameters at the defaults: 533,078 (use_goal=True, §8 item 6); 532,694 with use_goal=False
+Parameters at the defaults: 533,078 (use_goal=True, docs/predictors.md §8 item 6); 532,694 with use_goal=False
 (the §2.3 count); 516,310 with readout="last" and use_goal=False.
 
 Example:
@@ -34,6 +34,11 @@ from swarmcast.core.contracts import Predictor
 from swarmcast.core.keys import NestedKey
 from swarmcast.nn.blocks import SeqDecoder, constant_velocity_offsets, flat, unflat
 from swarmcast.nn.egcn import EGCNOInteraction, Readout
+from swarmcast.train.losses import gaussian_nll, l2
+
+# EG's own outputs (world frame, m): they survive inside a fusion, whose ("pred", ...) is the posterior.
+EG_MEAN: NestedKey = ("eg", "mean")  # [*B, P, 3] m, prior mean
+EG_STD: NestedKey = ("eg", "std")  # [*B, P, 3] m, prior std (the std head)
 
 _BASE_IN_KEYS: tuple[NestedKey, ...] = (
     keys.FRAME_ORIGIN,
@@ -66,11 +71,15 @@ class EvolveGCN(Predictor):
         query_noise_std: metres of Gaussian noise added to valid query inputs in training mode,
             to imitate closed-loop previous predictions (§2.3: ≈0.2–0.3 m); 0 disables it.
         query_noise_prob: fraction of samples that get that noise (0.5).
+
+    Loss terms: ``l2`` of the mean and ``nll`` (weight 1), the Gaussian NLL of the std head with the
+    mean detached, so the mean is trained by L2 alone and the std is calibrated for the fusion.
     """
 
     probabilistic = True
+    loss_weights = {"nll": 1.0}
     in_keys = (*_BASE_IN_KEYS, keys.CONTEXT_GOAL)
-    out_keys = (keys.PRED_MEAN, keys.PRED_STD, keys.EG_MEAN, keys.EG_STD)
+    out_keys = (keys.PRED_MEAN, keys.PRED_STD, EG_MEAN, EG_STD)
 
     def __init__(
         self,
@@ -148,8 +157,13 @@ class EvolveGCN(Predictor):
         assert sigma is not None  # gaussian decoder
         mean = origin[..., None, :] + keys.S_P * unflat(offset, batch_shape)
         std = keys.S_P * unflat(sigma, batch_shape)
-        tensordict.set(keys.EG_MEAN, mean)
-        tensordict.set(keys.EG_STD, std)
+        tensordict.set(EG_MEAN, mean)
+        tensordict.set(EG_STD, std)
         tensordict.set(keys.PRED_MEAN, mean)
         tensordict.set(keys.PRED_STD, std)
         return tensordict
+
+    def loss_terms(self, outputs: TensorDictBase, batch: TensorDictBase) -> dict[str, torch.Tensor]:
+        target = batch.get(keys.TARGET_PLAN)
+        mean, std = outputs.get(EG_MEAN), outputs.get(EG_STD)
+        return {"l2": l2(mean, target), "nll": gaussian_nll(mean, std, target)}

@@ -1,4 +1,4 @@
-"""``BayesFusion`` predictor ("VAE + EG", predictors.md §2.5): EG prior fused with the decoded message.
+"""``BayesFusion`` predictor ("VAE + EG", docs/predictors.md §2.5): EG prior fused with the decoded message.
 
 Prior ``U ~ N(μ_p, diag σ_p²)`` from a sensing-only predictor (default :class:`EvolveGCN`),
 observation ``Ũ_obs | U ~ N(U, diag σ_o²)`` from a message decoder (default :class:`VAE` (L=24),
@@ -11,11 +11,18 @@ Samples without a fresh message keep the prior: when ``("message","z")`` is abse
 
     reads   the prior's in_keys, ("message","z") [*B,L], ("message","origin") [*B,3] m,
             ("message","valid") [*B] bool (absent = all valid), ("message","age") [*B] (max_age only)
-    writes  the prior's and the decoder's keys (("eg",·), ("vae",·)),
+    writes  the prior's and the decoder's own keys (("eg",·), ("vae",·)), the prior's and the
+            observation's predictions ("prior","mean"|"std"), ("observation","mean"|"std") [*B,P,3] m,
             ("pred","mean") [*B,P,3] m world, ("pred","std") [*B,P,3] m
 
 With ``message_source="encode"`` (VAE+EG+KKT training) the messages are instead encoded from
 ``("sender","plan")`` in the same forward and all treated as fresh.
+
+Loss terms: the fused ``l2``, the prior's own terms as ``prior.<name>`` (its L2 weighted by
+``prior_weight``: through the fusion the prior's mean only gets a gradient scaled by 1 − gain, and
+without its own L2 it drifts — small preset: prior ADE 0.28 → 0.99 m — which stale or lost
+messages then expose), and the observation's terms but its L2 as ``observation.<name>``.
+Calibration forwards to both children, each on its own prediction.
 
 The fusion itself has no parameters (EG + VAE(24): 587,958 with the EG default use_goal=True,
 587,574 with use_goal=False as in §2.5).
@@ -35,26 +42,15 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 
 from swarmcast.core import keys
-from swarmcast.core.contracts import Predictor
+from swarmcast.core.contracts import FusedPredictor, MessagePredictor, Predictor, check_fusion_inputs
 from swarmcast.core.keys import NestedKey
-from swarmcast.core.registry import resolve_class_path
+from swarmcast.core.registry import instantiate
+from swarmcast.train.losses import l2
 
-
-def _build(spec: Predictor | dict[str, Any] | None, default: type[Predictor]) -> Predictor:
-    """A sub-predictor from an instance, a ``{"class_path", "init_args"}`` dict (YAML), or the default."""
-    if spec is None:
-        return default()
-    if isinstance(spec, Predictor):
-        return spec
-    if isinstance(spec, dict):
-        unknown = set(spec) - {"class_path", "init_args"}
-        if "class_path" not in spec or unknown:
-            raise ValueError(
-                f"a predictor dict needs 'class_path' (and optional 'init_args'), got keys {sorted(spec)}"
-            )
-        cls = resolve_class_path("predictors", spec["class_path"], base=Predictor)
-        return cls(**(spec.get("init_args") or {}))
-    raise TypeError(f"expected a Predictor, a class_path dict or None, got {type(spec).__name__}")
+PRIOR_MEAN: NestedKey = ("prior", "mean")  # [*B, P, 3] m, the prior's prediction
+PRIOR_STD: NestedKey = ("prior", "std")
+OBSERVATION_MEAN: NestedKey = ("observation", "mean")  # [*B, P, 3] m, the decoded message (fused samples)
+OBSERVATION_STD: NestedKey = ("observation", "std")
 
 
 def _unique(seq: list[NestedKey]) -> list[NestedKey]:
@@ -79,26 +75,33 @@ def fuse_gaussians(
     return mean, var.clamp_min(1e-12).sqrt()
 
 
-class BayesFusion(Predictor):
-    """MAP fusion of a prior predictor and a message decoder (§2.5); no parameters of its own.
+def _view(outputs: TensorDictBase, mean_key: NestedKey, std_key: NestedKey) -> TensorDictBase:
+    """``outputs`` with ``("pred",·)`` replaced by a child's own prediction (shallow; for its hooks)."""
+    view = outputs.copy()
+    if mean_key in outputs.keys(include_nested=True):
+        view.set(keys.PRED_MEAN, outputs.get(mean_key))
+        view.set(keys.PRED_STD, outputs.get(std_key))
+    return view
+
+
+class BayesFusion(FusedPredictor):
+    """MAP fusion of a prior predictor and a message decoder (docs/predictors.md §2.5); no parameters.
 
     Args:
         prior: the sensing-only predictor (instance, ``{"class_path": "EvolveGCN", "init_args":
-            {...}}``, or None = ``EvolveGCN()``); its ``("pred","mean"|"std")`` are the prior.
-        observation: the message decoder (instance, class_path dict, or None = ``VAE(24)``). Its
-            ``decode(td)`` is used if it has one (receiver side only), else its ``forward``.
+            {...}}``, or None = ``EvolveGCN()``); probabilistic (a deterministic prior is refused).
+        observation: the message predictor (instance, class_path dict, or None = ``VAE(24)``).
         max_age: fuse only messages with ``("message","age") <= max_age``; None = every valid
-            message (the channel decides freshness; §3 default "fuse only fresh messages").
+            message (the closed loop already passes only fresh ones to a fusion).
         detach_prior_std: stop gradients into the prior's std through the fusion weights
-            (§2.6 option for VAE+EG+KKT fine-tuning).
+            (docs/predictors.md §2.6 option for VAE+EG+KKT fine-tuning).
         message_source: ``"received"`` (default, closed loop): fuse ``("message","z")`` as the
-            channel delivered it. ``"encode"`` (VAE+EG+KKT training, §2.6/§4.1): encode
-            ``("sender","plan")`` with the observation's encoder first and treat every message
-            as fresh, so the loss reaches the encoder through the reparameterisation and the
-            ``("vae","mu_z"|"logvar_z")`` needed by the KL term are written.
+            channel delivered it. ``"encode"`` (VAE+EG(+KKT) training): encode ``("sender","plan")``
+            with the observation's encoder first and treat every message as fresh, so the loss reaches
+            the encoder through the reparameterisation.
+        prior_weight: weight of the prior's own L2 term (``prior.l2``).
     """
 
-    probabilistic = True
     in_keys = (keys.MSG_Z, keys.MSG_ORIGIN, keys.MSG_VALID)
     out_keys = (keys.PRED_MEAN, keys.PRED_STD)
 
@@ -109,50 +112,48 @@ class BayesFusion(Predictor):
         max_age: int | None = None,
         detach_prior_std: bool = False,
         message_source: Literal["received", "encode"] = "received",
+        prior_weight: float = 1.0,
     ) -> None:
         super().__init__()
-        from swarmcast_plugins.predictors.evolvegcn import EvolveGCN
-        from swarmcast_plugins.predictors.vae import VAE
-
-        self.prior = _build(prior, EvolveGCN)
-        self.observation = _build(observation, VAE)
+        self.prior = instantiate(prior or {"class_path": "EvolveGCN"}, "predictors", where="BayesFusion.prior")
+        observation = instantiate(observation or {"class_path": "VAE"}, "predictors",
+                                  where="BayesFusion.observation")
+        check_fusion_inputs(self.prior, observation, "BayesFusion")
+        self.observation: MessagePredictor = observation
         self.max_age = max_age
         self.detach_prior_std = detach_prior_std
-        if message_source not in ("received", "encode"):
-            raise ValueError(f"message_source must be 'received' or 'encode', got {message_source!r}")
-        encode = getattr(self.observation, "encode", None)
-        if message_source == "encode" and not callable(encode):
-            raise ValueError(
-                f"message_source='encode' needs an observation with encode(), got {self.observation!r}"
-            )
-        self.message_source = message_source
-        self._obs_in_keys: list[NestedKey] = list(
-            getattr(self.observation, "decoder_in_keys", None) or self.observation.in_keys
-        )
+        if not prior_weight >= 0:
+            raise ValueError(f"BayesFusion.prior_weight must be >= 0, got {prior_weight}")
+        self.prior_weight = float(prior_weight)
+        self.set_message_source(message_source)
+        self.loss_weights = {
+            "l2": 1.0,
+            **{f"prior.{k}": w for k, w in self.prior.loss_weights.items()},
+            "prior.l2": self.prior_weight,
+            **{f"observation.{k}": w for k, w in self.observation.loss_weights.items() if k != "l2"},
+        }
+
+    def set_message_source(self, source: Literal["received", "encode"]) -> None:
+        super().set_message_source(source)
+        obs = self.observation
         # Only the receiver half of the observation runs here (the sender's encoder runs on j),
         # unless the messages are encoded in this forward for training.
-        self._obs_out_keys: list[NestedKey] = list(
-            getattr(self.observation, "decoder_out_keys", None) or self.observation.out_keys
-        )
-        if message_source == "encode":
-            encoder_keys = list(getattr(self.observation, "encoder_in_keys", (keys.SENDER_PLAN,)))
-            self._obs_in_keys = [k for k in self._obs_in_keys if k != keys.MSG_Z]
-            self.in_keys = _unique([*self.prior.in_keys, *encoder_keys, *self._obs_in_keys])
-            self._obs_out_keys = list(self.observation.out_keys)
+        if source == "encode":
+            obs_in = [k for k in obs.in_keys if k != keys.MSG_Z]
+            self.in_keys = _unique([*self.prior.in_keys, *obs.encoder_in_keys, *obs_in])
+            self._obs_in_keys = obs_in
         else:
-            message_keys = [keys.MSG_Z, keys.MSG_VALID] + ([keys.MSG_AGE] if max_age is not None else [])
+            self._obs_in_keys = list(obs.decoder_in_keys)
+            message_keys = [keys.MSG_Z, keys.MSG_VALID] + ([keys.MSG_AGE] if self.max_age is not None else [])
             self.in_keys = _unique([*self.prior.in_keys, *self._obs_in_keys, *message_keys])
-        self.out_keys = _unique([*self.prior.out_keys, *self._obs_out_keys, keys.PRED_MEAN, keys.PRED_STD])
+        obs_out = obs.out_keys if source == "encode" else obs.decoder_out_keys
+        self.out_keys = _unique([*self.prior.out_keys, *obs_out, PRIOR_MEAN, PRIOR_STD, OBSERVATION_MEAN,
+                                 OBSERVATION_STD, keys.PRED_MEAN, keys.PRED_STD])
 
-    def _valid(
-        self, tensordict: TensorDictBase, batch_shape: torch.Size, device: torch.device
-    ) -> torch.Tensor:
+    def _valid(self, tensordict: TensorDictBase, batch_shape: torch.Size, device: torch.device) -> torch.Tensor:
         present = tensordict.keys(include_nested=True)
-        valid = (
-            tensordict.get(keys.MSG_VALID).bool()
-            if keys.MSG_VALID in present
-            else torch.ones(batch_shape, dtype=torch.bool, device=device)
-        )
+        valid = (tensordict.get(keys.MSG_VALID).bool() if keys.MSG_VALID in present
+                 else torch.ones(batch_shape, dtype=torch.bool, device=device))
         if self.max_age is not None:
             valid = valid & (tensordict.get(keys.MSG_AGE) <= self.max_age)
         return valid
@@ -160,12 +161,27 @@ class BayesFusion(Predictor):
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         self.prior(tensordict)
         mean_p, std_p = tensordict.get(keys.PRED_MEAN), tensordict.get(keys.PRED_STD)
+        tensordict.set(PRIOR_MEAN, mean_p)
+        tensordict.set(PRIOR_STD, std_p)
         if self.message_source == "encode":
-            return self._fuse_encoded(tensordict, mean_p, std_p)
-        if keys.MSG_Z not in tensordict.keys(include_nested=True):
-            return tensordict  # no message at all: the prior is the prediction
-        batch_shape = mean_p.shape[:-2]
-        valid = self._valid(tensordict, batch_shape, mean_p.device)
+            self.observation.encode(tensordict)
+            decoded = self.observation.decode(tensordict)
+            valid = torch.ones(mean_p.shape[:-2], dtype=torch.bool, device=mean_p.device)
+        else:
+            if keys.MSG_Z not in tensordict.keys(include_nested=True):
+                return tensordict  # no message at all: the prior is the prediction
+            valid = self._valid(tensordict, mean_p.shape[:-2], mean_p.device)
+            decoded = self._decode_valid(tensordict, valid)
+        mean_o, std_o = decoded.get(keys.PRED_MEAN), decoded.get(keys.PRED_STD)
+        tensordict.set(OBSERVATION_MEAN, mean_o)
+        tensordict.set(OBSERVATION_STD, std_o)
+        mean_f, std_f = fuse_gaussians(mean_p, std_p.detach() if self.detach_prior_std else std_p, mean_o, std_o)
+        keep = valid[..., None, None]
+        tensordict.set(keys.PRED_MEAN, torch.where(keep, mean_f, mean_p))
+        tensordict.set(keys.PRED_STD, torch.where(keep, std_f, std_p))
+        return tensordict
+
+    def _decode_valid(self, tensordict: TensorDictBase, valid: torch.Tensor) -> TensorDictBase:
         # Decode on a copy whose invalid slots are zeroed: they may hold garbage or NaN, and a NaN
         # would reach the decoder's weight gradients even though torch.where drops its output.
         sub = TensorDict({}, batch_size=tensordict.batch_size, device=tensordict.device)
@@ -177,35 +193,35 @@ class BayesFusion(Predictor):
                 mask = valid.reshape(*valid.shape, *([1] * (x.ndim - valid.ndim)))
                 x = torch.where(mask, x, torch.zeros((), dtype=x.dtype, device=x.device))
             sub.set(key, x)
-        decode = getattr(self.observation, "decode", None)
-        sub = decode(sub) if callable(decode) else self.observation(sub)
-        mean_o, std_o = sub.get(keys.PRED_MEAN), sub.get(keys.PRED_STD)
-        # Copy the decoder's own outputs (("vae",·)), never its (sanitised) inputs or the final pair.
-        skip = {keys.PRED_MEAN, keys.PRED_STD, *self._obs_in_keys}
-        for key in self._obs_out_keys:
-            if key not in skip and key in sub.keys(include_nested=True):
+        sub = self.observation.decode(sub)
+        # Copy the decoder's own outputs (e.g. ("vae",·)), never its (sanitised) inputs or the final pair.
+        skip = {keys.PRED_MEAN, keys.PRED_STD, *self._obs_in_keys, keys.MSG_AGE}
+        for key in sub.keys(include_nested=True, leaves_only=True):
+            if key not in skip:
                 tensordict.set(key, sub.get(key))
-        mean_f, std_f = fuse_gaussians(
-            mean_p, std_p.detach() if self.detach_prior_std else std_p, mean_o, std_o
-        )
-        keep = valid[..., None, None]
-        tensordict.set(keys.PRED_MEAN, torch.where(keep, mean_f, mean_p))
-        tensordict.set(keys.PRED_STD, torch.where(keep, std_f, std_p))
-        return tensordict
+        return sub
 
-    def _fuse_encoded(
-        self, tensordict: TensorDictBase, mean_p: torch.Tensor, std_p: torch.Tensor
-    ) -> TensorDictBase:
-        # Training path: every sample gets a fresh message, straight from the sender's plan.
-        encode = getattr(self.observation, "encode", None)
-        assert callable(encode)  # checked in __init__
-        encode(tensordict)
-        decode = getattr(self.observation, "decode", None)
-        out = decode(tensordict) if callable(decode) else self.observation(tensordict)
-        mean_o, std_o = out.get(keys.PRED_MEAN), out.get(keys.PRED_STD)
-        mean_f, std_f = fuse_gaussians(
-            mean_p, std_p.detach() if self.detach_prior_std else std_p, mean_o, std_o
-        )
-        tensordict.set(keys.PRED_MEAN, mean_f)
-        tensordict.set(keys.PRED_STD, std_f)
-        return tensordict
+    # --- training and calibration ---------------------------------------------------------------
+
+    def loss_terms(self, outputs: TensorDictBase, batch: TensorDictBase) -> dict[str, torch.Tensor]:
+        terms = {"l2": l2(outputs.get(keys.PRED_MEAN), batch.get(keys.TARGET_PLAN))}
+        prior = self.prior.loss_terms(_view(outputs, PRIOR_MEAN, PRIOR_STD), batch)
+        terms.update({f"prior.{k}": v for k, v in prior.items()})
+        if OBSERVATION_MEAN in outputs.keys(include_nested=True):
+            obs = self.observation.loss_terms(_view(outputs, OBSERVATION_MEAN, OBSERVATION_STD), batch)
+            terms.update({f"observation.{k}": v for k, v in obs.items() if k != "l2"})
+        return terms
+
+    def calibration_residuals(self, outputs: TensorDictBase, batch: TensorDictBase) -> dict[str, torch.Tensor]:
+        out = {f"prior.{k}": v for k, v in
+               self.prior.calibration_residuals(_view(outputs, PRIOR_MEAN, PRIOR_STD), batch).items()}
+        if OBSERVATION_MEAN in outputs.keys(include_nested=True):
+            obs = self.observation.calibration_residuals(_view(outputs, OBSERVATION_MEAN, OBSERVATION_STD), batch)
+            out.update({f"observation.{k}": v for k, v in obs.items()})
+        return out
+
+    def calibrate(self, residuals: dict[str, torch.Tensor]) -> None:
+        for prefix, child in (("prior.", self.prior), ("observation.", self.observation)):
+            mine = {k.removeprefix(prefix): v for k, v in residuals.items() if k.startswith(prefix)}
+            if mine:
+                child.calibrate(mine)

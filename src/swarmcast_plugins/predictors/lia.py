@@ -1,15 +1,16 @@
-"""``LIA`` predictor (Zhu et al., RA-L 2021; predictors.md §2.1): sensing-only, sees the whole swarm.
+"""``LIA`` predictor (Zhu et al., RA-L 2021; docs/predictors.md §2.1): sensing-only, sees the whole swarm.
 
 LSTM encoder over j's own velocities (query), one shared LSTM over every other UAV's relative
 position + velocity history, one FC per obstacle; the per-object vectors are max-pooled over objects
 (masked), concatenated with the query, repeated P times and decoded by an LSTM into per-step
 velocities, integrated from p̂_j(k). LIA is deterministic: its std is a per-step, per-axis validation
-RMSE held in the buffer ``rmse`` (set with :meth:`LIA.estimate_std`)::
+RMSE held in the buffer ``rmse`` (set by :meth:`LIA.calibrate` from validation residuals)::
 
     reads   ("frame","origin") [*B,3] m world, ("target","pos_hist") [*B,H+1,3] target frame (/S_P),
             ("swarm","pos_hist") [*B,H+1,13,3] target frame (/S_P), ("swarm","mask") [*B,13] bool,
             ("obstacles","params") [*B,2,6] (/S_P), ("context","goal") [*B,3] (use_goal only)
-    writes  ("pred","mean") [*B,P,3] m world, ("pred","std") [*B,P,3] m (buffer, no gradient)
+    writes  ("lia","mean") [*B,P,3] m world, ("pred","mean") (a copy),
+            ("pred","std") [*B,P,3] m (buffer, no gradient)
 
 Positions: ``u(k+h) = p̂_j(k) + ΔT Σ_{s≤h} v_s`` for h = 0..P-1, ``v_s = S_V · (network output)``.
 Parameters: 353,155 (+512 with use_goal=True).
@@ -30,6 +31,9 @@ from swarmcast.core import keys
 from swarmcast.core.contracts import Predictor
 from swarmcast.core.keys import NestedKey
 from swarmcast.nn.blocks import SeqDecoder, flat, set_rmse_buffer, unflat
+from swarmcast.train.losses import l2
+
+LIA_MEAN: NestedKey = ("lia", "mean")  # [*B, P, 3] m world, LIA's own prediction (survives a fusion)
 
 _BASE_IN_KEYS: tuple[NestedKey, ...] = (
     keys.FRAME_ORIGIN,
@@ -49,14 +53,14 @@ class LIA(Predictor):
         horizon: P output steps (16).
         dt: ΔT between samples, s (0.2).
         obstacle_features: numbers per obstacle (3 centre + 3 semi-axes).
-        use_goal: add ``("context","goal")`` as one more pooled object (FC(3→hidden)+ReLU; §8 item 6).
+        use_goal: add ``("context","goal")`` as one more pooled object (FC(3→hidden)+ReLU; docs/predictors.md §8 item 6).
         std_init: initial std buffer value, metres, until :meth:`estimate_std` is called.
     """
 
     # The std is a calibrated (validation RMSE) constant, so downstream fusion may use it.
     probabilistic = True
     in_keys = _BASE_IN_KEYS
-    out_keys = (keys.PRED_MEAN, keys.PRED_STD)
+    out_keys = (keys.PRED_MEAN, keys.PRED_STD, LIA_MEAN)
 
     rmse: torch.Tensor
 
@@ -119,6 +123,7 @@ class LIA(Predictor):
         offset = self.dt * keys.S_V * vel.cumsum(dim=1)  # metres
         mean = origin[..., None, :] + unflat(offset, batch_shape)
         std = self.rmse.to(mean.dtype).expand(*batch_shape, self.horizon, 3)
+        tensordict.set(LIA_MEAN, mean)
         tensordict.set(keys.PRED_MEAN, mean)
         tensordict.set(keys.PRED_STD, std)
         return tensordict
@@ -126,3 +131,13 @@ class LIA(Predictor):
     def estimate_std(self, residuals: torch.Tensor, floor: float = 1e-3) -> torch.Tensor:
         """Set the std buffer to the per-step, per-axis RMSE of residuals ``[n, P, 3]`` (m); returns it."""
         return set_rmse_buffer(self.rmse, residuals, floor)
+
+    def loss_terms(self, outputs: TensorDictBase, batch: TensorDictBase) -> dict[str, torch.Tensor]:
+        return {"l2": l2(outputs.get(LIA_MEAN), batch.get(keys.TARGET_PLAN))}
+
+    def calibration_residuals(self, outputs: TensorDictBase, batch: TensorDictBase) -> dict[str, torch.Tensor]:
+        return {"prediction": (outputs.get(LIA_MEAN) - batch.get(keys.TARGET_PLAN)).detach()}
+
+    def calibrate(self, residuals: dict[str, torch.Tensor]) -> None:
+        if "prediction" in residuals:
+            self.estimate_std(residuals["prediction"].to(self.rmse.device))

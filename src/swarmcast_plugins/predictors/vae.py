@@ -1,4 +1,4 @@
-"""``VAE`` predictor (predictors.md §2.4): j compresses its plan to an L-dim message, i reconstructs it.
+"""``VAE`` predictor (docs/predictors.md §2.4): j compresses its plan to an L-dim message, i reconstructs it.
 
 The encoder φ_e runs on the *sender* j (:meth:`VAE.encode`), the decoder φ_d on the *receiver* i
 (:meth:`VAE.decode`); :meth:`VAE.forward` chains them when no message is present, so training runs
@@ -12,7 +12,7 @@ end to end through the reparameterisation ``z = μ_z + σ_z ε``::
                     ("pred","mean"), ("pred","std") (copies)
 
 ``Σ_VAE`` is the buffer ``sigma2`` ``[P,3]`` (m², no gradient): a constant until
-:meth:`VAE.estimate_sigma` sets it from held-out residuals (§2.5, second moment, floor 1e-6 m²).
+:meth:`VAE.estimate_sigma` sets it from held-out residuals (docs/predictors.md §2.5, second moment, floor 1e-6 m²).
 The message is sampled in training *and* deployment by default (the paper's; Σ_VAE is estimated
 with sampled messages too); ``deterministic_message=True`` sends ``z = μ_z`` instead.
 
@@ -33,51 +33,46 @@ Example:
 
 from __future__ import annotations
 
-from typing import Literal
-
 import torch
 from tensordict import TensorDictBase
 from torch import nn
 
 from swarmcast.core import keys
-from swarmcast.sim.bezier import shift_plan
-from swarmcast.core.contracts import Predictor
+from swarmcast.core.contracts import MessagePredictor, MessageSource
 from swarmcast.core.keys import NestedKey
 from swarmcast.nn.blocks import flat, unflat
+from swarmcast.sim.bezier import shift_plan
+from swarmcast.train.losses import l2, vae_kl
 
-MessageSource = Literal["auto", "encode", "received"]
+# The VAE's own keys (world frame, m; latents in units of the scaled target frame).
+VAE_MEAN: NestedKey = ("vae", "mean")  # [*B, P, 3] m, the decoded plan
+VAE_STD: NestedKey = ("vae", "std")  # [*B, P, 3] m, sqrt(Sigma_VAE) from validation residuals
+VAE_MU_Z: NestedKey = ("vae", "mu_z")  # [*B, L] encoder mean
+VAE_LOGVAR_Z: NestedKey = ("vae", "logvar_z")  # [*B, L] encoder log variance
 
 
-class VAE(Predictor):
+class VAE(MessagePredictor):
     """Joint 48-d trajectory VAE: FC encoder (sender) and FC decoder (receiver), hidden 128, ReLU.
 
     Args:
         latent_dim: L, the message length (paper: 6, 18, 24, 30, 42; nominal 24).
         hidden: width of the two hidden FC layers on each side (128).
         horizon: P plan samples (16).
-        deterministic_message: send ``z = μ_z`` instead of a sample (§2.4 option, §8 item 7).
-        sigma_init: initial ``sqrt(Σ_VAE)`` per element, metres (until :meth:`estimate_sigma`).
+        deterministic_message: send ``z = μ_z`` instead of a sample (docs/predictors.md §8 item 7).
+        sigma_init: initial ``sqrt(Σ_VAE)`` per element, metres (until :meth:`calibrate`).
         message_source: what :meth:`forward` decodes. ``"auto"``: ``("message","z")`` if the
             tensordict has it, else encode ``("sender","plan")`` first. ``"encode"``: always
             encode (training; safe with a reused tensordict). ``"received"``: always decode the
             received message (closed-loop receiver; never reads the sender's plan).
+
+    Loss terms: ``l2`` (reconstruction against the true plan) and ``kl`` (weight 1e-3, when the
+    encoder ran). Calibration: ``Σ_VAE`` = second moment of the validation reconstruction residuals.
     """
 
-    probabilistic = True
     in_keys = (keys.SENDER_PLAN, keys.MSG_ORIGIN)
-    out_keys = (
-        keys.PRED_MEAN,
-        keys.PRED_STD,
-        keys.VAE_MEAN,
-        keys.VAE_STD,
-        keys.MSG_Z,
-        keys.VAE_MU_Z,
-        keys.VAE_LOGVAR_Z,
-    )
-    # The two halves run on different drones: the sender's encoder, the receiver's decoder.
-    encoder_in_keys: tuple[NestedKey, ...] = (keys.SENDER_PLAN,)
-    decoder_in_keys: tuple[NestedKey, ...] = (keys.MSG_Z, keys.MSG_ORIGIN)
-    decoder_out_keys: tuple[NestedKey, ...] = (keys.PRED_MEAN, keys.PRED_STD, keys.VAE_MEAN, keys.VAE_STD)
+    out_keys = (keys.PRED_MEAN, keys.PRED_STD, VAE_MEAN, VAE_STD, keys.MSG_Z, VAE_MU_Z, VAE_LOGVAR_Z)
+    decoder_out_keys: tuple[NestedKey, ...] = (keys.PRED_MEAN, keys.PRED_STD, VAE_MEAN, VAE_STD)
+    loss_weights = {"kl": 1e-3}
 
     sigma2: torch.Tensor
 
@@ -91,13 +86,11 @@ class VAE(Predictor):
         message_source: MessageSource = "auto",
     ) -> None:
         super().__init__()
-        if message_source not in ("auto", "encode", "received"):
-            raise ValueError(f"message_source must be 'auto', 'encode' or 'received', got {message_source!r}")
+        if latent_dim < 1:
+            raise ValueError(f"VAE.latent_dim must be >= 1 numbers per message, got {latent_dim}")
         self.latent_dim, self.horizon = latent_dim, horizon
         self.deterministic_message = deterministic_message
-        self.message_source = message_source
-        if message_source == "received":
-            self.in_keys = list(self.decoder_in_keys)
+        self.set_message_source(message_source)
         d = 3 * horizon
         self.encoder = nn.Sequential(nn.Linear(d, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU())
         self.mu_head = nn.Linear(hidden, latent_dim)
@@ -124,8 +117,8 @@ class VAE(Predictor):
         else:
             # Clamped only inside the sample: the raw logvar still goes to the KL term.
             z = mu + torch.exp(0.5 * logvar.clamp(-30.0, 20.0)) * torch.randn_like(mu)
-        tensordict.set(keys.VAE_MU_Z, unflat(mu, batch_shape))
-        tensordict.set(keys.VAE_LOGVAR_Z, unflat(logvar, batch_shape))
+        tensordict.set(VAE_MU_Z, unflat(mu, batch_shape))
+        tensordict.set(VAE_LOGVAR_Z, unflat(logvar, batch_shape))
         tensordict.set(keys.MSG_Z, unflat(z, batch_shape))
         return tensordict
 
@@ -145,27 +138,32 @@ class VAE(Predictor):
         if age is not None:
             mean = shift_plan(mean, age.clamp_min(0))
         std = self.sigma2.sqrt().to(mean.dtype).expand(*batch_shape, self.horizon, 3)
-        tensordict.set(keys.VAE_MEAN, mean)
-        tensordict.set(keys.VAE_STD, std)
+        tensordict.set(VAE_MEAN, mean)
+        tensordict.set(VAE_STD, std)
         tensordict.set(keys.PRED_MEAN, mean)
         tensordict.set(keys.PRED_STD, std)
         return tensordict
 
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        source = self.message_source
-        if source == "encode" or (
-            source == "auto" and keys.MSG_Z not in tensordict.keys(include_nested=True)
-        ):
-            self.encode(tensordict)
-        return self.decode(tensordict)
+    # --- training and calibration ---------------------------------------------------------------
 
-    # --- Σ_VAE ----------------------------------------------------------------------------------
+    def loss_terms(self, outputs: TensorDictBase, batch: TensorDictBase) -> dict[str, torch.Tensor]:
+        terms = {"l2": l2(outputs.get(VAE_MEAN), batch.get(keys.TARGET_PLAN))}
+        if VAE_MU_Z in outputs.keys(include_nested=True):
+            terms["kl"] = vae_kl(outputs.get(VAE_MU_Z), outputs.get(VAE_LOGVAR_Z))
+        return terms
+
+    def calibration_residuals(self, outputs: TensorDictBase, batch: TensorDictBase) -> dict[str, torch.Tensor]:
+        return {"reconstruction": (outputs.get(VAE_MEAN) - batch.get(keys.TARGET_PLAN)).detach()}
+
+    def calibrate(self, residuals: dict[str, torch.Tensor]) -> None:
+        if "reconstruction" in residuals:
+            self.estimate_sigma(residuals["reconstruction"].to(self.sigma2.device))
 
     @torch.no_grad()
     def estimate_sigma(self, residuals: torch.Tensor, floor: float = 1e-6) -> torch.Tensor:
         """Set ``Σ_VAE`` from validation residuals ``Ũ_VAE − U`` ``[n, P, 3]`` (m); returns it ``[P, 3]`` m².
 
-        Second moment per element (bias included), floored at ``floor`` m² (§2.5).
+        Second moment per element (bias included), floored at ``floor`` m² (docs/predictors.md §2.5).
         """
         if residuals.shape[-2:] != self.sigma2.shape:
             raise ValueError(f"residuals must be [n, {self.horizon}, 3], got {tuple(residuals.shape)}")

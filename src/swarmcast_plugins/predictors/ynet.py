@@ -1,4 +1,4 @@
-"""``YNet3D`` predictor: Y-Net (Mangalam et al., ICCV 2021) extended to 3-D voxels (predictors.md §2.2).
+"""``YNet3D`` predictor: Y-Net (Mangalam et al., ICCV 2021) extended to 3-D voxels (docs/predictors.md §2.2).
 
 Single-agent and sensing-only (other UAVs are not rendered). A voxel box centred on j's current
 sensed position p̂_j(k) (world axes; default 16×32×32 voxels of 0.2 m: x, y ∈ [−3.2, 3.2) m,
@@ -12,26 +12,26 @@ U-Net encoder feeds
   indices 7 and 15) average-pooled to every encoder scale: the **ground-truth** heatmaps in
   training mode when ``("target","plan")`` is present (teacher forcing, as the reference), otherwise
   heatmaps rendered at the soft-argmax of the goal decoder's waypoint volumes (deterministic K = 1;
-  TTST/CWS serve best-of-K and are dropped, §8 item 13).
+  TTST/CWS serve best-of-K and are dropped, docs/predictors.md §8 item 13).
 
 The prediction is the per-step soft-argmax of the trajectory decoder's volumes (always inside the
 box of voxel centres). Both decoders are trained with ``BCEWithLogits × loss_scale`` against
 Gaussian heatmaps of the ground-truth plan (σ = 1 voxel, peak 1, points outside the box clamped
 to its border): the predictor renders them whenever ``("target","plan")`` is in its input (training
 and evaluation batches; never in closed loop, where the ground truth is removed) and writes them
-with both decoders' logits, and :class:`swarmcast.train.task.PredictionTask` adds the
-``bce`` term (:func:`swarmcast.train.losses.ynet_bce`). The std is a per-step, per-axis validation RMSE
-buffer (``rmse``, set by :meth:`YNet3D.estimate_std`, as LIA)::
+with both decoders' logits; its loss terms are ``l2`` and ``bce``
+(:func:`swarmcast.train.losses.ynet_bce`, × ``loss_scale``). The std is a per-step, per-axis
+validation RMSE buffer (``rmse``, set by :meth:`YNet3D.calibrate`, as LIA)::
 
     reads   ("frame","origin") [*B,3] m world, ("target","pos_hist") [*B,H+1,3] target frame (/S_P),
             ("obstacles","params") [*B,2,6] (/S_P); optional ("target","plan") [*B,P,3] m world
             (loss targets and teacher forcing; not declared: closed loop never has it)
-    writes  ("pred","mean") [*B,P,3] m world, ("pred","std") [*B,P,3] m (buffer, no gradient);
+    writes  ("ynet","mean") [*B,P,3] m world, ("pred","mean") (a copy), ("pred","std") [*B,P,3] m (buffer);
             with ("target","plan") also ("ynet","goal_logits"|"traj_logits"|"target_heatmap")
             [*B,P,D,H,W] (D = z, H = y, W = x)
 
 Parameters at the defaults (21 input channels, encoder [16,32,32,64], decoders [64,32,32,16]):
-3,285,802 (the §2.2/§6 count; counted with torch; the grid, voxel and box offset change no count).
+3,285,802 (the docs/predictors.md §2.2/§6 count; counted with torch; the grid, voxel and box offset change no count).
 Training cost [measured on this shared 2-core box, 1 intra-op thread, batches of 8–24 real samples,
 forward + BCE + backward + Adam step]: ≈0.39–0.44 s per sample at the defaults (16×32×32), ≈0.035–0.05 s
 per sample on the small recipe's 8×16×16 grid (same channels; halving the channels saves almost
@@ -56,6 +56,13 @@ from swarmcast.core.contracts import Predictor
 from swarmcast.core.keys import NestedKey
 from swarmcast.nn.blocks import flat, set_rmse_buffer, unflat
 from swarmcast.nn.unet import UNetDecoder3d, UNetEncoder3d, pool_to, soft_argmax3d
+from swarmcast.train.losses import l2, ynet_bce
+
+# Y-Net's own keys; D, H, W = voxels along z, y, x of the box around p̂_j(k).
+YNET_MEAN: NestedKey = ("ynet", "mean")  # [*B, P, 3] m world, the soft-argmax plan
+YNET_GOAL_LOGITS: NestedKey = ("ynet", "goal_logits")  # [*B, P, D, H, W] goal/waypoint decoder logits
+YNET_TRAJ_LOGITS: NestedKey = ("ynet", "traj_logits")  # [*B, P, D, H, W] trajectory decoder logits
+YNET_TARGET_HEATMAP: NestedKey = ("ynet", "target_heatmap")  # [*B, P, D, H, W] Gaussian of the plan, peak 1
 
 _IN_KEYS: tuple[NestedKey, ...] = (keys.FRAME_ORIGIN, keys.TARGET_POS_HIST, keys.OBSTACLE_PARAMS)
 
@@ -76,8 +83,7 @@ class YNet3D(Predictor):
         waypoints: 0-based plan indices whose heatmaps condition the trajectory decoder ((7, 15) =
             steps 8 and 16).
         heatmap_sigma: std of the Gaussian heatmaps, voxels (1).
-        loss_scale: factor on the BCE loss (1000, the reference's ``loss_scale``); read by
-            ``PredictionTask``.
+        loss_scale: factor on the BCE loss term (1000, the reference's ``loss_scale``).
         std_init: initial std buffer value, metres, until :meth:`estimate_std` is called.
         eval_chunk: without gradients (closed loop, evaluation) larger batches run in chunks of this
             many samples, to bound the activation memory (≈13 MB per sample at the defaults; training
@@ -85,8 +91,9 @@ class YNet3D(Predictor):
     """
 
     probabilistic = True  # calibrated (validation RMSE) constant std, as LIA
+    loss_weights = {"l2": 0.0}  # heatmap BCE only, as the reference trains it (bce weighs 1)
     in_keys = _IN_KEYS
-    out_keys = (keys.PRED_MEAN, keys.PRED_STD)
+    out_keys = (keys.PRED_MEAN, keys.PRED_STD, YNET_MEAN)
 
     rmse: torch.Tensor
     xs: torch.Tensor
@@ -212,14 +219,29 @@ class YNet3D(Predictor):
             None if parts[0][t] is None else torch.cat([p[t] for p in parts]) for t in range(4)
         )
         mean = origin[..., None, :] + keys.S_P * unflat(offset, batch_shape)  # target frame → world
+        tensordict.set(YNET_MEAN, mean)
         tensordict.set(keys.PRED_MEAN, mean)
         tensordict.set(keys.PRED_STD, self.rmse.to(mean.dtype).expand(*batch_shape, self.horizon, 3))
         if target is not None:
-            tensordict.set(keys.YNET_GOAL_LOGITS, unflat(goal_logits, batch_shape))
-            tensordict.set(keys.YNET_TRAJ_LOGITS, unflat(traj_logits, batch_shape))
-            tensordict.set(keys.YNET_TARGET_HEATMAP, unflat(target, batch_shape))
+            tensordict.set(YNET_GOAL_LOGITS, unflat(goal_logits, batch_shape))
+            tensordict.set(YNET_TRAJ_LOGITS, unflat(traj_logits, batch_shape))
+            tensordict.set(YNET_TARGET_HEATMAP, unflat(target, batch_shape))
         return tensordict
 
     def estimate_std(self, residuals: torch.Tensor, floor: float = 1e-3) -> torch.Tensor:
         """Set the std buffer to the per-step, per-axis RMSE of residuals ``[n, P, 3]`` (m); returns it."""
         return set_rmse_buffer(self.rmse, residuals, floor)
+
+    def loss_terms(self, outputs: TensorDictBase, batch: TensorDictBase) -> dict[str, torch.Tensor]:
+        terms = {"l2": l2(outputs.get(YNET_MEAN), batch.get(keys.TARGET_PLAN))}
+        if YNET_GOAL_LOGITS in outputs.keys(include_nested=True):
+            terms["bce"] = ynet_bce(outputs.get(YNET_GOAL_LOGITS), outputs.get(YNET_TRAJ_LOGITS),
+                                    outputs.get(YNET_TARGET_HEATMAP), self.loss_scale)
+        return terms
+
+    def calibration_residuals(self, outputs: TensorDictBase, batch: TensorDictBase) -> dict[str, torch.Tensor]:
+        return {"prediction": (outputs.get(YNET_MEAN) - batch.get(keys.TARGET_PLAN)).detach()}
+
+    def calibrate(self, residuals: dict[str, torch.Tensor]) -> None:
+        if "prediction" in residuals:
+            self.estimate_std(residuals["prediction"].to(self.rmse.device))

@@ -1,0 +1,121 @@
+"""Trained weights: the one checkpoint loader (weights only) and the predictor a training recipe trained.
+
+Every path that reads a checkpoint goes through :func:`load_checkpoint`, which unpickles with
+``torch.load(weights_only=True)``: tensors, plain containers and numbers only, so a hostile
+``.ckpt`` cannot run code. A file that is not a checkpoint, or is truncated, is one clear error
+naming the file.
+
+Example:
+    >>> from swarmcast.train.weights import PREDICTOR_TAG
+    >>> PREDICTOR_TAG
+    'swarmcast_predictor'
+"""
+
+from __future__ import annotations
+
+import pickle
+from pathlib import Path
+from typing import Any
+
+from swarmcast.core.config import ConfigError
+
+PREDICTOR_TAG = "swarmcast_predictor"  # the predictor class a checkpoint holds
+RUN_ID_TAG = "swarmcast_mlflow_run_id"  # resuming continues the same MLflow run
+
+
+class CheckpointError(ConfigError):
+    """A checkpoint that cannot be used (missing, not a checkpoint, unsafe, another predictor)."""
+
+
+def load_checkpoint(path: str | Path, where: str = "checkpoint") -> dict[str, Any]:
+    """The checkpoint dict at ``path``, loaded weights-only on the CPU."""
+    import torch
+
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{where}: checkpoint {path} does not exist; train it first (swarmcast fit)")
+    try:
+        ckpt = torch.load(str(path), map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as err:
+        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        raise CheckpointError(f"{where}: {path} holds objects other than weights ({first}); swarmcast loads "
+                              "checkpoints weights-only and will not run code from a file") from err
+    except (RuntimeError, EOFError, OSError, ValueError) as err:
+        raise CheckpointError(f"{where}: {path} is not a readable checkpoint ({type(err).__name__}: "
+                              f"{str(err).splitlines()[0] if str(err) else ''}); retrain it or point to another "
+                              "file") from err
+    if not isinstance(ckpt, dict) or not isinstance(ckpt.get("state_dict"), dict):
+        raise CheckpointError(f"{where}: {path} is not a Lightning checkpoint (no state_dict)")
+    return ckpt
+
+
+def predictor_state(ckpt: dict[str, Any]) -> dict[str, Any]:
+    """The predictor's ``state_dict`` inside a :class:`~swarmcast.train.task.PredictionTask` checkpoint."""
+    return {k.removeprefix("predictor."): v for k, v in ckpt["state_dict"].items() if k.startswith("predictor.")}
+
+
+def load_weights(target: Any, path: str | Path, where: str = "checkpoint") -> None:
+    """Load a checkpoint's predictor weights into ``target`` (refusing another predictor class)."""
+    ckpt = load_checkpoint(path, where)
+    saved = ckpt.get(PREDICTOR_TAG)
+    if saved is not None and saved != type(target).__name__:
+        raise CheckpointError(f"{where}: {path} holds a {saved} predictor but {type(target).__name__} is built here; "
+                              f"point it to a {type(target).__name__} checkpoint")
+    try:
+        target.load_state_dict(predictor_state(ckpt))
+    except RuntimeError as err:
+        raise CheckpointError(f"{where}: {path} does not fit {type(target).__name__} as configured (different "
+                              f"init_args?): {str(err).splitlines()[0]}") from err
+
+
+def build_predictor(spec: Any, where: str = "model.predictor") -> Any:
+    """A predictor from a ``{"class_path", "init_args"}`` spec (through the registry)."""
+    from swarmcast.core.registry import instantiate
+
+    if not isinstance(spec, dict) or "class_path" not in spec:
+        raise ConfigError(f"{where} needs class_path (and optional init_args), got {spec!r}")
+    return instantiate(spec, "predictors", where=where)
+
+
+def trained_predictor(recipe_path: str | Path, checkpoint: str | Path | None = None, closed_loop: bool = True):
+    """The predictor a training recipe builds, with the weights it trained; returns ``(predictor, info)``.
+
+    Weights: ``checkpoint`` if given, else ``best.ckpt`` in the recipe's ModelCheckpoint folder if
+    the recipe trains (``max_epochs > 0``), else the recipe's ``model.init_from`` (e.g. the fusion
+    of separately trained EG and VAE), else none (parameter-free predictors). ``closed_loop``
+    switches it to what the closed loop runs (:meth:`~swarmcast.core.contracts.Predictor.for_closed_loop`).
+    ``info`` = ``{"recipe", "checkpoint", "predictor", "features"}`` (features: the recipe's
+    ``data.features`` mapping, so the closed loop builds the inputs the model was trained on).
+    """
+    from swarmcast.core.recipes import checkpoint_dir, load_recipe
+
+    recipe = load_recipe(recipe_path)
+    model = recipe.get("model") or {}
+    spec = model.get("predictor")
+    if spec is None:
+        raise ConfigError(f"recipe {recipe_path} has no model.predictor")
+    predictor = build_predictor(spec, f"{recipe_path}: model.predictor")
+    trains = int((recipe.get("trainer") or {}).get("max_epochs", 1) or 0) > 0
+    folder = checkpoint_dir(recipe)
+    if checkpoint is None and trains and folder is not None:
+        checkpoint = folder / "best.ckpt"
+    loaded: list[str] = []
+    if checkpoint is not None:
+        load_weights(predictor, checkpoint, f"{recipe_path}")
+        loaded.append(str(checkpoint))
+    else:
+        init_from = model.get("init_from")
+        items = {None: init_from} if isinstance(init_from, str) else dict(init_from or {})
+        for sub, path in items.items():
+            target = predictor if sub is None else getattr(predictor, sub, None)
+            if target is None:
+                raise ConfigError(f"{recipe_path}: model.init_from names {sub!r}, which "
+                                  f"{type(predictor).__name__} does not have")
+            load_weights(target, path, f"{recipe_path}: model.init_from")
+            loaded.append(str(path))
+    if closed_loop:
+        predictor = predictor.for_closed_loop()
+    features = ((recipe.get("data") or {}).get("features")) or {}
+    info = {"recipe": str(recipe_path), "checkpoint": ";".join(loaded), "predictor": type(predictor).__name__,
+            "features": features}
+    return predictor.eval(), info
