@@ -23,9 +23,10 @@ venv: $(VENV)/.installed
 demo: venv
 	$(VENV)/bin/swarmcast reproduce --preset tiny
 
-# pytest exits 5 when it collects no test: that is not a failure of the suite itself.
+# The suite and every docstring example under src/. pytest exits 5 when it collects no test: that is
+# not a failure of the suite itself.
 test: venv
-	$(PY) -m pytest -q --ignore=tests/benchmarks $(PYTEST_ARGS); rc=$$?; \
+	$(PY) -m pytest -q --doctest-modules src tests --ignore=tests/benchmarks $(PYTEST_ARGS); rc=$$?; \
 	if [ $$rc -eq 5 ]; then echo "pytest: no tests collected"; exit 0; fi; exit $$rc
 
 bench: venv

@@ -1,4 +1,4 @@
-# Shared training defaults for every predictor recipe (predictors.md §0, §2.6): Adam 1e-4,
+# Shared training defaults for every predictor recipe (docs/predictors.md §0, §2.6): Adam 1e-4,
 # hidden 128, the KKT weights (each predictor brings its own loss terms and their default weights;
 # override them with model.loss_weights: {name: weight}). A recipe names this file as `__base__` and overrides it.
 seed_everything: 0

@@ -1,4 +1,4 @@
-# Y-Net extended to 3-D (predictors.md §2.2): the spec's full model (16×32×32 voxels, encoder
+# Y-Net extended to 3-D (docs/predictors.md §2.2): the spec's full model (16×32×32 voxels, encoder
 # [16,32,32,64], decoders [64,32,32,16], 3,285,802 parameters), heatmap BCE × 1000 only (l2 weighted 0 by YNet3D,
 # as the reference), Adam lr 1e-4 (base), on the GPU schedule of train_base.yaml.
 # Deviation from §2.2, argued from the data: the box is shifted 1.2 m along +x and uses 0.3 m voxels

@@ -1,4 +1,4 @@
-# Y-Net extended to 3-D (predictors.md §2.2), sized for this 2-core CPU: the spec's channels
+# Y-Net extended to 3-D (docs/predictors.md §2.2), sized for this 2-core CPU: the spec's channels
 # (3,285,802 parameters) on a coarser 8×16×16 grid of 0.6 m voxels, one epoch on a 5,000-sample
 # subsample, batch 32, lr 1e-3 (as the other small recipes). Heatmap BCE only (YNet3D weighs its l2 term 0, as the
 # reference). Measured on 1 thread: ≈0.05 s per training sample, ≈0.018 s per evaluated sample; the

@@ -1,4 +1,4 @@
-# Y-Net extended to 3-D (predictors.md §2.2): voxel U-Net with goal and waypoint-conditioned trajectory
+# Y-Net extended to 3-D (docs/predictors.md §2.2): voxel U-Net with goal and waypoint-conditioned trajectory
 # decoders, trained on heatmap BCE only (YNet3D weighs its l2 term 0, as the reference). CI-sized grid and channels.
 __base__: train_base.yaml
 trainer:

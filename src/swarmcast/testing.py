@@ -277,16 +277,16 @@ def _contract_features():
 
 def check_controller(cls: type, init_args: dict[str, Any] | None = None) -> None:
     """A controller writes the env's action keys, finite for real drones, and the env accepts them."""
-    from swarmcast.core.contracts import controller_context
     from swarmcast.dmpc.problem import DMPCConfig
     from swarmcast.sim.dynamics import ModelConfig
+    from swarmcast.sim.rollout import build_controller
 
     assert issubclass(cls, Controller), f"{cls.__name__} must derive from swarmcast.core.contracts.Controller"
     try:
-        controller = cls(**(init_args or {}), **controller_context(DMPCConfig(), ModelConfig(), "condensed", {}))
+        controller = build_controller({"class_path": cls, "init_args": dict(init_args or {})}, DMPCConfig(),
+                                      ModelConfig(), "condensed")
     except Exception as err:
-        raise AssertionError(f"{cls.__name__} cannot be built with the controller context (config, model, backend, "
-                             f"solver_options): {err!r}") from err
+        raise AssertionError(f"{cls.__name__} cannot be built the way the framework builds controllers: {err}") from err
     env = tiny_env()
     obs = role_class("oracle")()(env.reset())
     declared = list(controller.in_keys)

@@ -175,7 +175,7 @@ def test_sweep_logs_parent_and_children_resumes_and_tables_are_rebuilt(workdir):
     from swarmcast.experiments.sweeps import load_sweep, run_sweep
     from swarmcast.experiments.tables import build_tables
 
-    cells = [{"label": "DMPC", "predictor": {"class_path": "Oracle"}},
+    cells = [{"label": "DMPC", "reference": True, "predictor": {"class_path": "Oracle"}},
              {"label": "CV", "predictor": {"class_path": "ConstantVelocity"},
               "channels": [{"class_path": "Lossy", "init_args": {"p_loss": 0.25}}]}]
     cfg = load_sweep(_sweep_yaml(workdir, cells))
@@ -192,7 +192,10 @@ def test_sweep_logs_parent_and_children_resumes_and_tables_are_rebuilt(workdir):
     children = client.search_runs([exp.experiment_id], f"tags.mlflow.parentRunId = '{parents[0].info.run_id}'")
     tags = {c.data.tags["cell"]: c.data.tags for c in children}
     assert set(tags) == {"DMPC", "CV"}
-    assert tags["CV"]["p_loss"] == "0.25" and tags["CV"]["predictor"] == "ConstantVelocity"
+    # A channel's tags come from its own class_path and init_args (no p_loss/period guessed elsewhere).
+    assert tags["CV"]["channel.p_loss"] == "0.25" and tags["CV"]["channel"] == "Lossy(p_loss=0.25)"
+    assert "channel.p_loss" not in tags["DMPC"] and "period" not in tags["DMPC"]
+    assert tags["CV"]["predictor"] == "ConstantVelocity" and tags["DMPC"]["reference"] == "true"
     assert tags["DMPC"]["dataset_hash"] and tags["DMPC"]["git_sha"]
 
     markdown = build_tables(workdir / "runs", "test", workdir / "report")
@@ -220,7 +223,7 @@ def test_checkpoint_of_another_predictor_is_refused(tmp_path):
 
     ckpt = tmp_path / "vae.ckpt"
     torch.save({PREDICTOR_TAG: "VAE", "state_dict": {}}, ckpt)
-    with pytest.raises(ConfigError, match=r"holds a VAE predictor but .* builds EvolveGCN"):
+    with pytest.raises(ConfigError, match=r"holds a VAE predictor but EvolveGCN is built"):
         trained_predictor(REPO / "recipes/tiny/eg.yaml", checkpoint=ckpt)
 
 
@@ -255,7 +258,8 @@ def test_sweep_recipe_parses_and_names_existing_recipes_and_channel_arguments(pa
     from swarmcast.core.recipes import load_recipe
     from swarmcast.core.registry import resolve_class_path
     from swarmcast.experiments.sweeps import cell_args, load_sweep
-    from swarmcast.eval.task import ClosedLoopEval, _check_init_args
+    from swarmcast.core.registry import check_init_args
+    from swarmcast.eval.task import ClosedLoopEval
 
     cfg = load_sweep(path)
     assert cfg.sweep in SWEEPS and cfg.preset == path.parts[-3]
@@ -268,7 +272,7 @@ def test_sweep_recipe_parses_and_names_existing_recipes_and_channel_arguments(pa
         for n, spec in enumerate(args.get("channels") or []):
             cls = resolve_class_path("channels", spec["class_path"])
             assert issubclass(cls, MessageChannel)
-            _check_init_args("channels", cls, spec.get("init_args") or {}, f"channels[{n}]")
+            check_init_args(cls, spec.get("init_args") or {}, f"channels[{n}]")
 
 
 @pytest.mark.slow

@@ -1,7 +1,7 @@
 """Learned predictors (EvolveGCN, VAE, BayesFusion, LIA) on synthetic per-sample feature TensorDicts.
 
 No dataset or feature builder is involved: :func:`make_td` draws inputs with the §1 shapes
-(predictors.md) and a smooth ground-truth plan, so the tests check the modules' contracts —
+(docs/predictors.md) and a smooth ground-truth plan, so the tests check the modules' contracts —
 batch dims, world frame, gradients, masking, fusion algebra, trainability, serialisation.
 """
 
@@ -129,7 +129,7 @@ def inputs_for(name: str, td: TensorDictBase, model: Predictor) -> TensorDictBas
     return td.select(*model.in_keys).clone()
 
 
-# --- parameter counts (predictors.md §2, §6) ----------------------------------------------------
+# --- parameter counts (docs/predictors.md §2, §6) ----------------------------------------------------
 
 
 def n_params(module: torch.nn.Module) -> int:

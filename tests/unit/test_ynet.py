@@ -1,4 +1,4 @@
-"""YNet3D (predictors.md §2.2): voxel rendering, heatmaps, soft-argmax, teacher forcing, the BCE loss, training.
+"""YNet3D (docs/predictors.md §2.2): voxel rendering, heatmaps, soft-argmax, teacher forcing, the BCE loss, training.
 
 The model tests use a small grid (4×8×8 voxels) and narrow channels so they run in seconds on the
 shared 2-core box; the code path is the default one. Samples come from a tiny real rollout

@@ -15,7 +15,7 @@ never through a plugin's name or its private attributes.
 - :class:`FusedPredictor`: a sensing-only ``prior`` (probabilistic, std > 0) fused with the decoded
   messages of a message predictor ``observation``.
 - :class:`Controller`: the policy; reads the observation and ``("pred","mean")``, writes
-  :data:`CONTROLLER_OUT_KEYS`. Built as ``cls(**init_args, **controller_context(...))``.
+  :data:`CONTROLLER_OUT_KEYS`. Built with the parts of :func:`controller_context` it accepts.
 - :class:`Channel` (a TorchRL ``Transform``): sensing and communication models applied to the env's
   outputs. Random channels draw from per-scenario streams (never the global torch RNG), so a
   scenario's deliveries depend only on its seed, not on which scenarios share its batch.
@@ -223,8 +223,8 @@ class Controller(TensorDictModuleBase):
     """Turns observations and predictions into the env's action (plans and pinned references).
 
     Construction contract: the framework builds a controller as ``cls(**init_args, **context)`` with
-    :func:`controller_context` — the DMPC problem ``config`` (a
-    :class:`swarmcast.dmpc.problem.DMPCConfig`), the drone ``model``, the QP ``backend`` and
+    those entries of :func:`controller_context` its constructor accepts — the DMPC problem ``config``
+    (a :class:`swarmcast.dmpc.problem.DMPCConfig`), the drone ``model``, the QP ``backend`` and
     ``solver_options`` — so its recipe names only what is specific to it.
     """
 

@@ -59,7 +59,7 @@ EPISODE_COLLISIONS: NestedKey = ("episode", "collisions")  # [S] int64
 EPISODE_QP_FAILURES: NestedKey = ("episode", "qp_failures")  # [S] int64
 
 
-# --- per-sample predictor features (predictors.md §1) --------------------------------------------
+# --- per-sample predictor features (docs/predictors.md §1) --------------------------------------------
 # A sample is (ego i, target j, step k); batch dims ``[*B]`` ([B] in training, [S, N, K] in closed
 # loop). Frames: "target frame" = world axes, origin p_hat_j(k), positions / S_P, velocities / S_V.
 FRAME_ORIGIN: NestedKey = ("frame", "origin")  # [*B, 3] m, p_hat_j(k) (world)

@@ -39,6 +39,8 @@ import warnings
 from collections.abc import Iterable
 from typing import Any, Literal, get_args
 
+from swarmcast.core.config import ConfigError
+
 Kind = Literal["predictors", "controllers", "channels"]
 Status = Literal["ok", "error", "not loaded"]
 
@@ -46,13 +48,13 @@ KINDS: tuple[Kind, ...] = get_args(Kind)
 GROUP_PREFIX = "swarmcast"
 
 
-class PluginError(LookupError, ValueError):
+class PluginError(LookupError, ConfigError):
     """A plugin was asked for and cannot be provided (unknown, broken or ambiguous name), or a
     component spec cannot be built (unknown argument, rejected value).
 
-    A :class:`LookupError` so ``except LookupError`` callers keep working, and a :class:`ValueError`
-    like every other bad-input error; not a :class:`KeyError`, whose ``str`` would wrap this
-    multi-part message in quotes.
+    A :class:`LookupError` so ``except LookupError`` callers keep working, and a
+    :class:`~swarmcast.core.config.ConfigError` (a ``ValueError``) like every other recipe problem;
+    not a :class:`KeyError`, whose ``str`` would wrap this multi-part message in quotes.
     """
 
 
@@ -477,11 +479,12 @@ def check_init_args(cls: type, args: dict[str, Any], where: str, kind: str = "co
 def instantiate(spec: Any, kind: Kind, *, role: str | None = None, where: str | None = None,
                 defaults: dict[str, Any] | None = None, context: dict[str, Any] | None = None) -> Any:
     """Build a plugin from ``{"class_path", "init_args"}`` (a dict, a dataclass with those fields, a
-    bare class-path string, or an already built instance, returned as is).
+    bare class-path string, a class, or an already built instance, returned as is).
 
     ``class_path`` None (or no spec) takes the class of ``role``. ``defaults`` fill init_args the spec
-    leaves out (only those the constructor accepts); ``context`` is passed unconditionally (the
-    framework's construction contract, e.g. :func:`swarmcast.core.contracts.controller_context`).
+    leaves out and ``context`` (the framework's construction contract, e.g.
+    :func:`swarmcast.core.contracts.controller_context`) is passed too, both only for the arguments the
+    constructor accepts.
     Every problem — unknown plugin (with a suggestion), unknown argument, a constructor that
     rejects its arguments — is one :class:`PluginError` naming ``where``.
     """
@@ -490,8 +493,14 @@ def instantiate(spec: Any, kind: Kind, *, role: str | None = None, where: str | 
     where = where or kind[:-1]
     if isinstance(spec, base):
         return spec
+    if isinstance(spec, type):  # a class itself (a notebook's, a test's): its defaults
+        spec = {"class_path": spec}
     class_path, args = _spec_parts(spec, where) if spec is not None else (None, {})
-    if class_path is None:
+    if isinstance(class_path, type):
+        if not issubclass(class_path, base):
+            raise PluginError(f"{where}: {_qualified(class_path)} is not a {_qualified(base)}")
+        cls = class_path
+    elif class_path is None:
         if role is None:
             raise PluginError(f"{where}: no class_path given; name a {kind[:-1]} plugin "
                               f"(known: {', '.join(registry(kind).names())})")
@@ -506,8 +515,9 @@ def instantiate(spec: Any, kind: Kind, *, role: str | None = None, where: str | 
     for name, value in (defaults or {}).items():
         if name not in args and (name in known or open_kwargs):
             args[name] = value
+    extra = {k: v for k, v in (context or {}).items() if k in known or open_kwargs}
     try:
-        return cls(**args, **(context or {}))
+        return cls(**args, **extra)
     except (TypeError, ValueError) as err:
         raise PluginError(f"{where}: {cls.__name__}({', '.join(f'{k}={v!r}' for k, v in args.items())}) "
                           f"failed: {err}") from err

@@ -99,7 +99,7 @@ class PredictionSamples(Dataset):
 
 
 def kkt_entries(episodes: TensorDictBase, index: torch.Tensor, config: FeatureConfig) -> TensorDict:
-    """What the KKT loss needs for primary samples ``index [b,4] = (s,k,i,j)`` (predictors.md §4.1).
+    """What the KKT loss needs for primary samples ``index [b,4] = (s,k,i,j)`` (docs/predictors.md §4.1).
 
     - ``slots`` ``[b,K]``: the predictor inputs of j's neighbours ``N_j(k)`` as observed by i
       (invalid slots repeat j and are ignored through ``slot_valid``)

@@ -1,4 +1,4 @@
-"""Per-sample predictor features (``predictors.md`` §1) built from stored episodes, fully vectorised.
+"""Per-sample predictor features (docs/predictors.md §1) built from stored episodes, fully vectorised.
 
 A sample is ``(scenario s, step k, ego i, target j)`` with ``j`` one of ``i``'s comm neighbours at
 ``k`` (``("agents","neighbours")``), over real drones only: every directed neighbour pair at every

@@ -1,5 +1,5 @@
 """The KKT layer of the paper's training loss: target j's own DMPC QP, rebuilt from the dataset with
-*predicted* neighbour plans, solved by a differentiable backend (paper Sec. III-B, predictors.md §4.1).
+*predicted* neighbour plans, solved by a differentiable backend (paper Sec. III-B, docs/predictors.md §4.1).
 
 For a primary sample (scenario s, step k, ego i, target j) the QP needs j's state at k, j's
 pinned reference, j's previous plan (its linearisation), the obstacles, the goal and the plans

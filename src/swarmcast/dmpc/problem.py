@@ -1,4 +1,4 @@
-"""The batched DMPC QP of every drone (paper Eq. obj–nonneg; dmpc.md §3), as a structured ``SoftQP``.
+"""The batched DMPC QP of every drone (paper Eq. obj–nonneg; docs/dmpc.md §3), as a structured ``SoftQP``.
 
 Each drone's QP is centred on its own measured position ``p̂_i`` (so data are translation
 invariant and O(1–10)). Decision ``z = [w' (54) | ε (K·P) | δ (K·P) | ζ (M or M·P)]`` where
@@ -31,7 +31,7 @@ from swarmcast.qp.structured import SoftQP
 
 @dataclasses.dataclass(frozen=True)
 class DMPCConfig:
-    """Weights, radii and bounds of the DMPC QP (paper values; dmpc.md §3, §9 for the choices).
+    """Weights, radii and bounds of the DMPC QP (paper values; docs/dmpc.md §3, §9 for the choices).
 
     ``collision_scaling`` is Θ of the E-norm ``‖Θ⁻¹ d‖`` (downwash ellipsoid). ``dyn_samples``:
     ``odd`` constrains samples h = 1, 3, …, 15; ``all`` h = 1..15. ``obstacle_rows``: ``kcoll`` one

@@ -3,7 +3,7 @@
 - :func:`flat` / :func:`unflat`: every predictor accepts arbitrary leading batch dims ``[*B]``
   (``[B]`` in training, ``[S, N, K]`` in closed loop); the networks run on ``[n = prod(B), ...]``.
 - :func:`constant_velocity_offsets`: the target-frame straight-line plan used when no previous
-  prediction exists (predictors.md §2.3 (i), §8 item 4).
+  prediction exists (docs/predictors.md §2.3 (i), §8 item 4).
 - :class:`SeqDecoder`: context vector repeated P times → LSTM → per-step heads; with
   ``gaussian=True`` it also returns a softplus std (EG, §2.3 (iv)); with ``hidden_fc=True`` it has
   LIA's per-step ``FC+ReLU`` before the output head (§2.1).

@@ -1,8 +1,8 @@
-"""Dense, masked EvolveGCN-O (EGCU-O) for the tiny j-centred communication graphs (predictors.md §2.3).
+"""Dense, masked EvolveGCN-O (EGCU-O) for the tiny j-centred communication graphs (docs/predictors.md §2.3).
 
 Graphs have at most 5 nodes (node 0 = target j, nodes 1..4 = its nearest UAVs in comm range) at each
 of T = 20 history steps, so a dense ``einsum`` GCN over ``[B, T, 5, 5]`` beats any sparse graph
-library (torch_geometric_temporal does not even import with torch 2.13, predictors.md §5).
+library (torch_geometric_temporal does not even import with torch 2.13, docs/predictors.md §5).
 
 - :func:`normalized_adjacency`: ``Â_t = D^{-1/2}(A_t + I)D^{-1/2}`` restricted to valid nodes;
   masked nodes get all-zero rows and columns, so they neither send nor receive anything.

@@ -1,4 +1,4 @@
-"""3-D U-Net blocks of the Y-Net predictor (predictors.md §2.2): encoder, heatmap decoder, soft-argmax.
+"""3-D U-Net blocks of the Y-Net predictor (docs/predictors.md §2.2): encoder, heatmap decoder, soft-argmax.
 
 A 3-D transcription of the reference Y-Net (``HarshayuGirase/Human-Path-Prediction/ynet/model.py``):
 

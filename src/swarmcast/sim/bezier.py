@@ -1,7 +1,7 @@
 """Bézier input-reference plans: Bernstein bases, sample matrices, derivatives and continuity rows.
 
 A plan is ``l = 3`` segments of degree ``d = 5`` (6 control points each), each lasting
-``T_s = 1.0`` s, sampled at ``P = 16`` input times ``t_h = 0.2 h`` (paper Sec. II; dmpc.md §2).
+``T_s = 1.0`` s, sampled at ``P = 16`` input times ``t_h = 0.2 h`` (paper Sec. II; docs/dmpc.md §2).
 Control points are flattened xyz-interleaved: index ``3 * (6 * segment + point) + axis``, so every
 3-D matrix is a per-axis matrix ``M`` expanded as ``kron(M, I3)``.
 

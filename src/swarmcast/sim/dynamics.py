@@ -1,7 +1,7 @@
 """Crazyflie closed-loop position model (per axis ``p̈ = ω²(u - p) - 2ζω ṗ``) and its prediction maps.
 
 State ``x = (p, v)`` ``[6]`` (m, m/s), input ``u`` ``[3]`` = desired position (m). Discretised at
-``ΔT = 0.2`` s by forward Euler (Luis et al.; dmpc.md §1) or exact zero-order hold. Prediction
+``ΔT = 0.2`` s by forward Euler (Luis et al.; docs/dmpc.md §1) or exact zero-order hold. Prediction
 matrices stack ``P`` steps xyz-interleaved: ``positions [3P] = A0 @ x + Lam @ U`` with
 ``U = [u(k); ...; u(k+P-1)]``.
 

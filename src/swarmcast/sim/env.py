@@ -1,7 +1,7 @@
 """``SwarmEnv``: a batched TorchRL environment of S funnel scenarios with up to N drones each.
 
 Batch ``[S]``; drones are padded to ``N`` with ``("agents","mask")``. The env owns the physics
-(Crazyflie closed-loop model, dmpc.md §1) and the episode clock; sensing noise and the channel are
+(Crazyflie closed-loop model, docs/dmpc.md §1) and the episode clock; sensing noise and the channel are
 transforms, the DMPC controller is the policy. The action is the plan each drone decided::
 
     reads  (action)  ("agents","plan") [S,N,P,3] m, ("agents","next_reference") [S,N,3,3],

@@ -1,6 +1,6 @@
 """Axis-aligned ellipsoid geometry: closest point, signed distance, outward normal, ellipsoid distance.
 
-An obstacle is ``O = {C + diag(a) y : ‖y‖ ≤ 1}`` with centre ``C`` and semi-axes ``a`` (dmpc.md §3.6).
+An obstacle is ``O = {C + diag(a) y : ‖y‖ ≤ 1}`` with centre ``C`` and semi-axes ``a`` (docs/dmpc.md §3.6).
 Everything is batched over any leading dimensions (broadcast at the boundary), runs a fixed number of
 iterations (no host synchronisation, so it is safe inside compiled or GPU loops) and is float64-friendly:
 it computes in the promoted dtype of its inputs. Distances are Euclidean.

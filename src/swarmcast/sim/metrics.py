@@ -1,4 +1,4 @@
-"""The paper's closed-loop metrics (dmpc.md §5): incurred costs, distances, collisions, success.
+"""The paper's closed-loop metrics (docs/dmpc.md §5): incurred costs, distances, collisions, success.
 
 Everything is computed from an episode TensorDict in the dataset layout (batch ``[S]``)::
 

@@ -1,6 +1,6 @@
 """Funnel scenarios of the paper's Sec. IV-B: two ellipsoid obstacles with a 0.6–1.2 m gap and a swarm start.
 
-``sample_scenarios(seeds, config)`` draws one scenario per seed (dmpc.md §6) and returns a TensorDict
+``sample_scenarios(seeds, config)`` draws one scenario per seed (docs/dmpc.md §6) and returns a TensorDict
 of batch size ``[S]``. Each scenario depends on its own seed only, through three independent random
 streams derived from it: geometry (obstacles and gap filter), starts (swarm size and positions) and noise
 (handed out by ``noise_generator`` to the measurement-noise channel), so a noise sweep reuses identical
@@ -50,7 +50,7 @@ _SPACING_MARGIN = 1e-5
 
 @dataclasses.dataclass(frozen=True)
 class ScenarioConfig:
-    """Ranges the scenario sampler draws from (defaults: paper Sec. IV-B, dmpc.md §6).
+    """Ranges the scenario sampler draws from (defaults: paper Sec. IV-B, docs/dmpc.md §6).
 
     Attributes:
         obstacle_center_boxes: ``(low, high)`` box of each obstacle centre ``C_m``, m.

@@ -1,4 +1,4 @@
-"""Training losses of the predictors (predictors.md §2): L2, Gaussian NLL for the std head (mean
+"""Training losses of the predictors (docs/predictors.md §2): L2, Gaussian NLL for the std head (mean
 detached), the VAE's KL term, the paper's KKT loss α‖Ũ−U‖² + β‖Ũ−U*‖², and Y-Net's heatmap BCE.
 
 All but the heatmap BCE take world-frame metres; means are over every element (samples × 16 × 3).

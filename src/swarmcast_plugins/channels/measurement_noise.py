@@ -1,4 +1,4 @@
-"""``MeasurementNoise``: Gaussian position noise on what drones sense (mocap-like, dmpc.md §4 step 1).
+"""``MeasurementNoise``: Gaussian position noise on what drones sense (mocap-like, docs/dmpc.md §4 step 1).
 
 One draw per drone per step, shared by all observers, from the scenario's own noise stream (so a
 scenario's noise depends only on its seed, never on which scenarios share its batch)::
@@ -6,7 +6,7 @@ scenario's noise depends only on its seed, never on which scenarios share its ba
     reads   ("agents","pos") [S,N,3] m, ("scenario","seed") [S]
     writes  ("agents","pos_measured") [S,N,3] m = pos + N(0, sigma² I)
 
-Velocities stay noise-free (dmpc.md §9 A9): ``("agents","vel")`` is the env's true state and is
+Velocities stay noise-free (docs/dmpc.md §9 A9): ``("agents","vel")`` is the env's true state and is
 never modified by a transform.
 
 Example:

@@ -1,4 +1,4 @@
-"""``DMPC`` controller: every real drone solves its QP (dmpc.md §3) from the same information set.
+"""``DMPC`` controller: every real drone solves its QP (docs/dmpc.md §3) from the same information set.
 
 Synchronous Jacobi DMPC: all QPs of all scenarios are built and solved as one batch. A failed
 solve never raises: the drone repeats its previous plan shifted (and, after 3 consecutive

@@ -8,7 +8,7 @@ differentiably, in float64 torch. Per sample and iteration the work is one ``k �
 
 - equalities are eliminated once with an orthonormal null-space basis, ``w = w_p + N y``;
 - rows are normalised and each slack's Newton block is 1-D and eliminated analytically, so the
-  Newton matrix is ``H = NᵀQN + G'ᵀD_hG' + F'ᵀD_sF'`` (see :mod:`.condensed_backward`);
+  Newton matrix is ``H = NᵀQN + G'ᵀD_hG' + F'ᵀD_sF'`` (see :mod:`swarmcast.qp.condensed.system`);
 - all samples iterate together with per-sample masks and finished samples freeze; the only host
   synchronisation is a check every ``check_every`` iterations, which ends the batch when every sample
   is done and otherwise compacts the batch to the samples still running;
@@ -41,21 +41,19 @@ from typing import Any, Literal
 
 import torch
 
-from swarmcast.qp.condensed.backward import (
+from swarmcast.qp.condensed.adjoint import dense_gradients, kkt_adjoint, structured_gradients
+from swarmcast.qp.condensed.system import (
     ReducedSystem,
     amax,
     batched_mv,
     batched_rmv,
-    dense_gradients,
     eliminate,
-    kkt_adjoint,
     kkt_residuals,
     polish,
-    reduce_softqp,
-    structured_gradients,
     where_rows,
 )
 from swarmcast.qp.condensed.detect import DenseStructure, detect_structure, from_dense
+from swarmcast.qp.condensed.reduction import reduce_softqp
 from swarmcast.qp.residuals import dual_residual, objective, primal_residual
 from swarmcast.qp.solution import QPSolution, QPStatus
 from swarmcast.qp.structured import SoftQP
