@@ -42,8 +42,8 @@ def _evaluate(workdir, **model_args):
 
 def test_oracle_closed_loop_equals_the_simulator(workdir):
     from swarmcast.data.shards import load_episodes
-    from swarmcast.sim.metrics import MetricsConfig, episode_metrics, summarise
     from swarmcast.data.simulate import SimulateConfig
+    from swarmcast.sim.metrics import MetricsConfig, episode_metrics, summarise
 
     module = _evaluate(workdir, row="DMPC", predictor={"class_path": "Oracle"})
     stored = load_episodes(workdir / "datasets/tiny", "test")
@@ -86,8 +86,8 @@ class _NaNPredictor(Predictor):
 
 
 def test_nan_predictions_are_contained_and_counted():
-    from swarmcast.eval.closed_loop import PRED_FALLBACK, ClosedLoopPredictor
     from swarmcast.data.features import FeatureConfig
+    from swarmcast.eval.closed_loop import PRED_FALLBACK, ClosedLoopPredictor
     from swarmcast.testing import TINY_AGENTS, tiny_env
 
     env = tiny_env()
@@ -107,8 +107,8 @@ def _fusion_and_prior():
 
 
 def test_stale_messages_are_not_fused_and_fresh_ones_are():
-    from swarmcast.eval.closed_loop import ClosedLoopPredictor
     from swarmcast.data.features import FeatureConfig
+    from swarmcast.eval.closed_loop import ClosedLoopPredictor
     from swarmcast.testing import TINY_AGENTS, tiny_env
 
     features = FeatureConfig(max_swarm=TINY_AGENTS - 1)
@@ -142,8 +142,8 @@ def test_vae_decoder_realigns_a_stale_message_by_its_age():
 
 
 def test_message_only_predictor_falls_back_without_a_message():
-    from swarmcast.eval.closed_loop import PRED_FALLBACK, ClosedLoopPredictor
     from swarmcast.data.features import FeatureConfig
+    from swarmcast.eval.closed_loop import PRED_FALLBACK, ClosedLoopPredictor
     from swarmcast.testing import TINY_AGENTS, tiny_env
     from swarmcast_plugins.predictors.constant_velocity import ConstantVelocity
     from swarmcast_plugins.predictors.vae import VAE
@@ -218,8 +218,8 @@ def test_sweep_with_an_unknown_channel_argument_is_refused(workdir):
 
 def test_checkpoint_of_another_predictor_is_refused(tmp_path):
     from swarmcast.core.config import ConfigError
-    from swarmcast.train.weights import trained_predictor
     from swarmcast.train.task import PREDICTOR_TAG
+    from swarmcast.train.weights import trained_predictor
 
     ckpt = tmp_path / "vae.ckpt"
     torch.save({PREDICTOR_TAG: "VAE", "state_dict": {}}, ckpt)
@@ -253,13 +253,12 @@ SWEEP_RECIPES = sorted((REPO / "recipes").glob("*/sweeps/*.yaml"))
 
 @pytest.mark.parametrize("path", SWEEP_RECIPES, ids=[f"{p.parts[-3]}/{p.stem}" for p in SWEEP_RECIPES])
 def test_sweep_recipe_parses_and_names_existing_recipes_and_channel_arguments(path):
-    from swarmcast.sim.comm import MessageChannel
-    from swarmcast.experiments.paper import SWEEPS
     from swarmcast.core.recipes import load_recipe
-    from swarmcast.core.registry import resolve_class_path
-    from swarmcast.experiments.sweeps import cell_args, load_sweep
-    from swarmcast.core.registry import check_init_args
+    from swarmcast.core.registry import check_init_args, resolve_class_path
     from swarmcast.eval.task import ClosedLoopEval
+    from swarmcast.experiments.paper import SWEEPS
+    from swarmcast.experiments.sweeps import cell_args, load_sweep
+    from swarmcast.sim.comm import MessageChannel
 
     cfg = load_sweep(path)
     assert cfg.sweep in SWEEPS and cfg.preset == path.parts[-3]

@@ -4,8 +4,8 @@ import torch
 from torchrl.envs.utils import check_env_specs
 
 from swarmcast.core import keys
-from swarmcast.sim.metrics import MetricsConfig, episode_metrics, pair_distances
 from swarmcast.dmpc.problem import DMPCMatrices
+from swarmcast.sim.metrics import MetricsConfig, episode_metrics, pair_distances
 
 
 def test_no_collision_below_r_coll(oracle_episodes, oracle_config):

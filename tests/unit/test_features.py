@@ -13,6 +13,7 @@ import torch
 from tensordict import TensorDict
 
 from swarmcast.core import keys
+from swarmcast.core.keys import S_P, S_V
 from swarmcast.data import DatasetError, load_episodes
 from swarmcast.data.datamodule import PredictionDataModule
 from swarmcast.data.features import (
@@ -24,7 +25,6 @@ from swarmcast.data.features import (
     iter_sample_chunks,
     sample_index,
 )
-from swarmcast.core.keys import S_P, S_V
 
 STEPS = 25
 CFG = FeatureConfig()

@@ -119,8 +119,9 @@ def test_no_module_over_600_lines(path: Path):
     assert lines <= 600, f"{path.relative_to(REPO)} has {lines} lines; split it by concern"
 
 
-DOC_FILES = [*SOURCES, REPO / "README.md", *sorted((REPO / "docs").glob("*.md")), *sorted((REPO / "recipes").rglob("*.yaml")),
-             *sorted((REPO / "examples").rglob("*.py")), *sorted((REPO / "examples").rglob("*.md"))]
+DOC_FILES = [*SOURCES, REPO / "README.md", *sorted((REPO / "docs").glob("*.md")),
+             *sorted((REPO / "recipes").rglob("*.yaml")), *sorted((REPO / "examples").rglob("*.py")),
+             *sorted((REPO / "examples").rglob("*.md"))]
 
 
 @pytest.mark.parametrize("path", DOC_FILES, ids=lambda p: str(p.relative_to(REPO)))

@@ -17,8 +17,8 @@ from tensordict import TensorDict, TensorDictBase
 
 from swarmcast.core import keys
 from swarmcast.core.contracts import Predictor
-from swarmcast.nn.egcn import EGCNOInteraction, normalized_adjacency
 from swarmcast.core.registry import resolve_class_path
+from swarmcast.nn.egcn import EGCNOInteraction, normalized_adjacency
 from swarmcast_plugins.predictors.evolvegcn import EG_MEAN, EG_STD, EvolveGCN
 from swarmcast_plugins.predictors.fusion import BayesFusion, fuse_gaussians
 from swarmcast_plugins.predictors.lia import LIA

@@ -12,8 +12,8 @@ from pathlib import Path
 
 import pytest
 
-from swarmcast.core import registry as registry_module
 from swarmcast.cli.plugins import COLUMNS, format_plugin_table, list_plugins
+from swarmcast.core import registry as registry_module
 from swarmcast.core.registry import (
     KINDS,
     PluginError,

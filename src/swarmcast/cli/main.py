@@ -191,9 +191,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] in LIGHTNING_COMMANDS:
+        from swarmcast.core.config import ConfigError
+        from swarmcast.data.manifest import DatasetError
         from swarmcast.train.cli import main as lightning_main
 
-        return lightning_main(argv)
+        try:
+            return lightning_main(argv)
+        except (ConfigError, DatasetError) as err:  # recipe, plugin spec, checkpoint or dataset problems
+            print(f"swarmcast {argv[0]}: {err}", file=sys.stderr)
+            return 2
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.command == "simulate":

@@ -28,8 +28,6 @@ from torch.utils.data import DataLoader, Dataset, get_worker_info
 
 from swarmcast.core import keys
 from swarmcast.core.config import from_mapping
-from swarmcast.data.manifest import DatasetError, read_manifest
-from swarmcast.data.shards import load_episodes
 from swarmcast.data.features import (
     EPISODE_KEYS,
     FeatureConfig,
@@ -39,6 +37,8 @@ from swarmcast.data.features import (
     sample_index,
     sample_nbytes,
 )
+from swarmcast.data.manifest import DatasetError, read_manifest
+from swarmcast.data.shards import load_episodes
 
 # What the KKT loss reads besides the features: j's state, pinned reference and start position.
 KKT_EPISODE_KEYS = (keys.AGENT_VEL, keys.AGENT_REFERENCE, keys.AGENT_POS)
@@ -207,6 +207,7 @@ class PredictionDataModule(L.LightningDataModule):
         self.save_hyperparameters(ignore=["features"])
         self.hparams["features"] = dataclasses.asdict(self.features)  # plain mapping: YAML/MLflow friendly
         self.summary: SplitSummary | None = None
+        self.manifest: dict[str, Any] | None = None
         self._sets: dict[str, PredictionSamples] = {}
 
     def _feature_config(self, features: FeatureConfig | dict[str, Any] | None) -> FeatureConfig:
@@ -279,6 +280,7 @@ class PredictionDataModule(L.LightningDataModule):
         if self._sets:
             return
         manifest = read_manifest(self.dataset)
+        self.manifest = manifest
         train_eps = self._load("train")
         if train_eps.batch_size[0] == 0:
             which = "successful " if self.successful_only else ""
@@ -340,6 +342,15 @@ class PredictionDataModule(L.LightningDataModule):
 
     def predict_dataloader(self) -> DataLoader:
         return self._loader("test", shuffle=False)
+
+    def dmpc_config(self):
+        """The dataset's DMPC problem (:class:`~swarmcast.dmpc.problem.DMPCConfig`): the KKT loss
+        rebuilds the target's QP with the weights the data was simulated with."""
+        from swarmcast.core.config import from_mapping
+        from swarmcast.dmpc.problem import DMPCConfig
+
+        manifest = self.manifest or read_manifest(self.dataset)
+        return from_mapping(DMPCConfig, (manifest.get("config") or {}).get("dmpc") or {}, where="dmpc")
 
     def dataset_for(self, name: str) -> PredictionSamples:
         """The ``"train"``, ``"val"`` or ``"test"`` samples (after :meth:`setup`)."""

@@ -22,9 +22,9 @@ from typing import Any
 from tensordict import TensorDict
 
 from swarmcast.core.config import ConfigError, config_hash, from_mapping, load_yaml, to_mapping
-from swarmcast.sim.dynamics import ModelConfig
 from swarmcast.dmpc.problem import DMPCConfig
 from swarmcast.qp.solve import Backend
+from swarmcast.sim.dynamics import ModelConfig
 from swarmcast.sim.scenario import ScenarioConfig, sample_scenarios
 
 

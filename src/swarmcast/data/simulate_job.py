@@ -129,8 +129,8 @@ def finalise(cfg: SimulateConfig, root: Path, manifest: dict[str, Any]) -> Simul
 
 
 def _log_run(cfg, root, manifest, per_split, all_metrics, all_episodes) -> tuple[str | None, Path | None]:
-    from swarmcast.sim.plotting import distance_over_time, top_view
     from swarmcast.core.tracking import flatten, log_figure, mlflow_run
+    from swarmcast.sim.plotting import distance_over_time, top_view
 
     report_dir = root / "report"
     report_dir.mkdir(exist_ok=True)

@@ -18,10 +18,10 @@ import torch
 from tensordict import TensorDictBase
 
 from swarmcast.core import keys
-from swarmcast.sim.bezier import shift_plan
-from swarmcast.qp import QPStatus, solve_soft
 from swarmcast.dmpc.problem import DMPCConfig, DMPCInputs, DMPCMatrices, build_dmpc_qp, plan_from_solution
+from swarmcast.qp import QPStatus, solve_soft
 from swarmcast.qp.solve import Backend
+from swarmcast.sim.bezier import shift_plan
 
 
 def target_qp_inputs(episodes: TensorDictBase, index: torch.Tensor) -> tuple[DMPCInputs, torch.Tensor]:

@@ -23,10 +23,10 @@ from typing import Literal
 
 import torch
 
+from swarmcast.qp.structured import SoftQP
 from swarmcast.sim.bezier import PlanLayout, shift_plan
 from swarmcast.sim.dynamics import ModelConfig, discrete_model, prediction_matrices
 from swarmcast.sim.geometry import ellipsoid_closest_point
-from swarmcast.qp.structured import SoftQP
 
 
 @dataclasses.dataclass(frozen=True)

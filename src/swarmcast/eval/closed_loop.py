@@ -46,10 +46,10 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 
 from swarmcast.core import keys
-from swarmcast.sim.bezier import shift_plan
-from swarmcast.data.features import FeatureConfig, build_features
 from swarmcast.core.contracts import FusedPredictor, Predictor, message_codec
+from swarmcast.data.features import FeatureConfig, build_features
 from swarmcast.nn.blocks import constant_velocity_offsets
+from swarmcast.sim.bezier import shift_plan
 
 PRED_FALLBACK = ("pred", "fallback")  # [S,N,K] bool, closed loop only
 

@@ -149,8 +149,8 @@ class ClosedLoopEval(L.LightningModule):
         """The predictor under test as the env runs it (cached)."""
         if self._predictor is not None:
             return self._predictor
-        from swarmcast.eval.closed_loop import ClosedLoopPredictor
         from swarmcast.data.features import FeatureConfig
+        from swarmcast.eval.closed_loop import ClosedLoopPredictor
         from swarmcast.train.weights import build_predictor, trained_predictor
 
         if self.hparams.recipe is not None:

@@ -42,8 +42,8 @@ def training_recipes(preset: str) -> list[Path]:
 
 
 def _stamp(recipe: Path) -> str:
-    from swarmcast.data.manifest import read_manifest
     from swarmcast.core.recipes import load_recipe
+    from swarmcast.data.manifest import read_manifest
 
     merged = load_recipe(recipe)
     dataset = (merged.get("data") or {}).get("dataset")
@@ -85,9 +85,9 @@ def train_row(recipe: Path, log: list[str]) -> None:
 def reproduce(preset: Preset, sweeps: tuple[str, ...] = SWEEP_ORDER, runs_dir: str = "runs") -> str:
     """Run the whole pipeline for ``preset``; returns the printed report (Table I first)."""
     from swarmcast.data.simulate import load_simulate_config
+    from swarmcast.data.simulate_job import run_simulate
     from swarmcast.experiments.sweeps import load_sweep, run_sweep
     from swarmcast.experiments.tables import build_tables
-    from swarmcast.data.simulate_job import run_simulate
 
     if preset not in ("tiny", "small", "paper"):
         raise ValueError(f"--preset must be tiny, small or paper, got {preset!r}")

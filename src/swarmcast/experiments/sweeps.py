@@ -128,8 +128,8 @@ def run_sweep(cfg: SweepConfig, show_progress: bool = True) -> list[dict[str, An
     import mlflow
     from lightning.pytorch.loggers import MLFlowLogger
 
-    from swarmcast.eval.task import ClosedLoopEval, ScenarioDataModule
     from swarmcast.core.tracking import default_tracking_uri, mlflow_run
+    from swarmcast.eval.task import ClosedLoopEval, ScenarioDataModule
 
     uri = default_tracking_uri(cfg.runs_dir)
     datamodule = ScenarioDataModule(cfg.dataset, cfg.split, cfg.scenarios_per_batch, cfg.max_scenarios)
@@ -201,9 +201,9 @@ def figures_for_sweep(ml: Any, cfg: SweepConfig, modules: list[Any], results: li
     """Fig. 4 (distance comparison), Fig. 5 (distances over time, first scenario), error against
     horizon per cell and a GIF of the first scenario of the first and last cells, to the parent run
     and ``<output_dir>/<sweep>/report/``."""
-    from swarmcast.sim.plotting import animate_episode, distance_comparison, distances_per_method, error_vs_horizon
-    from swarmcast.eval.task import prediction_errors
     from swarmcast.core.tracking import log_figure
+    from swarmcast.eval.task import prediction_errors
+    from swarmcast.sim.plotting import animate_episode, distance_comparison, distances_per_method, error_vs_horizon
 
     report = Path(cfg.output_dir) / cfg.sweep / "report"
     report.mkdir(parents=True, exist_ok=True)

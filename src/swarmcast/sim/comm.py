@@ -48,8 +48,8 @@ from tensordict.utils import NestedKey
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 
 from swarmcast.core import keys
-from swarmcast.sim.neighbours import gather_agents, nearest_neighbours
 from swarmcast.core.contracts import Channel
+from swarmcast.sim.neighbours import gather_agents, nearest_neighbours
 
 _MAX_AGE = 10_000
 # Root spawn key of the channel streams under a scenario seed: far from the scenario's own streams

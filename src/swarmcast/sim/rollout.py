@@ -26,8 +26,8 @@ from tensordict.nn import TensorDictModuleBase, TensorDictSequential
 from torchrl.envs import Compose, EnvBase, TransformedEnv
 
 from swarmcast.core import keys
-from swarmcast.sim.env import SwarmEnv
 from swarmcast.core.contracts import Channel
+from swarmcast.sim.env import SwarmEnv
 from swarmcast.sim.metrics import MetricsConfig, episode_metrics
 
 # Per-step keys stored in datasets, read from the rollout root (the state and decision at step k).

@@ -25,7 +25,6 @@ Example:
 
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Any
 
 import lightning as L
@@ -34,9 +33,8 @@ from tensordict import TensorDict, TensorDictBase
 
 from swarmcast.core import keys
 from swarmcast.core.contracts import Predictor
-from swarmcast.train.losses import kkt_loss
 from swarmcast.qp.solve import Backend
-
+from swarmcast.train.losses import kkt_loss
 from swarmcast.train.weights import PREDICTOR_TAG, RUN_ID_TAG, load_weights
 
 
@@ -139,7 +137,10 @@ class PredictionTask(L.LightningModule):
         if ("kkt", "slots") not in batch.keys(include_nested=True):
             raise ValueError("kkt_beta > 0 needs batches with ('kkt', ...) entries: set data.kkt: true in the recipe")
         if self._kkt_layer is None:
-            self._kkt_layer = KKTLayer(backend=self.hparams.kkt_backend)
+            # The target's QP with the weights the dataset was simulated with (not the defaults).
+            datamodule = getattr(self._trainer, "datamodule", None) if self._trainer is not None else None
+            config = datamodule.dmpc_config() if hasattr(datamodule, "dmpc_config") else None
+            self._kkt_layer = KKTLayer(backend=self.hparams.kkt_backend, config=config)
         slots = batch["kkt", "slots"]
         b, K = slots.batch_size
         predicted = self.predictor(slots.reshape(b * K))[keys.PRED_MEAN].reshape(b, K, -1, 3)

@@ -28,11 +28,7 @@ import torch
 from tensordict import TensorDictBase
 
 from swarmcast.core import keys
-from swarmcast.sim.bezier import shift_plan
-from swarmcast.sim.comm import gather_neighbour_states
-from swarmcast.sim.dynamics import ModelConfig
 from swarmcast.core.contracts import CONTROLLER_OUT_KEYS, Controller
-from swarmcast.qp import Backend, QPStatus, solve_soft
 from swarmcast.dmpc.problem import (
     DMPCConfig,
     DMPCInputs,
@@ -41,6 +37,10 @@ from swarmcast.dmpc.problem import (
     plan_from_solution,
     reference_at,
 )
+from swarmcast.qp import Backend, QPStatus, solve_soft
+from swarmcast.sim.bezier import shift_plan
+from swarmcast.sim.comm import gather_neighbour_states
+from swarmcast.sim.dynamics import ModelConfig
 
 HOVER_AFTER_FAILURES = 3
 PLANNED_COST = keys.QP_PLANNED_COST

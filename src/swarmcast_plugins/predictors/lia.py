@@ -53,7 +53,8 @@ class LIA(Predictor):
         horizon: P output steps (16).
         dt: ΔT between samples, s (0.2).
         obstacle_features: numbers per obstacle (3 centre + 3 semi-axes).
-        use_goal: add ``("context","goal")`` as one more pooled object (FC(3→hidden)+ReLU; docs/predictors.md §8 item 6).
+        use_goal: add ``("context","goal")`` as one more pooled object (FC(3→hidden)+ReLU;
+            docs/predictors.md §8 item 6).
         std_init: initial std buffer value, metres, until :meth:`estimate_std` is called.
     """
 

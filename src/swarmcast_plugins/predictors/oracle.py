@@ -18,8 +18,8 @@ import torch
 from tensordict import TensorDictBase
 
 from swarmcast.core import keys
-from swarmcast.sim.bezier import shift_plan
 from swarmcast.core.contracts import Predictor
+from swarmcast.sim.bezier import shift_plan
 
 
 class Oracle(Predictor):

@@ -5,7 +5,6 @@ import dataclasses
 import pytest
 import torch
 
-from swarmcast.qp import solve_soft
 from swarmcast.dmpc.problem import (
     DMPCConfig,
     DMPCMatrices,
@@ -13,6 +12,7 @@ from swarmcast.dmpc.problem import (
     example_inputs,
     plan_from_solution,
 )
+from swarmcast.qp import solve_soft
 
 MATS = DMPCMatrices.from_config(DMPCConfig())
 

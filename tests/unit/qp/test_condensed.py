@@ -12,8 +12,8 @@ import pytest
 import torch
 
 from swarmcast.qp import QPStatus, SoftQP, solve, solve_soft
-from swarmcast.qp.condensed.solver import from_dense, solve_dense, solve_structured
 from swarmcast.qp.condensed.detect import detect_structure
+from swarmcast.qp.condensed.solver import from_dense, solve_dense, solve_structured
 
 F64 = torch.float64
 FIELDS = [f.name for f in dataclasses.fields(SoftQP)]

@@ -42,6 +42,8 @@ from typing import Any, Literal
 import torch
 
 from swarmcast.qp.condensed.adjoint import dense_gradients, kkt_adjoint, structured_gradients
+from swarmcast.qp.condensed.detect import DenseStructure, detect_structure, from_dense
+from swarmcast.qp.condensed.reduction import reduce_softqp
 from swarmcast.qp.condensed.system import (
     ReducedSystem,
     amax,
@@ -52,8 +54,6 @@ from swarmcast.qp.condensed.system import (
     polish,
     where_rows,
 )
-from swarmcast.qp.condensed.detect import DenseStructure, detect_structure, from_dense
-from swarmcast.qp.condensed.reduction import reduce_softqp
 from swarmcast.qp.residuals import dual_residual, objective, primal_residual
 from swarmcast.qp.solution import QPSolution, QPStatus
 from swarmcast.qp.structured import SoftQP
