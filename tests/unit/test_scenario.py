@@ -19,12 +19,12 @@ SEEDS = list(range(50))
 
 @pytest.fixture(scope="module")
 def compact() -> TensorDict:
-    return sample_scenarios(SEEDS, ScenarioConfig())
+    return sample_scenarios(SEEDS, ScenarioConfig(init="bridson_compact"))
 
 
 @pytest.fixture(scope="module")
 def spread() -> TensorDict:
-    return sample_scenarios(SEEDS, ScenarioConfig(init="dart"))
+    return sample_scenarios(SEEDS, ScenarioConfig())  # the default: the paper's spread start
 
 
 def real_positions(td: TensorDict, s: int) -> np.ndarray:

@@ -52,6 +52,7 @@ PRED_STD: NestedKey = ("pred", "std")  # [S, N, K, P, 3] m, predictive std (prob
 QP_ITERATIONS: NestedKey = ("qp", "iterations")  # [S, N] int64
 QP_PRIMAL_RESIDUAL: NestedKey = ("qp", "primal_residual")  # [S, N] float64
 QP_PLANNED_COST: NestedKey = ("qp", "planned_cost")  # [S, N] float64, QP objective + dropped constant
+QP_PLANNED_TERMS: NestedKey = ("qp", "planned_terms")  # [S, N, 5] float64, the five Eq. (obj) terms at the solution
 
 # --- dataset-only keys -------------------------------------------------------------------------
 EPISODE_SUCCESS: NestedKey = ("episode", "success")  # [S] bool

@@ -110,11 +110,17 @@ class DMPCInputs:
 @dataclasses.dataclass
 class BuildInfo:
     """Side products of building: ``origin [B,3]`` (the centring point), ``constant [B]`` (the dropped
-    migration constant), ``k_coll [B,M]`` (obstacle row steps, 1-based)."""
+    migration constant), ``k_coll [B,M]`` (obstacle row steps, 1-based), ``migration_offset [B,3P]``
+    (free response minus migration reference, centred: the migration residual at ``w = 0``)."""
 
     origin: torch.Tensor
     constant: torch.Tensor
     k_coll: torch.Tensor
+    migration_offset: torch.Tensor | None = None
+
+
+#: The five terms of the paper's objective, in the order of :func:`planned_terms` and the metrics.
+COST_TERMS = ("migration", "effort", "safe_agent", "safe_obstacle", "cohesion")
 
 
 @dataclasses.dataclass
@@ -290,7 +296,33 @@ def build_dmpc_qp(inputs: DMPCInputs, mats: DMPCMatrices) -> tuple[SoftQP, Build
         F=F, g=g, slack_linear=slack_linear, slack_quadratic=slack_quadratic,
         A=mats.Aeq.expand(B, -1, -1), b=b,
     )
-    return qp, BuildInfo(origin=origin, constant=constant, k_coll=k_coll)
+    return qp, BuildInfo(origin=origin, constant=constant, k_coll=k_coll, migration_offset=resid)
+
+
+def planned_terms(z: torch.Tensor, info: BuildInfo, mats: DMPCMatrices) -> torch.Tensor:
+    """``[B, 5]`` float64: each objective term of Eq. (obj) at the solution ``z [B, nz]`` over the
+    QP's own horizon (:data:`COST_TERMS` order; the migration term includes the constant the QP drops,
+    so the five sum to the objective + ``info.constant``; docs/dmpc.md §5).
+
+    migration ``q_mig Σ_τ ‖p(k+τ|k) − r_τ‖²`` (τ = 1..P), effort ``q_eft Σ_h ‖f̈(t_h)‖²`` (h = 0..P−1),
+    safe-agent ``Σ l_saf ε + q_saf ε²``, safe-obstacle ``Σ l_saf ζ + q_saf ζ²``, cohesion
+    ``Σ l_coh δ + q_coh δ²``.
+    """
+    c = mats.config
+    n_w = mats.layout.n_control
+    z = z.to(torch.float64)
+    w = z[:, :n_w]
+    slack = z[:, n_w:]
+    n_pair = c.n_neighbours * mats.layout.horizon
+    eps, delta, zeta = slack[:, :n_pair], slack[:, n_pair:2 * n_pair], slack[:, 2 * n_pair:]
+    migration = c.q_mig * (info.migration_offset + w @ mats.Phi.T).square().sum(-1)
+    effort = c.q_eft * (w @ mats.G2.T).square().sum(-1)
+
+    def penalty(x: torch.Tensor, linear: float, quadratic: float) -> torch.Tensor:
+        return (linear * x + quadratic * x.square()).sum(-1)
+
+    return torch.stack([migration, effort, penalty(eps, c.l_saf, c.q_saf), penalty(zeta, c.l_saf, c.q_saf),
+                        penalty(delta, c.l_coh, c.q_coh)], dim=-1)
 
 
 def plan_from_solution(

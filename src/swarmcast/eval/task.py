@@ -178,7 +178,7 @@ class ClosedLoopEval(L.LightningModule):
             return
         theirs = read_manifest(trained_on)["config"]
         mine = self._dm.manifest["config"]
-        for section in ("scenario", "dmpc", "model"):
+        for section in ("scenario", "dmpc", "model", "channel"):
             if config_hash(theirs.get(section, {})) != config_hash(mine.get(section, {})):
                 raise DatasetError(
                     f"{recipe} was trained on {trained_on}, whose {section} settings differ from "
@@ -201,12 +201,35 @@ class ClosedLoopEval(L.LightningModule):
     def sigma(self, cfg) -> float:
         return cfg.sensing.sigma if self.hparams.noise is None else float(self.hparams.noise)
 
+    def dataset_regime(self, cfg) -> dict[str, Any]:
+        """The communication regime the dataset was simulated in (its channel's neighbour count,
+        range, rule and lookahead, :func:`swarmcast.sim.comm.regime`)."""
+        from swarmcast.core.registry import instantiate
+        from swarmcast.sim.comm import regime
+
+        channel = instantiate(cfg.channel, "channels", role="channel", where="dataset channel",
+                              defaults={"n_neighbours": cfg.dmpc.n_neighbours})
+        return regime(channel) or {"n_neighbours": cfg.dmpc.n_neighbours}
+
     def build_transforms(self, cfg) -> list:
-        """Sensing and channel transforms of this cell (built once up front to fail early)."""
+        """Sensing and channel transforms of this cell (built once up front to fail early). Channel
+        arguments the cell leaves out take the dataset's regime; a cell that sets another value is
+        refused (mixing regimes), naming both values."""
+        from swarmcast.sim.comm import regime
         from swarmcast.sim.rollout import build_transforms
 
-        return build_transforms(self.sigma(cfg), cfg.sensing.component(), self.channel_specs(cfg),
-                                {"n_neighbours": cfg.dmpc.n_neighbours})
+        expected = self.dataset_regime(cfg)
+        transforms = build_transforms(self.sigma(cfg), cfg.sensing.component(), self.channel_specs(cfg), expected)
+        for n, channel in enumerate(transforms[1:]):
+            mine = regime(channel)
+            for name, value in (mine or {}).items():
+                if name in expected and value != expected[name] and not (
+                        name == "lookahead" and expected.get("neighbour_rule") == "nearest" == mine["neighbour_rule"]):
+                    raise ConfigError(
+                        f"model.channels[{n}] ({type(channel).__name__}): {name} = {value!r} but dataset "
+                        f"{self._dm.dataset} was simulated with {name} = {expected[name]!r}; a cell cannot mix "
+                        f"regimes: drop {name} from the cell or evaluate on a dataset simulated with it")
+        return transforms
 
     def cell_hash(self) -> str:
         """What determines this cell's episodes (recipe content, weights' files, channel, noise …)."""
@@ -277,7 +300,8 @@ class ClosedLoopEval(L.LightningModule):
         env, policy = build_rollout(
             scenarios, cfg.simulation.steps, predictor, model=cfg.model, dmpc=cfg.dmpc, sigma=self.sigma(cfg),
             sensing=cfg.sensing.component(), channels=self.channel_specs(cfg), controller=cfg.controller,
-            backend=self.hparams.backend, solver_options=cfg.simulation.solver_options, probes=[probe])
+            backend=self.hparams.backend, solver_options=cfg.simulation.solver_options, probes=[probe],
+            channel_defaults=self.dataset_regime(cfg))
         torch.manual_seed(int(seeds[0]))  # sampled VAE messages: reproducible per batch
         rollout = run_episodes(env, policy, cfg.simulation.steps)
         episodes = to_episodes(rollout, scenarios, MetricsConfig.from_dmpc(cfg.dmpc))

@@ -23,10 +23,17 @@ with age 1. Subclasses shape the link with three hooks, all optional:
 Random channels draw from their own per-scenario stream (:func:`channel_generator`), so a
 scenario's deliveries depend only on its seed, never on which scenarios share its batch.
 
-Neighbour selection (``neighbour_rule``): ``nearest`` is the paper's K nearest by sensed position;
-``closest_approach`` (default) ranks drones by their constant-velocity closest approach within
-``lookahead`` seconds (sensed positions, velocities): in a dense swarm a drone closing fast from the
-5th rank otherwise enters the neighbour set too late to be avoided under the 1 m/s² bound.
+Neighbour selection (``neighbour_rule``): ``nearest`` (default) is the paper's "nearest up to four
+UAVs within a given range": the K nearest by sensed position within ``comm_range``
+(:data:`COMM_RANGE` = 5 m by default, docs/dmpc.md §9); ``closest_approach`` ranks drones by their
+constant-velocity closest approach within ``lookahead`` seconds (the compact regime's variant: in a
+dense swarm a drone closing fast from the 5th rank otherwise enters the neighbour set too late to be
+avoided under the 1 m/s² bound). A drone with no drone in range has no neighbour (its slots are
+empty); that is allowed and counted by the metrics.
+
+The four arguments ``n_neighbours, comm_range, neighbour_rule, lookahead`` are the channel's
+*regime* (:func:`regime`): a dataset simulated in one regime can only be evaluated with channels of
+the same regime.
 
 Example:
     >>> from swarmcast.sim.comm import MessageChannel
@@ -52,6 +59,12 @@ from swarmcast.core.contracts import Channel
 from swarmcast.sim.neighbours import gather_agents, nearest_neighbours
 
 _MAX_AGE = 10_000
+#: Default communication range, m. Twice the cohesion radius r_coh = 2.5 m: a neighbour that drifts
+#: past r_coh stays in range while the cohesion rows pull it back, and the spread start's farthest
+#: 4th-nearest neighbour (≈ 4.2 m in 50 draws) is in range at k = 0 (docs/dmpc.md §9).
+COMM_RANGE = 5.0
+#: The constructor arguments that make a channel's communication graph (see :func:`regime`).
+REGIME_ARGS = ("n_neighbours", "comm_range", "neighbour_rule", "lookahead")
 # Root spawn key of the channel streams under a scenario seed: far from the scenario's own streams
 # (0, 1, 2 in swarmcast.sim.scenario), one child per channel name.
 _CHANNEL_STREAM = zlib.crc32(b"swarmcast.channel")
@@ -100,8 +113,8 @@ class MessageChannel(Channel):
     def __init__(
         self,
         n_neighbours: int = 4,
-        comm_range: float = math.inf,
-        neighbour_rule: Literal["nearest", "closest_approach"] = "closest_approach",
+        comm_range: float = COMM_RANGE,
+        neighbour_rule: Literal["nearest", "closest_approach"] = "nearest",
         lookahead: float = 1.6,
     ) -> None:
         super().__init__(in_keys=[keys.AGENT_POS_MEASURED, keys.AGENT_VEL, keys.AGENT_MASK, keys.AGENT_PREV_PLAN,
@@ -193,6 +206,14 @@ class MessageChannel(Channel):
             shape=(S,), device=dev,
         )
         return observation_spec
+
+
+def regime(channel: object) -> dict[str, object] | None:
+    """``{n_neighbours, comm_range, neighbour_rule, lookahead}`` of a :class:`MessageChannel`
+    (``None`` for other transforms, e.g. the sensing model)."""
+    if not isinstance(channel, MessageChannel):
+        return None
+    return {name: getattr(channel, name) for name in REGIME_ARGS}
 
 
 def gather_neighbour_states(td: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:

@@ -5,11 +5,18 @@ Everything is computed from an episode TensorDict in the dataset layout (batch `
     reads  ("agents","pos") [S,T+1,N,3] true positions, ("agents","mask") [S,N],
            ("agents","reference") [S,T,N,3,3] (ρ2 = executed reference acceleration f̈ᵏ(0)),
            ("scenario","goal") [S,3], ("scenario","obstacle_center"|"obstacle_axes") [S,M,3],
-           optionally ("qp","planned_cost") [S,T,N]
+           optionally ("agents","vel") [S,T+1,N,3], ("agents","control_points") [S,T,N,54],
+           ("agents","neighbours") [S,T,N,K] (comm graph), ("qp","planned_cost") [S,T,N],
+           ("qp","planned_terms") [S,T,N,5]
 
-Costs are summed over steps k = 1..T (positions) or 0..T-1 (effort, the executed input) and
-drones. Neighbour sets for the pair terms are each drone's K nearest real drones by true
-position at step k. Distances follow Swarmlab: min / mean / max over the directed neighbour pairs.
+Two accountings of the paper's five costs (docs/dmpc.md §5). *Incurred* (the headline, what the
+executed motion costs): summed over steps k = 1..T (positions) or 0..T-1 (effort, the executed
+input) and drones; the pair terms use each drone's K nearest real drones by true position at step
+k. *Planned*: the QP's own terms over its 16-sample horizon at each solution (``planned_<term>``).
+Two more effort accountings are reported to compare magnitudes with the paper: ``effort_drone``
+(the drone's own acceleration Δv/ΔT) and ``effort_fine`` (the executed reference acceleration sampled
+every ``effort_substep`` s inside each step, as a simulator integrating at a finer rate would add it
+up). Distances follow Swarmlab: min / mean / max over the directed neighbour pairs.
 
 Example:
     >>> from swarmcast.sim.metrics import MetricsConfig
@@ -25,9 +32,11 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 
 from swarmcast.core import keys
+from swarmcast.sim.bezier import PlanLayout, evaluate
 from swarmcast.sim.geometry import ellipsoid_closest_point
 from swarmcast.sim.neighbours import nearest_neighbours
 
+#: The paper's five costs, in the order of ``("qp","planned_terms")``.
 COST_NAMES = ("migration", "effort", "safe_agent", "safe_obstacle", "cohesion")
 
 
@@ -47,6 +56,8 @@ class MetricsConfig:
     collision_scaling: tuple[float, float, float] = (1.0, 1.0, 2.0)
     n_neighbours: int = 4
     goal_tolerance: float = 1.0
+    dt: float = 0.2
+    effort_substep: float = 0.01
 
     @staticmethod
     def from_dmpc(dmpc_config: object, **overrides: float) -> MetricsConfig:
@@ -134,18 +145,51 @@ def episode_metrics(episodes: TensorDictBase, config: MetricsConfig | None = Non
         "min_distance_t": d_min_t, "avg_distance_t": d_avg_t, "max_distance_t": d_max_t,
         "min_obstacle_distance_t": obs_min_t,
     }
-    if keys.QP_PLANNED_COST in episodes.keys(include_nested=True):
+    present = set(episodes.keys(include_nested=True))
+    if keys.QP_PLANNED_COST in present:
         planned = episodes[keys.QP_PLANNED_COST].to(torch.float64)
         out["planned_total"] = torch.where(mask[:, None], torch.nan_to_num(planned), 0.0).sum((1, 2))
+    if keys.QP_PLANNED_TERMS in present:
+        terms = torch.nan_to_num(episodes[keys.QP_PLANNED_TERMS].to(torch.float64)) * m[..., None]
+        for n, name in enumerate(COST_NAMES):
+            out[f"planned_{name}"] = terms[..., n].sum((1, 2))
+    out.update(_effort_accountings(episodes, c, m, present))
+    if keys.AGENT_NEIGHBOURS in present:
+        comm = (episodes[keys.AGENT_NEIGHBOURS] >= 0).sum(-1).to(torch.float64) * m  # [S,T,N]
+        steps = m.expand_as(comm).sum((1, 2)).clamp_min(1)
+        out["comm_neighbours"] = comm.sum((1, 2)) / steps
+        several = (mask.sum(-1) > 1)[:, None, None]
+        out["isolated_steps"] = ((comm == 0) & (m > 0) & several).sum((1, 2)).to(torch.float64)
     return TensorDict(out, batch_size=[S])
+
+
+def _effort_accountings(episodes: TensorDictBase, c: MetricsConfig, m: torch.Tensor, present: set) -> dict:
+    """``effort_drone`` and ``effort_fine`` (see the module docstring), when the episodes carry their inputs."""
+    out = {}
+    if keys.AGENT_VEL in present:
+        vel = episodes[keys.AGENT_VEL].to(torch.float64)  # [S,T+1,N,3]
+        accel = (vel[:, 1:] - vel[:, :-1]) / c.dt
+        out["effort_drone"] = (c.q_eft * accel.square().sum(-1) * m).sum((1, 2))
+    if keys.AGENT_CONTROL_POINTS in present:
+        w = episodes[keys.AGENT_CONTROL_POINTS].to(torch.float64)  # [S,T,N,54] decided at k, run over [t_k, t_k+ΔT)
+        n_sub = max(1, round(c.dt / c.effort_substep))
+        t = torch.arange(n_sub, dtype=torch.float64) * (c.dt / n_sub)
+        a = evaluate(w, PlanLayout(dt=c.dt), t, order=2)  # [S,T,N,n_sub,3]
+        out["effort_fine"] = (c.q_eft * a.square().sum(-1).sum(-1) * m).sum((1, 2))
+    return out
 
 
 def summarise(metrics: TensorDictBase) -> dict[str, float]:
     """Scenario means (and worst cases) of the per-episode metrics, as plain floats for logging."""
     out: dict[str, float] = {}
-    for name in (*COST_NAMES, "total", "planned_total"):
+    names = (*COST_NAMES, "total", "planned_total", *(f"planned_{n}" for n in COST_NAMES), "effort_drone",
+             "effort_fine")
+    for name in names:
         if name in metrics.keys():
             out[f"cost/{name}"] = float(metrics[name].mean()) / 1e5
+    if "comm_neighbours" in metrics.keys():
+        out["comm/neighbours"] = float(metrics["comm_neighbours"].mean())
+        out["comm/isolated_steps"] = float(metrics["isolated_steps"].sum())
     for name in ("min_distance", "avg_distance", "max_distance", "min_distance_e", "min_obstacle_distance"):
         out[f"distance/{name}"] = float(metrics[name].mean())
     out["distance/min_distance_worst"] = float(metrics["min_distance"].min())

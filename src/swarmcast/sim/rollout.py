@@ -41,6 +41,7 @@ EPISODE_STEP_KEYS: tuple[tuple[str, ...], ...] = (
     keys.QP_ITERATIONS,
     keys.QP_PRIMAL_RESIDUAL,
     keys.QP_PLANNED_COST,
+    keys.QP_PLANNED_TERMS,
 )
 EPISODE_STATIC_KEYS: tuple[tuple[str, ...], ...] = (
     keys.SCENARIO_SEED, keys.SCENARIO_N_AGENTS, keys.SCENARIO_GOAL, keys.OBSTACLE_CENTER,

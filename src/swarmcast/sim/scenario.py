@@ -64,8 +64,10 @@ class ScenarioConfig:
         min_spacing: Poisson-disk spacing of the initial positions, m.
         obstacle_inflation: starts keep at least this signed distance from every obstacle, m.
         goal: migration point ``p_mig``, m.
-        init: ``bridson_compact`` (Bridson's algorithm grown from one uniform seed point, first ``n``
-            points kept: a compact cluster) or ``dart`` (dart throwing: spread over the box).
+        init: ``dart`` (default, the paper's "Poisson disk sampling within the start space": dart
+            throwing, spread over the whole box) or ``bridson_compact`` (Bridson's algorithm grown from
+            one uniform seed point, first ``n`` points kept: a compact cluster inside r_coh, the
+            "compact" regime variant; docs/dmpc.md §6).
         bridson_candidates: candidates per active point in Bridson's algorithm (his ``k``).
         max_dart_tries: candidate budget of dart throwing and of the Bridson seed point.
         padding_depth, padding_spacing: padded drone ``j`` sits at ``(0, padding_spacing * j,
@@ -85,7 +87,7 @@ class ScenarioConfig:
     min_spacing: float = 0.7
     obstacle_inflation: float = 0.3
     goal: Vec3 = (18.0, 0.0, 0.0)
-    init: InitMode = "bridson_compact"
+    init: InitMode = "dart"
     bridson_candidates: int = 30
     max_dart_tries: int = 20000
     padding_depth: float = 1000.0

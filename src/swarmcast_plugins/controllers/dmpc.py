@@ -11,7 +11,9 @@ failures, hovers), and the failure is recorded in ``("agents","qp_status")``::
     writes  ("agents","plan") [S,N,P,3] m, ("agents","next_reference") [S,N,3,3],
             ("agents","control_points") [S,N,54] (last successful, world frame, float64),
             ("agents","qp_status") [S,N], ("agents","fail_streak") [S,N],
-            ("qp","iterations") [S,N], ("qp","primal_residual") [S,N], ("qp","planned_cost") [S,N]
+            ("qp","iterations") [S,N], ("qp","primal_residual") [S,N], ("qp","planned_cost") [S,N],
+            ("qp","planned_terms") [S,N,5] (migration, effort, safe-agent, safe-obstacle, cohesion over
+            the horizon at the solution; NaN for a failed QP)
 
 Example:
     >>> from swarmcast_plugins.controllers.dmpc import DMPC
@@ -35,6 +37,7 @@ from swarmcast.dmpc.problem import (
     DMPCMatrices,
     build_dmpc_qp,
     plan_from_solution,
+    planned_terms,
     reference_at,
 )
 from swarmcast.qp import Backend, QPStatus, solve_soft
@@ -60,7 +63,7 @@ class DMPC(Controller):
         keys.AGENT_CONTROL_POINTS, keys.AGENT_FAIL_STREAK, keys.AGENT_MASK, keys.AGENT_NEIGHBOURS,
         keys.PRED_MEAN, keys.SCENARIO_GOAL, keys.OBSTACLE_CENTER, keys.OBSTACLE_AXES,
     ]
-    out_keys = [*CONTROLLER_OUT_KEYS, keys.QP_ITERATIONS, keys.QP_PRIMAL_RESIDUAL, PLANNED_COST]
+    out_keys = [*CONTROLLER_OUT_KEYS, keys.QP_ITERATIONS, keys.QP_PRIMAL_RESIDUAL, PLANNED_COST, keys.QP_PLANNED_TERMS]
 
     def __init__(
         self,
@@ -131,6 +134,10 @@ class DMPC(Controller):
         out_w = td[keys.AGENT_CONTROL_POINTS].clone().double()
         out_w[sel] = w
         planned = sol.objective.detach() + info.constant
+        terms = planned_terms(sol.x.detach(), info, mats)
+        full_terms = torch.full((S, N, terms.shape[-1]), float("nan"), dtype=torch.float64, device=mask.device)
+        full_terms[sel] = torch.where(ok[:, None], terms, float("nan"))
+        td.set(keys.QP_PLANNED_TERMS, full_terms)
         results = {
             keys.AGENT_PLAN: out_plan, keys.AGENT_NEXT_REFERENCE: out_ref, keys.AGENT_CONTROL_POINTS: out_w,
             keys.AGENT_QP_STATUS: (sol.status, torch.int64), keys.AGENT_FAIL_STREAK: (streak, torch.int64),
