@@ -7,14 +7,17 @@ simulation:
   splits: {train: 300, test: 50}
   shard_size: 5
   backend: condensed
-scenario:
-  n_agents_range: [6, 14]
-  init: bridson_compact
 sensing:
   sigma: 0.004
-channel: {class_path: Ideal}
-predictor: {class_path: Oracle}
 output_dir: datasets/paper
 tracking:
   experiment: swarmcast-simulate
   run_name: paper-oracle
+# The paper's regime (docs/dmpc.md §6, §9): Poisson-disk starts spread over the whole start box
+# (init: dart) and each drone's nearest up to 4 drones within a 5 m communication range.
+scenario:
+  n_agents_range: [6, 14]
+  init: dart
+channel:
+  class_path: Ideal
+  init_args: {neighbour_rule: nearest, comm_range: 5.0}

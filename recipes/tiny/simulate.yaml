@@ -5,10 +5,16 @@ simulation:
   splits: {train: 2, test: 1}
   shard_size: 1
   backend: condensed
-scenario:
-  n_agents_range: [6, 8]
 sensing:
   sigma: 0.004
 output_dir: datasets/tiny
 tracking:
   run_name: tiny-oracle
+# The paper's regime (docs/dmpc.md §6, §9): Poisson-disk starts spread over the whole start box
+# (init: dart) and each drone's nearest up to 4 drones within a 5 m communication range.
+scenario:
+  n_agents_range: [6, 8]
+  init: dart
+channel:
+  class_path: Ideal
+  init_args: {neighbour_rule: nearest, comm_range: 5.0}

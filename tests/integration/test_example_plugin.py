@@ -1,6 +1,8 @@
 """The example plugin package (``examples/swarmcast-example-plugins``) installs for real and swarmcast
 finds it through its entry points: ``swarmcast plugins list``, the registry, the contract checks, a
-training recipe naming it by short ``class_path``, and every Python snippet of ``docs/plugins.md``.
+training recipe naming it by short ``class_path``, every Python snippet of ``docs/plugins.md``, and,
+end to end, its message predictor fused with its prior: trained by ``swarmcast fit`` and flown by a
+``swarmcast sweep`` cell over its random channel.
 
 The package is built from a copy of its folder (a setuptools build writes ``build/`` and
 ``*.egg-info`` next to the sources) and installed with ``pip --target`` into a temporary folder;
@@ -9,6 +11,8 @@ the checks run in subprocesses with that folder on ``PYTHONPATH``, so the projec
 
 from __future__ import annotations
 
+import json
+import math
 import os
 import re
 import shutil
@@ -26,7 +30,9 @@ REPO = Path(__file__).resolve().parents[2]
 EXAMPLE = REPO / "examples" / "swarmcast-example-plugins"
 DOCS = REPO / "docs" / "plugins.md"
 DIST = "swarmcast-example-plugins"
-PLUGINS = {"DampedVelocity": ("predictors", "damped_velocity"), "RangeLimited": ("channels", "range_limited")}
+PLUGINS = {"DampedVelocity": ("predictors", "damped_velocity"), "LinearCodec": ("predictors", "linear_codec"),
+           "RangeLimited": ("channels", "range_limited"), "DistanceLoss": ("channels", "distance_loss")}
+FUSION_CELL = "fusion over DistanceLoss"
 
 
 def _install(source: Path, target: Path) -> None:
@@ -85,7 +91,11 @@ def test_registry_resolves_and_contract_checks_pass(site: Path, tmp_path: Path) 
             assert (record.distribution, record.version, record.status) == ({DIST!r}, "0.1.0", "ok"), record
         check_predictor(registry("predictors").get("DampedVelocity"))
         check_predictor(registry("predictors").get("DampedVelocity"), {{"learn_tau": False}})
+        check_predictor(registry("predictors").get("LinearCodec"))
+        check_predictor(registry("predictors").get("BayesFusion"),
+                        {{"prior": {{"class_path": "DampedVelocity"}}, "observation": {{"class_path": "LinearCodec"}}}})
         check_channel(registry("channels").get("RangeLimited"))
+        check_channel(registry("channels").get("DistanceLoss"))
         print("contract ok")
     """)
     assert "contract ok" in _run(site, [sys.executable, "-c", script], cwd=tmp_path)
@@ -113,3 +123,50 @@ def test_docs_python_snippets_run(site: Path, tmp_path: Path) -> None:
         print("docs ok")
     """)
     assert "docs ok" in _run(site, [sys.executable, "-c", script, *blocks], cwd=tmp_path)
+
+
+def _mlflow_tags(runs: Path, cell: str) -> dict[str, str]:
+    """Tags of the sweep's latest child run of ``cell`` in ``runs/mlflow.db``."""
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient(tracking_uri=f"sqlite:///{runs.resolve() / 'mlflow.db'}")
+    experiment = client.get_experiment_by_name("swarmcast-eval")
+    assert experiment is not None, f"no MLflow experiment swarmcast-eval in {runs}"
+    found = client.search_runs([experiment.experiment_id], filter_string=f"tags.cell = '{cell}'",
+                               order_by=["attributes.start_time DESC"], max_results=1)
+    assert found, f"no MLflow run tagged cell = {cell!r}"
+    return dict(found[0].data.tags)
+
+
+def test_external_message_predictor_fits_and_runs_in_a_sweep_cell(site: Path, tmp_path: Path) -> None:
+    """An external message predictor (LinearCodec) fused with an external prior (DampedVelocity) by
+    swarmcast's BayesFusion is trained by ``swarmcast fit`` and flown in a ``swarmcast sweep`` cell over an
+    external random channel (DistanceLoss), next to the DMPC reference: the recipes name all three by
+    their entry-point names and nothing in swarmcast knows them."""
+    work = tmp_path / "work"
+    work.mkdir()
+    _run(site, [*_swarmcast(), "simulate", "--config", str(REPO / "recipes" / "tiny" / "simulate.yaml"),
+                "--out", "datasets/tiny"], cwd=work, timeout=600)
+    shutil.copytree(EXAMPLE / "recipes", work / "recipes")
+
+    _run(site, [*_swarmcast(), "fit", "--config", "recipes/fusion_linear.yaml"], cwd=work)
+    assert (work / "runs" / "checkpoints" / "fusion_linear" / "best.ckpt").is_file()
+
+    _run(site, [*_swarmcast(), "sweep", "--config", "recipes/sweep_distance_loss.yaml"], cwd=work, timeout=600)
+    summaries = {}
+    for path in sorted((work / "runs" / "eval" / "example" / "cells").glob("*/summary.json")):
+        summary = json.loads(path.read_text())
+        summaries[summary["tags"]["cell"]] = summary
+    assert set(summaries) == {"DMPC", FUSION_CELL}, sorted(summaries)
+    for cell, summary in summaries.items():
+        metrics = summary["metrics"]
+        bad = {k: v for k, v in metrics.items() if not math.isfinite(v)}
+        assert metrics and not bad, f"{cell}: non-finite metrics {bad}"
+        assert metrics["episode/count"] == 1, (cell, metrics["episode/count"])
+
+    tags = {**_mlflow_tags(work / "runs", FUSION_CELL), **summaries[FUSION_CELL]["tags"]}
+    assert tags["predictor"] == "BayesFusion", tags
+    assert tags["latent_dim"] == "12", tags
+    assert "DistanceLoss" in tags["channel"], tags
+    assert tags["loss"] == "l2", tags  # trained by the recipe (the KKT loss would say kkt)
+    assert _mlflow_tags(work / "runs", "DMPC")["predictor"] == "Oracle"

@@ -41,6 +41,8 @@ def dataset_dir(tmp_path_factory):
     cfg.simulation.steps = STEPS
     cfg.simulation.splits = {"train": 2, "test": 1}
     cfg.simulation.shard_size = 2
+    # An unlimited range: every drone has its 4 neighbour slots filled, which the checks below count on.
+    cfg.channel.init_args = {"comm_range": float("inf")}
     cfg.tracking.enabled = False
     cfg.output_dir = str(tmp_path_factory.mktemp("features") / "ds")
     run_simulate(cfg, show_progress=False)
@@ -138,7 +140,7 @@ def test_swarm_history_is_every_other_real_drone_in_id_order(episodes, samples, 
 
 def test_graph_nodes_are_the_targets_comm_neighbours(episodes, samples, probe):
     """Nodes 1..4 are j's communication neighbours at each history step (the channel's rule, stored in
-    the dataset); with the default closest-approach rule they are all within the nearest few."""
+    the dataset: the nearest drones by sensed position)."""
     pm, n_agents = episodes[keys.AGENT_POS_MEASURED], episodes[keys.SCENARIO_N_AGENTS]
     stored = episodes[keys.AGENT_NEIGHBOURS]
     ids = graph_node_ids(episodes, samples[keys.SAMPLE_INDEX], CFG)
@@ -205,7 +207,7 @@ def test_prev_pred_is_the_realigned_previous_plan(episodes, samples):
         origin = pm[s, k, j]
         if was_neighbour and b % 7 == 0:
             prev = plan[s, k - 1, j]
-            expected = torch.cat([prev[1:], (2 * prev[-1] - prev[-2])[None]]) - origin
+            expected = torch.cat([prev[1:], prev[-1:]]) - origin  # the one shift rule: hold the last sample
             torch.testing.assert_close(mean[b], expected / S_P, atol=1e-6, rtol=0)
         elif not was_neighbour:  # cold start: constant velocity from the last sensed step
             v = (pm[s, k, j] - pm[s, max(k - 1, 0), j]) / CFG.dt

@@ -30,6 +30,8 @@ from swarmcast.core import keys
 from swarmcast.core.config import from_mapping
 from swarmcast.data.features import (
     EPISODE_KEYS,
+    REPLAY_PREV_MEAN,
+    REPLAY_PREV_VALID,
     FeatureConfig,
     add_prev_pred_noise,
     build_features,
@@ -88,7 +90,7 @@ class PredictionSamples(Dataset):
             batch = self.features[rows]  # a copy: the noise below never touches the stored features
         else:
             batch = build_features(self.episodes, self.index[rows], self.config)
-        if self.augment:
+        if self.augment and REPLAY_PREV_MEAN not in self.episodes.keys(include_nested=True):
             add_prev_pred_noise(batch, self.config, self._noise_generator())
         if self.kkt:
             batch.set("kkt", kkt_entries(self.episodes, self.index[rows], self.config))
@@ -230,7 +232,7 @@ class PredictionDataModule(L.LightningDataModule):
 
     def _load(self, split: str) -> TensorDict:
         episodes = load_episodes(self.dataset, split, successful_only=self.successful_only)
-        extra = KKT_EPISODE_KEYS if self.kkt else ()
+        extra = KKT_EPISODE_KEYS if self.kkt else (keys.AGENT_POS,)  # AGENT_POS: the replay's hover start
         return episodes.select(*EPISODE_KEYS, *extra, keys.SCENARIO_SEED).to_tensordict()
 
     def _check(self, manifest: dict[str, Any], episodes: TensorDictBase) -> None:
@@ -342,6 +344,28 @@ class PredictionDataModule(L.LightningDataModule):
 
     def predict_dataloader(self) -> DataLoader:
         return self._loader("test", shuffle=False)
+
+    def replay_previous_predictions(self, predictor: Any, splits: tuple[str, ...] = ("train", "val")) -> None:
+        """Replace the ``("prev_pred", ·)`` inputs of ``splits`` by ``predictor``'s own previous
+        predictions, replayed over their episodes as the closed loop runs it
+        (:func:`swarmcast.eval.replay.replay_previous_predictions`); pre-built features are rebuilt."""
+        from swarmcast.eval.replay import replay_previous_predictions
+
+        if not self._sets:
+            raise RuntimeError("call setup() before replaying previous predictions")
+        done: dict[int, TensorDictBase] = {}
+        for name in splits:
+            ds = self._sets[name]
+            key = id(ds.episodes)
+            if key not in done:
+                replay = replay_previous_predictions(predictor, ds.episodes, self.features)
+                for entry in (REPLAY_PREV_MEAN, REPLAY_PREV_VALID):
+                    ds.episodes.set(entry, replay.get(entry))
+                done[key] = ds.episodes
+            if ds.features is not None:
+                rebuilt = build_features(ds.episodes, ds.index, self.features)
+                for entry in (keys.PREV_PRED_MEAN, keys.PREV_PRED_VALID):
+                    ds.features.set(entry, rebuilt.get(entry))
 
     def dmpc_config(self):
         """The dataset's DMPC problem (:class:`~swarmcast.dmpc.problem.DMPCConfig`): the KKT loss

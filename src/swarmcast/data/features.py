@@ -9,7 +9,14 @@ of ≈8.7 kB each, so callers that cannot hold them all build per chunk (:func:`
 or per batch from the index (``swarmcast.data.datamodule``).
 
 Frames (``keys`` "target frame"): world axes, origin ``o = p̂_j(k)`` (sensed), positions
-``(p − o) / S_P``, velocities ``/ S_V``. The sender's VAE input ``("sender","plan")`` uses the same
+``(p − o) / S_P``, velocities ``/ S_V``.
+
+The previous-prediction input ``("prev_pred", ·)`` is, by default, ``j``'s true previous plan
+re-aligned with the one shift rule of the framework (:func:`swarmcast.sim.bezier.shift_plan`, which
+holds the last sample, as the closed loop does). When the episodes carry the predictor's *own*
+previous predictions (``("replay","prev_mean"|"prev_valid")`` per ego and neighbour slot, written by
+:func:`swarmcast.eval.replay.replay_previous_predictions`), those are used instead: the input the
+closed loop feeds at the same episode and step. The sender's VAE input ``("sender","plan")`` uses the same
 sensed origin (j's DMPC plans from its sensed position too, so that is what j knows of itself),
 and ``("message","origin") = o`` is the origin the receiver adds back for a fresh message.
 
@@ -30,7 +37,13 @@ from tensordict import TensorDict, TensorDictBase
 
 from swarmcast.core import keys
 from swarmcast.core.keys import S_P, S_V, NestedKey
+from swarmcast.nn.blocks import constant_velocity_offsets
+from swarmcast.sim.bezier import shift_plan
 
+#: The predictor's own previous predictions replayed over the episodes (world frame, m), per
+#: (scenario, step k, ego i, neighbour slot): what i fed its predictor for that slot's j at k.
+REPLAY_PREV_MEAN: NestedKey = ("replay", "prev_mean")  # [S, T, N, K, P, 3]
+REPLAY_PREV_VALID: NestedKey = ("replay", "prev_valid")  # [S, T, N, K] bool
 #: Episode keys the builder reads (select them to drop the rest of a dataset from memory).
 EPISODE_KEYS: tuple[NestedKey, ...] = (
     keys.AGENT_MASK, keys.AGENT_POS_MEASURED, keys.AGENT_PLAN, keys.AGENT_NEIGHBOURS,
@@ -240,14 +253,24 @@ def build_features(
 
     target_plan = _take(plan_f, (base + k) * N + j)  # [B,P,3] world
 
-    # Previous plan U_j^{k-1} shifted to k; i held a prediction of j only if j was its neighbour.
-    km1 = (k - 1).clamp_min(0)
-    prev = _take(plan_f, (base + km1) * N + j)
-    prev = torch.cat([prev[:, 1:], 2 * prev[:, -1:] - prev[:, -2:-1]], dim=1)
-    prev_valid = (k > 0) & (_take(nbr_f, (base + km1) * N + i) == j[:, None]).any(-1)
     # Invalid (cold start): the constant-velocity extrapolation the query module falls back to.
-    vel = (target_hist[:, -1] - target_hist[:, -2]) * S_P / config.dt  # m/s, 0 at k = 0
-    cv = vel[:, None, :] * (torch.arange(P, dtype=torch.float32) * config.dt)[None, :, None] / S_P
+    cv = constant_velocity_offsets(target_hist, P)
+    if REPLAY_PREV_MEAN in episodes.keys(include_nested=True):
+        # The predictor's own previous prediction, as the closed loop fed it (slot of j among i's neighbours).
+        K = nbr.shape[-1]
+        now = _take(nbr_f, (base + k) * N + i)  # [B,K]
+        match = now == j[:, None]
+        slot = match.to(torch.int8).argmax(-1)
+        rows = ((base + k) * N + i) * K + slot
+        replay_mean = episodes.get(REPLAY_PREV_MEAN).to(torch.float32).reshape(-1, P, 3)
+        replay_valid = episodes.get(REPLAY_PREV_VALID).reshape(-1)
+        prev_valid = match.any(-1) & torch.index_select(replay_valid, 0, rows)
+        prev = torch.index_select(replay_mean, 0, rows)
+    else:
+        # Previous plan U_j^{k-1} shifted to k; i held a prediction of j only if j was its neighbour.
+        km1 = (k - 1).clamp_min(0)
+        prev = shift_plan(_take(plan_f, (base + km1) * N + j), 1)
+        prev_valid = (k > 0) & (_take(nbr_f, (base + km1) * N + i) == j[:, None]).any(-1)
     prev_mean = torch.where(prev_valid[:, None, None], rel(prev), cv)
 
     out = TensorDict({
@@ -269,7 +292,7 @@ def build_features(
     }, batch_size=[B])
     if config.include_goal:
         out.set(keys.CONTEXT_GOAL, rel(episodes.get(keys.SCENARIO_GOAL).to(torch.float32)[s]))
-    if generator is not None:
+    if generator is not None and REPLAY_PREV_MEAN not in episodes.keys(include_nested=True):
         add_prev_pred_noise(out, config, generator)
     return out
 

@@ -21,7 +21,8 @@ from typing import Any
 
 from tensordict import TensorDict
 
-from swarmcast.core.config import ConfigError, config_hash, from_mapping, load_yaml, to_mapping
+from swarmcast.core.config import ConfigError, config_hash, from_mapping, to_mapping
+from swarmcast.core.recipes import load_recipe
 from swarmcast.dmpc.problem import DMPCConfig
 from swarmcast.qp.solve import Backend
 from swarmcast.sim.dynamics import ModelConfig
@@ -142,7 +143,7 @@ def load_simulate_config(
 
     ``scenarios`` sets the size of the first split (``train``); the other splits keep theirs.
     """
-    data = load_yaml(path) if path is not None else {}
+    data = load_recipe(path) if path is not None else {}
     cfg = from_mapping(SimulateConfig, data)
     if out is not None:
         cfg.output_dir = out

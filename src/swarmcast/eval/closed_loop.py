@@ -31,7 +31,10 @@ Keys::
             ("scenario","obstacle_center"|"obstacle_axes") [S,M,3] m, ("scenario","goal") [S,3] m,
             ("step_count",) [S,1] (0 = reset: the window restarts)
     writes  ("pred","mean") [S,N,K,P,3] m world, ("pred","std") [S,N,K,P,3] m (zeros on empty slots),
-            ("pred","fallback") [S,N,K] bool (a non-finite prediction was replaced by constant velocity)
+            ("pred","fallback") [S,N,K] bool (a non-finite prediction was replaced by constant velocity),
+            ("pred","prev_input") [S,N,K,P,3] m world and ("pred","prev_input_valid") [S,N,K] bool: the
+            previous-prediction input fed to the predictor (training replays the same, see
+            :mod:`swarmcast.eval.replay`)
 
 Example:
     >>> from swarmcast.core.registry import role_class
@@ -52,6 +55,8 @@ from swarmcast.nn.blocks import constant_velocity_offsets
 from swarmcast.sim.bezier import shift_plan
 
 PRED_FALLBACK = ("pred", "fallback")  # [S,N,K] bool, closed loop only
+PRED_PREV_INPUT = ("pred", "prev_input")  # [S,N,K,P,3] m world: the previous prediction fed for each slot
+PRED_PREV_VALID = ("pred", "prev_input_valid")  # [S,N,K] bool: a real previous prediction (else constant velocity)
 
 
 class ClosedLoopPredictor(Predictor):
@@ -69,7 +74,7 @@ class ClosedLoopPredictor(Predictor):
     in_keys = [keys.AGENT_POS_MEASURED, keys.AGENT_MASK, keys.AGENT_NEIGHBOURS, keys.MSG_RECEIVED,
                keys.MSG_AGE, keys.MSG_VALID, keys.OBSTACLE_CENTER, keys.OBSTACLE_AXES, keys.SCENARIO_GOAL,
                keys.STEP_COUNT]
-    out_keys = [keys.PRED_MEAN, keys.PRED_STD, PRED_FALLBACK]
+    out_keys = [keys.PRED_MEAN, keys.PRED_STD, PRED_FALLBACK, PRED_PREV_INPUT, PRED_PREV_VALID]
 
     def __init__(self, predictor: Predictor, features: FeatureConfig | None = None, fresh_age: int = 1,
                  max_message_age: int = 8) -> None:
@@ -149,6 +154,8 @@ class ClosedLoopPredictor(Predictor):
         mean_out = torch.zeros(S, N, K, P, 3, device=nbr.device)
         std_out = torch.zeros_like(mean_out)
         fallback = torch.zeros(S, N, K, dtype=torch.bool, device=nbr.device)
+        prev_out = torch.zeros_like(mean_out)
+        prev_valid_out = torch.zeros(S, N, K, dtype=torch.bool, device=nbr.device)
         if index.shape[0]:
             samples = build_features(window, index, self.features)
             for key in (keys.TARGET_PLAN, keys.SENDER_PLAN):
@@ -160,6 +167,8 @@ class ClosedLoopPredictor(Predictor):
             prev_mean = torch.where(prev_valid[:, None, None], prev, cv)
             samples.set(keys.PREV_PRED_MEAN, (prev_mean - origin[:, None]) / keys.S_P)
             samples.set(keys.PREV_PRED_VALID, prev_valid)
+            prev_out[s, i, slot] = prev_mean.to(prev_out.dtype)
+            prev_valid_out[s, i, slot] = prev_valid
             self._add_messages(samples, tensordict, (s, i, slot), window)
             out = self.predictor(samples)
             mean, std = out.get(keys.PRED_MEAN), out.get(keys.PRED_STD)
@@ -178,6 +187,8 @@ class ClosedLoopPredictor(Predictor):
         tensordict.set(keys.PRED_MEAN, mean_out)
         tensordict.set(keys.PRED_STD, std_out)
         tensordict.set(PRED_FALLBACK, fallback)
+        tensordict.set(PRED_PREV_INPUT, prev_out)
+        tensordict.set(PRED_PREV_VALID, prev_valid_out)
         return tensordict
 
 
@@ -227,7 +238,7 @@ class PredictionErrorProbe(Predictor):
         self.error += dist.sum((1, 2)).double().cpu()
         self.squared += dist.square().sum((1, 2)).double().cpu()
         self.count += ok.sum((1, 2)).double().cpu()
-        for key in (keys.PRED_MEAN, keys.PRED_STD):
+        for key in (keys.PRED_MEAN, keys.PRED_STD, PRED_PREV_INPUT, PRED_PREV_VALID):
             if key in tensordict.keys(include_nested=True):
                 tensordict.del_(key)  # not stored in the rollout: [S,N,K,P,3] per step adds up
         return tensordict

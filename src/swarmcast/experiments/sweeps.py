@@ -32,7 +32,8 @@ import re
 from pathlib import Path
 from typing import Any
 
-from swarmcast.core.config import ConfigError, from_mapping, load_yaml
+from swarmcast.core.config import ConfigError, from_mapping
+from swarmcast.core.recipes import load_recipe
 
 
 @dataclasses.dataclass
@@ -64,7 +65,7 @@ class SweepConfig:
 
 
 def load_sweep(path: str | Path) -> SweepConfig:
-    cfg = from_mapping(SweepConfig, load_yaml(path))
+    cfg = from_mapping(SweepConfig, load_recipe(path))
     try:
         cfg.validate()
     except ValueError as err:

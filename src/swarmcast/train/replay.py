@@ -1,0 +1,52 @@
+"""``ReplayPreviousPredictions``: train the query module on the predictor's own previous predictions.
+
+A Lightning callback for :class:`~swarmcast.train.task.PredictionTask` recipes. From epoch
+``start_epoch`` on, every ``every_n_epochs`` epochs, it replays the current predictor over the
+training (and validation) episodes as the closed loop runs it and hands its own previous predictions
+to the ``("prev_pred", ·)`` inputs (:meth:`~swarmcast.data.datamodule.PredictionDataModule.replay_previous_predictions`);
+before testing it does the same on the test episodes, so the offline test error is the error with the
+inputs the closed loop feeds. Epochs before ``start_epoch`` use the true previous plan (with the
+noise augmentation), the paper's training input::
+
+    trainer:
+      callbacks:
+      - class_path: swarmcast.train.replay.ReplayPreviousPredictions
+        init_args: {start_epoch: 1, every_n_epochs: 1}
+
+Example:
+    >>> from swarmcast.train.replay import ReplayPreviousPredictions
+    >>> ReplayPreviousPredictions(start_epoch=2).start_epoch
+    2
+"""
+
+from __future__ import annotations
+
+import lightning as L
+
+
+class ReplayPreviousPredictions(L.Callback):
+    """Replay the predictor's own previous predictions into the training inputs (see the module docstring)."""
+
+    def __init__(self, start_epoch: int = 1, every_n_epochs: int = 1, on_test: bool = True) -> None:
+        if start_epoch < 0 or every_n_epochs < 1:
+            raise ValueError(f"start_epoch must be >= 0 and every_n_epochs >= 1, got {start_epoch}, {every_n_epochs}")
+        self.start_epoch, self.every_n_epochs, self.on_test = start_epoch, every_n_epochs, on_test
+        self.replays = 0
+
+    @staticmethod
+    def _datamodule(trainer: L.Trainer):
+        dm = trainer.datamodule
+        if not hasattr(dm, "replay_previous_predictions"):
+            raise TypeError("ReplayPreviousPredictions needs a PredictionDataModule (replay_previous_predictions)")
+        return dm
+
+    def on_train_epoch_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        epoch = trainer.current_epoch
+        if epoch < self.start_epoch or (epoch - self.start_epoch) % self.every_n_epochs:
+            return
+        self._datamodule(trainer).replay_previous_predictions(pl_module.predictor, ("train", "val"))
+        self.replays += 1
+
+    def on_test_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        if self.on_test:
+            self._datamodule(trainer).replay_previous_predictions(pl_module.predictor, ("test",))
