@@ -9,6 +9,7 @@ trainer:
       monitor: val/loss
       mode: min
       save_last: true
+      enable_version_counter: false  # a rerun replaces best.ckpt; nothing reads a stale one
 model:
   predictor:
     class_path: VAE

@@ -18,6 +18,7 @@ trainer:
       monitor: val/ade  # the BCE is no position error
       mode: min
       save_last: true
+      enable_version_counter: false  # a rerun replaces best.ckpt; nothing reads a stale one
 model:
   lr: 1.0e-4
   predictor:

@@ -9,6 +9,7 @@ trainer:
       monitor: val/loss
       mode: min
       save_last: true
+      enable_version_counter: false  # a rerun replaces best.ckpt; nothing reads a stale one
   max_epochs: 30
 model:
   predictor:

@@ -10,6 +10,7 @@ trainer:
       monitor: val/ade  # the BCE is no position error
       mode: min
       save_last: true
+      enable_version_counter: false  # a rerun replaces best.ckpt; nothing reads a stale one
 model:
   predictor:
     class_path: YNet3D

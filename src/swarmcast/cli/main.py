@@ -55,6 +55,9 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--preset", choices=["tiny", "small", "paper"], default="tiny")
     rep.add_argument("--sweeps", help="comma-separated subset of table1,latent,frequency,packet_loss,noise")
     rep.add_argument("--runs", default="runs", help="runs folder holding mlflow.db")
+    rep.add_argument("--seeds", type=int, nargs="+", default=[0],
+                     help="training seeds: every Table I row is trained with each (the other sweeps use the first)")
+    rep.add_argument("--variant", help="a regime variant of the preset: recipes/<preset>/variants/<V>/ (e.g. compact)")
     plugins = sub.add_parser("plugins", help="list registered plugins (predictors, controllers, channels)")
     plugins_sub = plugins.add_subparsers(dest="plugins_command", metavar="ACTION")
     lst = plugins_sub.add_parser("list", help="name, kind, distribution, version and load status")
@@ -167,13 +170,14 @@ def _reproduce(args: argparse.Namespace) -> int:
         print(f"swarmcast reproduce: unknown sweeps {unknown}; known: {', '.join(SWEEP_ORDER)}", file=sys.stderr)
         return 2
     try:
-        report = reproduce(args.preset, sweeps, args.runs)
+        report = reproduce(args.preset, sweeps, args.runs, seeds=tuple(args.seeds), variant=args.variant)
     except (ConfigError, FileNotFoundError) as err:
         print(f"swarmcast reproduce: {err}", file=sys.stderr)
         return 2
     runs = os.path.abspath(args.runs)
     print(report)
-    print(f"\nreport folder: {runs}/report/{args.preset}  (tables.md, tables.tex, figures, GIFs)")
+    name = args.preset if args.variant is None else f"{args.preset}-{args.variant}"
+    print(f"\nreport folder: {runs}/report/{name}  (tables.md, tables.tex, figures, GIFs)")
     print(f"MLflow UI:     mlflow ui --backend-store-uri sqlite:///{runs}/mlflow.db   then open http://127.0.0.1:5000")
     return 0
 

@@ -294,7 +294,8 @@ class PredictionDataModule(L.LightningDataModule):
         none = torch.zeros(0, 4, dtype=torch.int64)
         indices = {"train": sample_index(train_eps, scenarios=train_ids),
                    "val": sample_index(train_eps, scenarios=val_ids) if val_ids else none}
-        sources: dict[str, TensorDictBase] = {"train": train_eps, "val": train_eps}
+        # Shallow views (shared tensors, own keys): a replay of one split's inputs stays in that split.
+        sources: dict[str, TensorDictBase] = {"train": train_eps, "val": train_eps.copy()}
         test_source = "val"
         if int(manifest.get("shards", {}).get("test", 0) or 0) > 0:
             test_eps = self._load("test")
@@ -302,7 +303,7 @@ class PredictionDataModule(L.LightningDataModule):
                 self._check(manifest, test_eps)
                 sources["test"], indices["test"], test_source = test_eps, sample_index(test_eps), "test"
         if test_source == "val":
-            sources["test"], indices["test"] = train_eps, indices["val"]
+            sources["test"], indices["test"] = sources["val"], indices["val"]
         available = {name: int(idx.shape[0]) for name, idx in indices.items()}
         if self.max_samples is not None and available["train"] > 0:
             fraction = min(1.0, self.max_samples / available["train"])
@@ -348,20 +349,24 @@ class PredictionDataModule(L.LightningDataModule):
     def replay_previous_predictions(self, predictor: Any, splits: tuple[str, ...] = ("train", "val")) -> None:
         """Replace the ``("prev_pred", ·)`` inputs of ``splits`` by ``predictor``'s own previous
         predictions, replayed over their episodes as the closed loop runs it
-        (:func:`swarmcast.eval.replay.replay_previous_predictions`); pre-built features are rebuilt."""
+        (:func:`swarmcast.eval.replay.replay_previous_predictions`; only the scenarios the split
+        samples); pre-built features are rebuilt. Each split has its own view of the episodes, so
+        replaying one leaves the others' inputs alone."""
         from swarmcast.eval.replay import replay_previous_predictions
 
         if not self._sets:
             raise RuntimeError("call setup() before replaying previous predictions")
-        done: dict[int, TensorDictBase] = {}
         for name in splits:
             ds = self._sets[name]
-            key = id(ds.episodes)
-            if key not in done:
-                replay = replay_previous_predictions(predictor, ds.episodes, self.features)
-                for entry in (REPLAY_PREV_MEAN, REPLAY_PREV_VALID):
-                    ds.episodes.set(entry, replay.get(entry))
-                done[key] = ds.episodes
+            if len(ds) == 0:
+                continue
+            rows = torch.unique(ds.index[:, 0])
+            replay = replay_previous_predictions(predictor, ds.episodes[rows], self.features)
+            for entry in (REPLAY_PREV_MEAN, REPLAY_PREV_VALID):
+                full = torch.zeros(ds.episodes.batch_size[0], *replay.get(entry).shape[1:],
+                                   dtype=replay.get(entry).dtype)
+                full[rows] = replay.get(entry)
+                ds.episodes.set(entry, full)
             if ds.features is not None:
                 rebuilt = build_features(ds.episodes, ds.index, self.features)
                 for entry in (keys.PREV_PRED_MEAN, keys.PREV_PRED_VALID):

@@ -1,26 +1,39 @@
-"""``swarmcast reproduce --preset tiny|small|paper``: dataset → every training row → closed-loop
-Table I → the four sweeps → tables and figures, skipping work already done.
+"""``swarmcast reproduce --preset tiny|small|paper [--variant V] [--seeds 0 1 2]``: dataset → every
+training row → closed-loop Table I → the four sweeps → tables and figures, skipping work already done.
+
+Variants and seeds derive recipes from the preset's (:class:`Plan`): a variant swaps in
+``recipes/<preset>/variants/<V>/simulate.yaml`` (e.g. ``compact``, the regime before the paper's)
+and moves datasets, checkpoints and evaluations to ``<preset>-<V>`` folders; a training seed ``s``
+sets ``seed_everything`` and ``data.seed`` and moves checkpoints to ``.../seed<s>/``. Derived
+recipes are written, merged, to ``runs/recipes/<plan>/``; seed 0 of the plain preset uses the
+recipes as they are. With several seeds, seed 0 runs every sweep and the other seeds train the
+Table I rows and run Table I only (the tables say how many seeds each cell has).
 
 Skipping: the dataset resumes/skips through its manifest (config hash); a training row is skipped
 when its ``best.ckpt`` exists next to a ``recipe.json`` stamp holding the same hash of the merged
-recipe and the dataset (else it is retrained from scratch); closed-loop cells skip or resume per
-episode (:mod:`swarmcast.experiments.sweeps`). An interrupted reproduce therefore resumes where it stopped.
+recipe and the dataset (else its folder is moved to a dated backup and it is retrained); closed-loop
+cells skip or resume per episode (:mod:`swarmcast.experiments.sweeps`). An interrupted reproduce
+therefore resumes where it stopped.
 
 Example:
-    >>> from swarmcast.experiments.reproduce import TRAIN_ORDER
-    >>> TRAIN_ORDER[:3]
-    ('lia', 'ynet', 'eg')
+    >>> from swarmcast.experiments.reproduce import Plan
+    >>> Plan("small", "compact", 2).name, Plan("small", None, 0).name
+    ('small-compact', 'small')
 """
 
 from __future__ import annotations
 
+import dataclasses
+import datetime as dt
 import json
 import shutil
 import time
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
-from swarmcast.core.config import config_hash
+import yaml
+
+from swarmcast.core.config import ConfigError, config_hash
 
 Preset = Literal["tiny", "small", "paper"]
 #: Training rows in dependency order (KKT rows fine-tune from eg/vae; the L sweep's from vae_L*).
@@ -32,10 +45,98 @@ def recipes_dir(preset: str) -> Path:
     return Path("recipes") / preset
 
 
-def training_recipes(preset: str) -> list[Path]:
+@dataclasses.dataclass(frozen=True)
+class Plan:
+    """One (preset, variant, training seed) of ``reproduce``: where its recipes, data and results live."""
+
+    preset: str
+    variant: str | None = None
+    seed: int = 0
+
+    @property
+    def name(self) -> str:
+        """The preset tag of its runs and tables (``small``, ``small-compact``)."""
+        return self.preset if self.variant is None else f"{self.preset}-{self.variant}"
+
+    @property
+    def derived(self) -> bool:
+        return self.variant is not None or self.seed != 0
+
+    @property
+    def recipe_root(self) -> Path:
+        return Path("runs") / "recipes" / self.name / f"seed{self.seed}"
+
+    def simulate_recipe(self) -> Path:
+        if self.variant is None:
+            return recipes_dir(self.preset) / "simulate.yaml"
+        path = recipes_dir(self.preset) / "variants" / self.variant / "simulate.yaml"
+        if not path.is_file():
+            known = sorted(p.name for p in (recipes_dir(self.preset) / "variants").glob("*") if p.is_dir())
+            raise ConfigError(f"--variant {self.variant}: no {path}; variants of {self.preset}: {known or 'none'}")
+        return path
+
+    def rewrite(self, value: Any) -> Any:
+        """Paths of the plain preset moved to this plan's folders (recursively through a recipe)."""
+        if isinstance(value, dict):
+            return {k: self.rewrite(v) for k, v in value.items()}
+        if isinstance(value, list):
+            return [self.rewrite(v) for v in value]
+        if not isinstance(value, str):
+            return value
+        p = self.preset
+        checkpoints = f"runs/checkpoints/{self.name}" + (f"/seed{self.seed}" if self.seed else "")
+        for old, new in ((f"runs/checkpoints/{p}/", f"{checkpoints}/"), (f"runs/eval/{p}", f"runs/eval/{self.name}"),
+                         (f"datasets/{p}", f"datasets/{self.name}")):
+            if value == old.rstrip("/") or value.startswith(old):
+                return new + value[len(old):] if value.startswith(old) else new.rstrip("/")
+        if value.startswith(f"recipes/{p}/") and value.endswith(".yaml"):
+            return str(self.derive_training(Path(value)))  # a sweep cell's recipe: derived too
+        return value
+
+    def training_recipe(self, path: Path) -> Path:
+        """The recipe this plan trains for ``path`` (``path`` itself for seed 0 of the plain preset)."""
+        if not self.derived:
+            return path
+        return self.recipe_root / path.name
+
+    def derive_training(self, path: Path) -> Path:
+        from swarmcast.core.recipes import load_recipe
+
+        target = self.training_recipe(path)
+        if target == path:
+            return path
+        merged = self.rewrite(load_recipe(path))
+        merged["seed_everything"] = self.seed
+        merged.setdefault("data", {})["seed"] = self.seed
+        _write_yaml(target, merged)
+        return target
+
+    def derive_sweep(self, path: Path) -> Path:
+        from swarmcast.core.recipes import load_recipe
+
+        if not self.derived:
+            return path
+        merged = self.rewrite(load_recipe(path))
+        merged["preset"] = self.name
+        merged["train_seed"] = self.seed
+        target = self.recipe_root / "sweeps" / path.name
+        _write_yaml(target, merged)
+        return target
+
+
+def _write_yaml(path: Path, data: dict[str, Any]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".yaml.tmp")
+    tmp.write_text(yaml.safe_dump(data, sort_keys=False))
+    tmp.replace(path)
+
+
+def training_recipes(preset: str, table1_only: bool = False) -> list[Path]:
     """Every training recipe of a preset in dependency order (the L-sweep rows after their bases)."""
     folder = recipes_dir(preset)
     rows = [folder / f"{name}.yaml" for name in TRAIN_ORDER if (folder / f"{name}.yaml").is_file()]
+    if table1_only:
+        return rows
     rows += sorted(folder.glob("vae_L*.yaml"), key=lambda p: int(p.stem.split("L")[-1]))
     rows += sorted(folder.glob("vae_eg_kkt_L*.yaml"), key=lambda p: int(p.stem.split("L")[-1]))
     return rows
@@ -51,8 +152,16 @@ def _stamp(recipe: Path) -> str:
     return config_hash({"recipe": merged, "dataset": digest})
 
 
+def backup(folder: Path) -> Path:
+    """Move ``folder`` aside to ``<folder>.bak-<UTC time>`` (never delete what a user trained)."""
+    stamp = dt.datetime.now(dt.UTC).strftime("%Y%m%dT%H%M%S")
+    target = folder.with_name(f"{folder.name}.bak-{stamp}")
+    shutil.move(str(folder), str(target))
+    return target
+
+
 def train_row(recipe: Path, log: list[str]) -> None:
-    """Fit one recipe unless its checkpoint is current; a stale checkpoint folder is replaced."""
+    """Fit one recipe unless its checkpoint is current; a stale checkpoint folder is moved to a backup."""
     from swarmcast.core.recipes import checkpoint_dir, load_recipe
     from swarmcast.train.cli import main as lightning_main
 
@@ -62,14 +171,15 @@ def train_row(recipe: Path, log: list[str]) -> None:
         return
     folder = checkpoint_dir(merged)
     if folder is None:
-        raise ValueError(f"{recipe} has no ModelCheckpoint callback with a dirpath; reproduce cannot find its weights")
+        raise ConfigError(f"{recipe} has no ModelCheckpoint callback with a dirpath; reproduce cannot find its weights")
     stamp = folder / "recipe.json"
     digest = _stamp(recipe)
     if (folder / "best.ckpt").is_file() and stamp.is_file() and json.loads(stamp.read_text()).get("hash") == digest:
         log.append(f"{recipe}: up to date ({folder / 'best.ckpt'})")
         return
     if folder.exists():
-        shutil.rmtree(folder)  # another recipe's or a half-finished run's checkpoints
+        moved = backup(folder)
+        log.append(f"{recipe}: {folder} was trained by another recipe or is unfinished; moved to {moved}")
     start = time.time()
     print(f"\n=== training {recipe} ===", flush=True)
     lightning_main(["fit", "--config", str(recipe)])
@@ -82,43 +192,50 @@ def train_row(recipe: Path, log: list[str]) -> None:
     log.append(f"{recipe}: trained in {trained:.0f} s, tested in {time.time() - start - trained:.0f} s")
 
 
-def reproduce(preset: Preset, sweeps: tuple[str, ...] = SWEEP_ORDER, runs_dir: str = "runs") -> str:
-    """Run the whole pipeline for ``preset``; returns the printed report (Table I first)."""
+def reproduce(preset: Preset, sweeps: tuple[str, ...] = SWEEP_ORDER, runs_dir: str = "runs",
+              seeds: tuple[int, ...] = (0,), variant: str | None = None) -> str:
+    """Run the whole pipeline for ``preset`` (and variant, and training seeds); returns the printed
+    report (Table I first)."""
     from swarmcast.data.simulate import load_simulate_config
     from swarmcast.data.simulate_job import run_simulate
     from swarmcast.experiments.sweeps import load_sweep, run_sweep
     from swarmcast.experiments.tables import build_tables
 
     if preset not in ("tiny", "small", "paper"):
-        raise ValueError(f"--preset must be tiny, small or paper, got {preset!r}")
+        raise ConfigError(f"--preset must be tiny, small or paper, got {preset!r}")
+    if not seeds or any(s < 0 for s in seeds) or len(set(seeds)) != len(seeds):
+        raise ConfigError(f"--seeds must be distinct integers >= 0, got {list(seeds)}")
     timings: dict[str, float] = {}
     log: list[str] = []
     t0 = time.time()
-    cfg = load_simulate_config(recipes_dir(preset) / "simulate.yaml")
+    first = Plan(preset, variant, seeds[0])
+    cfg = load_simulate_config(first.simulate_recipe())
     cfg.tracking.runs_dir = runs_dir
     result = run_simulate(cfg)
     log.append(f"dataset {result.dataset}: " + ("already complete" if result.already_complete else "simulated"))
     timings["dataset"] = time.time() - t0
-    t1 = time.time()
-    for recipe in training_recipes(preset):
-        train_row(recipe, log)
-    timings["training"] = time.time() - t1
-    t2 = time.time()
+    for n, seed in enumerate(seeds):
+        plan = Plan(preset, variant, seed)
+        t1 = time.time()
+        for recipe in training_recipes(preset, table1_only=n > 0):
+            train_row(plan.derive_training(recipe), log)
+        timings[f"training seed {seed}"] = time.time() - t1
+        t2 = time.time()
+        for name in sweeps if n == 0 else tuple(s for s in sweeps if s == "table1"):
+            path = recipes_dir(preset) / "sweeps" / f"{name}.yaml"
+            if not path.is_file():
+                log.append(f"sweep {name}: no recipe {path}, skipped")
+                continue
+            sweep = load_sweep(plan.derive_sweep(path))
+            sweep.runs_dir = runs_dir
+            print(f"\n=== sweep {name}, seed {seed} ({len(sweep.cells)} cells) ===", flush=True)
+            run_sweep(sweep)
+        timings[f"closed loop seed {seed}"] = time.time() - t2
+    report = Path(runs_dir) / "report" / first.name
+    build_tables(runs_dir, first.name, report)  # every table, to tables.md / tables.tex
+    tables = build_tables(runs_dir, first.name, only=("table1",))  # the console shows Table I
     for name in sweeps:
-        path = recipes_dir(preset) / "sweeps" / f"{name}.yaml"
-        if not path.is_file():
-            log.append(f"sweep {name}: no recipe {path}, skipped")
-            continue
-        sweep = load_sweep(path)
-        sweep.runs_dir = runs_dir
-        print(f"\n=== sweep {name} ({len(sweep.cells)} cells) ===", flush=True)
-        run_sweep(sweep)
-    timings["closed loop"] = time.time() - t2
-    report = Path(runs_dir) / "report" / preset
-    build_tables(runs_dir, preset, report)  # every table, to tables.md / tables.tex
-    tables = build_tables(runs_dir, preset, only=("table1",))  # the console shows Table I
-    for name in sweeps:
-        folder = Path("runs/eval") / preset / name / "report"
+        folder = Path("runs/eval") / first.name / name / "report"
         if folder.is_dir():
             shutil.copytree(folder, report / name, dirs_exist_ok=True)
     lines = [*log, "", tables, "", f"all tables (I–X): {report / 'tables.md'} (LaTeX: {report / 'tables.tex'})",

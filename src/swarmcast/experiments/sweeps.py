@@ -53,6 +53,7 @@ class SweepConfig:
     cells: list[dict[str, Any]] = dataclasses.field(default_factory=list)
     devices: int = 1
     strategy: str = "auto"
+    train_seed: int = 0  # the training seed of the recipes' weights (tables group runs by it)
 
     def validate(self) -> None:
         if not self.cells:
@@ -150,8 +151,13 @@ def run_sweep(cfg: SweepConfig, show_progress: bool = True) -> list[dict[str, An
         module.hparams.output_dir = args["output_dir"]
         modules.append(module)
         all_args.append(args)
+    sim = datamodule.sim_config
+    regime = modules[0].dataset_regime(sim)
+    regime_text = (f"{sim.scenario.init} start, {regime.get('neighbour_rule', '?')} {regime.get('n_neighbours', '?')} "
+                   f"within {regime.get('comm_range', '?')} m")
     parent_tags = {"sweep": cfg.sweep, "preset": cfg.preset, "job": "sweep", "dataset_hash": datamodule.dataset_hash,
-                   "dataset": str(Path(cfg.dataset).resolve()), "seed": str(seed)}
+                   "regime": regime_text,
+                   "dataset": str(Path(cfg.dataset).resolve()), "seed": str(seed), "train_seed": str(cfg.train_seed)}
     results = []
     with mlflow_run(None, cfg.runs_dir, cfg.experiment, f"{cfg.preset}/{cfg.sweep}", parent_tags) as ml:
         parent_id = ml.active_run().info.run_id
@@ -159,7 +165,7 @@ def run_sweep(cfg: SweepConfig, show_progress: bool = True) -> list[dict[str, An
         for module, args in zip(modules, all_args, strict=True):
             label = args["tags"]["cell"]
             tags = {**_cell_tags(args, module, datamodule.dataset_hash, seed), "mlflow.parentRunId": parent_id,
-                    "cell_hash": module.cell_hash()}
+                    "cell_hash": module.cell_hash(), "train_seed": str(cfg.train_seed)}
             summary_path = Path(args["output_dir"]) / "summary.json"
             done = summary_path.is_file() and json.loads(summary_path.read_text()).get("tags", {}).get(
                 "cell_hash") == tags["cell_hash"]
@@ -206,7 +212,7 @@ def figures_for_sweep(ml: Any, cfg: SweepConfig, modules: list[Any], results: li
     from swarmcast.eval.task import prediction_errors
     from swarmcast.sim.plotting import animate_episode, distance_comparison, distances_per_method, error_vs_horizon
 
-    report = Path(cfg.output_dir) / cfg.sweep / "report"
+    report = Path(cfg.output_dir) / cfg.sweep / ("report" if cfg.train_seed == 0 else f"report-seed{cfg.train_seed}")
     report.mkdir(parents=True, exist_ok=True)
     records = {r["label"]: m.load_records() for r, m in zip(results, modules, strict=True)}
     dt = modules[0]._sim_config().model.dt

@@ -1,9 +1,9 @@
 """``swarmcast tables``: the paper's Tables I–X rebuilt from the MLflow runs of the sweeps, with the
 paper's numbers beside ours and every total cost as a ratio to the DMPC oracle on the same seeds.
 
-Runs are found by tags: the latest parent run per (preset, sweep, seed) (``job = sweep``) and its
-children (one per cell, ``mlflow.parentRunId``). With several seeds, cells show ``mean ± std``
-over seeds. The reference (oracle) of a sweep is its cell marked ``reference: true``, else Table I's.
+Runs are found by tags: the latest parent run per (preset, sweep, training seed) (``job = sweep``)
+and its children (one per cell, ``mlflow.parentRunId``). With several training seeds, cells show
+``mean ± std`` over seeds and the ``seeds`` column says how many. The reference (oracle) of a sweep is its cell marked ``reference: true``, else Table I's.
 
 Example:
     >>> from swarmcast.experiments.tables import format_value
@@ -21,6 +21,7 @@ from typing import Any, Literal
 from swarmcast.experiments.paper import COSTS, SAFETY, SWEEPS, TABLE_II, paper_reference_total
 
 Format = Literal["markdown", "latex"]
+REGIMES: dict[tuple[str, str], list[str]] = {}  # (preset, sweep) -> the regimes its runs were simulated in
 REFERENCE = "_reference"  # 1.0 in the metrics of a sweep's reference cell (``reference: true``: the oracle)
 
 
@@ -48,9 +49,10 @@ def collect(runs_dir: str | Path, preset: str, sweep: str, experiment: str = "sw
     parents = client.search_runs([exp.experiment_id], f"tags.job = 'sweep' and tags.sweep = '{sweep}' and "
                                  f"tags.preset = '{preset}'", order_by=["attributes.start_time DESC"])
     latest: dict[str, Any] = {}
-    for run in parents:
-        latest.setdefault(run.data.tags.get("seed", "0"), run)
+    for run in parents:  # the latest sweep run of each training seed
+        latest.setdefault(run.data.tags.get("train_seed", "0"), run)
     cells: dict[str, list[dict[str, float]]] = {}
+    REGIMES[(preset, sweep)] = sorted({r.data.tags.get("regime", "") for r in latest.values()} - {""})
     for parent in sorted(latest.values(), key=lambda r: r.info.start_time):
         children = client.search_runs([exp.experiment_id], f"tags.mlflow.parentRunId = '{parent.info.run_id}'",
                                       order_by=["attributes.start_time ASC"])
@@ -92,11 +94,11 @@ def cost_table(sweep: str, cells: dict[str, list[dict[str, float]]], fmt: Format
     number, title, paper_costs, _ = SWEEPS[sweep]
     reference = _oracle_total(cells, oracle)
     paper_ref = paper_reference_total(sweep)
-    header = ["cell", "safe-agent", "safe-obs", "migration", "effort", "cohesion", "total", "total / oracle",
+    header = ["cell", "seeds", "safe-agent", "safe-obs", "migration", "effort", "cohesion", "total", "total / oracle",
               "paper total", "paper / DMPC", "collisions", "success"]
     rows = []
     for label, runs in cells.items():
-        row = [label] + [format_value([m.get(f"cost/{c}", math.nan) for m in runs]) for c in COSTS]
+        row = [label, str(len(runs))] + [format_value([m.get(f"cost/{c}", math.nan) for m in runs]) for c in COSTS]
         ratio = [m["cost/total"] / reference for m in runs] if reference else []
         paper = paper_costs.get(label, {}).get("total")
         row += [format_value(ratio, 2), f"{paper:.2f}" if paper is not None else "–",
@@ -106,6 +108,35 @@ def cost_table(sweep: str, cells: dict[str, list[dict[str, float]]], fmt: Format
         rows.append(row)
     return _table(header, rows, fmt, f"Table {number.split('/')[0]} — {title}: control performance "
                   "(costs in units of 1e5; ours beside the paper's)")
+
+
+def accounting_table(cells: dict[str, list[dict[str, float]]], fmt: Format = "markdown") -> str:
+    """Table I's costs under each accounting (docs/dmpc.md §5), beside the paper's migration, effort and
+    cohesion: incurred per step (the headline), planned over the QP's 16-sample horizon, and two more
+    effort accountings (the drone's own acceleration; the executed reference sampled every 0.01 s)."""
+    from swarmcast.experiments.paper import TABLE_I
+
+    header = ["cell", "migration inc. / planned (paper)", "effort inc. / drone / 0.01 s / planned (paper)",
+              "cohesion inc. / planned (paper)", "safe-agent inc. / planned", "total inc. / planned (paper)"]
+
+    def v(runs: list[dict[str, float]], name: str) -> str:
+        return format_value([m.get(f"cost/{name}", math.nan) for m in runs])
+
+    rows = []
+    for label, runs in cells.items():
+        paper = TABLE_I.get(label, {})
+
+        def pp(name: str) -> str:
+            return f" ({paper[name]:.3g})" if name in paper else ""
+
+        rows.append([label, f"{v(runs, 'migration')} / {v(runs, 'planned_migration')}{pp('migration')}",
+                     f"{v(runs, 'effort')} / {v(runs, 'effort_drone')} / {v(runs, 'effort_fine')} / "
+                     f"{v(runs, 'planned_effort')}{pp('effort')}",
+                     f"{v(runs, 'cohesion')} / {v(runs, 'planned_cohesion')}{pp('cohesion')}",
+                     f"{v(runs, 'safe_agent')} / {v(runs, 'planned_safe_agent')}",
+                     f"{v(runs, 'total')} / {v(runs, 'planned_total')}{pp('total')}"])
+    return _table(header, rows, fmt, "Table I (accountings) — the costs (1e5) incurred per step and planned over "
+                  "the QP horizon; effort also as the drone's acceleration and at a 0.01 s rate (paper in brackets)")
 
 
 def safety_table(sweep: str, cells: dict[str, list[dict[str, float]]], fmt: Format = "markdown") -> str:
@@ -154,6 +185,7 @@ def build_tables(runs_dir: str | Path, preset: str, out_dir: str | Path | None =
         for kind in ("markdown", "latex"):
             parts[kind].append(cost_table(sweep, cells, kind, oracle))
             if sweep == "table1":
+                parts[kind].append(accounting_table(cells, kind))
                 parts[kind].append(safety_table_i(cells, kind))
                 parts[kind].append(error_table(cells, kind))
             else:
@@ -161,6 +193,11 @@ def build_tables(runs_dir: str | Path, preset: str, out_dir: str | Path | None =
     if not parts["markdown"]:
         return (f"no sweep runs for preset {preset!r} in {runs_dir}/mlflow.db; run `swarmcast reproduce --preset "
                 f"{preset}` (or `swarmcast sweep --config recipes/{preset}/sweeps/table1.yaml`) first")
+    regimes = sorted({r for sweep in found for r in REGIMES.get((preset, sweep), [])})
+    if regimes:
+        line = f"Preset {preset}; regime: {'; '.join(regimes)}"
+        parts["markdown"].insert(0, line)
+        parts["latex"].insert(0, f"% {line}")
     if out_dir is not None:
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
@@ -172,10 +209,13 @@ def build_tables(runs_dir: str | Path, preset: str, out_dir: str | Path | None =
 def safety_table_i(cells: dict[str, list[dict[str, float]]], fmt: Format = "markdown") -> str:
     """Fig. 4 as a table: distances per algorithm (the paper gives them only as a figure)."""
     header = ["algorithm", "min agent–agent", "avg agent–agent", "max agent–agent", "min agent–obstacle",
-              "QP failures", "prediction fallbacks", "predictions through an obstacle"]
+              "QP failures", "prediction fallbacks", "predictions through an obstacle", "comm neighbours",
+              "isolated drone-steps"]
     rows = [[label] + [format_value([m.get(f"distance/{k}", math.nan) for m in runs]) for k in SAFETY]
             + [format_value([m.get("qp/failures", math.nan) for m in runs], 0),
                format_value([m.get("pred/fallbacks", math.nan) for m in runs], 0),
-               format_value([m.get("pred/through_obstacle", math.nan) for m in runs], 0)]
+               format_value([m.get("pred/through_obstacle", math.nan) for m in runs], 0),
+               format_value([m.get("comm/neighbours", math.nan) for m in runs], 2),
+               format_value([m.get("comm/isolated_steps", math.nan) for m in runs], 0)]
             for label, runs in cells.items()]
     return _table(header, rows, fmt, "Table I (safety) — agent–agent and agent–obstacle distances (m), cf. Fig. 4")

@@ -2,11 +2,12 @@
 
 A Lightning callback for :class:`~swarmcast.train.task.PredictionTask` recipes. From epoch
 ``start_epoch`` on, every ``every_n_epochs`` epochs, it replays the current predictor over the
-training (and validation) episodes as the closed loop runs it and hands its own previous predictions
-to the ``("prev_pred", ·)`` inputs (:meth:`~swarmcast.data.datamodule.PredictionDataModule.replay_previous_predictions`);
-before testing it does the same on the test episodes, so the offline test error is the error with the
-inputs the closed loop feeds. Epochs before ``start_epoch`` use the true previous plan (with the
-noise augmentation), the paper's training input::
+training episodes as the closed loop runs it and hands its own previous predictions to the
+``("prev_pred", ·)`` inputs (:meth:`~swarmcast.data.datamodule.PredictionDataModule.replay_previous_predictions`).
+Every validation epoch and the test run are replayed too, so validation (which picks the best
+checkpoint) and the offline test error always measure the inputs the closed loop feeds. Training
+epochs before ``start_epoch`` use the true previous plan (with the noise augmentation), the paper's
+training input::
 
     trainer:
       callbacks:
@@ -44,8 +45,12 @@ class ReplayPreviousPredictions(L.Callback):
         epoch = trainer.current_epoch
         if epoch < self.start_epoch or (epoch - self.start_epoch) % self.every_n_epochs:
             return
-        self._datamodule(trainer).replay_previous_predictions(pl_module.predictor, ("train", "val"))
+        self._datamodule(trainer).replay_previous_predictions(pl_module.predictor, ("train",))
         self.replays += 1
+
+    def on_validation_epoch_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        if not trainer.sanity_checking:
+            self._datamodule(trainer).replay_previous_predictions(pl_module.predictor, ("val",))
 
     def on_test_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         if self.on_test:
