@@ -95,3 +95,29 @@ def test_planned_terms_by_hand(episode):
     np.testing.assert_allclose(terms[:, :2].sum(-1), total, rtol=1e-7)  # the five sum to objective + constant
     for n, name in enumerate(COST_NAMES):
         assert math.isclose(float(metrics[f"planned_{name}"][0]), float(np.nansum(terms[:, :2, n])), rel_tol=1e-9)
+
+
+def test_a_range_without_neighbours_is_flown_and_reported():
+    """A communication range shorter than the start spacing (0.7 m): nobody has a neighbour. The
+    swarm still flies (every slot empty), the metrics report 0 neighbours and the isolated
+    drone-steps, and a learned predictor in the loop has nothing to predict — no crash."""
+    from swarmcast.core.registry import instantiate
+    from swarmcast.data.features import FeatureConfig
+    from swarmcast.eval.closed_loop import ClosedLoopPredictor
+    from swarmcast.sim.rollout import build_rollout, run_episodes, to_episodes
+    from swarmcast.testing import TINY_AGENTS, _scenarios
+
+    torch.set_num_threads(1)
+    dmpc = DMPCConfig()
+    eg = instantiate({"class_path": "EvolveGCN", "init_args": {"hidden": 8}}, "predictors").eval()
+    predictor = ClosedLoopPredictor(eg, FeatureConfig(max_swarm=TINY_AGENTS - 1))
+    scenarios = _scenarios()
+    env, policy = build_rollout(scenarios, 4, predictor, model=ModelConfig(), dmpc=dmpc, sigma=0.004,
+                                channels=[{"class_path": None, "init_args": {"comm_range": 0.3}}])
+    episodes = to_episodes(run_episodes(env, policy, 4), scenarios, MetricsConfig.from_dmpc(dmpc))
+    metrics = episode_metrics(episodes, MetricsConfig.from_dmpc(dmpc))
+    assert bool((episodes[keys.AGENT_NEIGHBOURS] == -1).all())
+    assert torch.equal(metrics["comm_neighbours"], torch.zeros(2, dtype=metrics["comm_neighbours"].dtype))
+    real = episodes[keys.AGENT_MASK].sum(-1).double() * 4
+    assert torch.equal(metrics["isolated_steps"], real)
+    assert bool(torch.isfinite(episodes[keys.AGENT_PLAN][episodes[keys.AGENT_MASK][:, None].expand(-1, 4, -1)]).all())

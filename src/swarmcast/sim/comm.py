@@ -60,8 +60,10 @@ from swarmcast.sim.neighbours import gather_agents, nearest_neighbours
 
 _MAX_AGE = 10_000
 #: Default communication range, m. Twice the cohesion radius r_coh = 2.5 m: a neighbour that drifts
-#: past r_coh stays in range while the cohesion rows pull it back, and the spread start's farthest
-#: 4th-nearest neighbour (≈ 4.2 m in 50 draws) is in range at k = 0 (docs/dmpc.md §9).
+#: past r_coh stays in range while the cohesion rows pull it back. Measured on the spread start (200
+#: draws): a drone's 4th-nearest drone is 2.6 m away on average and within 5 m for 97.5 % of drones;
+#: in the small dataset's episodes 0.01 % of drone-steps have fewer than 4 neighbours in range
+#: (docs/dmpc.md §9).
 COMM_RANGE = 5.0
 #: The constructor arguments that make a channel's communication graph (see :func:`regime`).
 REGIME_ARGS = ("n_neighbours", "comm_range", "neighbour_rule", "lookahead")

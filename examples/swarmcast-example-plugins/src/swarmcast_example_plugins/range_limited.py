@@ -1,9 +1,9 @@
-"""``RangeLimited`` channel: a radio that only reaches ``radius`` metres, on top of complete sensing.
+"""``RangeLimited`` channel: a message radio that only reaches ``radius`` metres.
 
-Neighbour slots are still chosen from what every drone *senses* (the K nearest or closest-approach
-drones, at any distance), but a broadcast plan only arrives where sender and receiver are within
-``radius`` of each other. A neighbour that is sensed but out of radio range keeps its last received
-plan, ageing by one per step, so the predictor sees ``("message","age") > 1``. Everything else
+Neighbour slots are still chosen by the communication graph of the dataset's regime (the K nearest
+within the regime's ``comm_range``, all from sensing), but a broadcast plan only arrives where
+sender and receiver are within ``radius`` of each other. A neighbour out of radio range keeps its
+last received plan, ageing by one per step, so the predictor sees ``("message","age") > 1``. Everything else
 (buffers, ages, slot gathering, specs) is :class:`swarmcast.sim.comm.MessageChannel`; this class only
 overrides its :meth:`~swarmcast.sim.comm.MessageChannel.delivered` hook::
 
@@ -20,8 +20,7 @@ Example:
 
 from __future__ import annotations
 
-import math
-from typing import Literal
+from typing import Any
 
 import torch
 from swarmcast.core import keys
@@ -33,21 +32,14 @@ class RangeLimited(MessageChannel):
     """Messages arrive only between drones at most ``radius`` metres apart.
 
     Args:
-        radius: radio range, metres (> 0; ``math.inf`` is the ``Ideal`` channel).
-        n_neighbours: K neighbour slots per drone (``swarmcast simulate`` passes ``dmpc.n_neighbours``).
-        neighbour_rule, lookahead: how slots are chosen, see :class:`swarmcast.sim.comm.MessageChannel`.
+        radius: radio range for messages, metres (> 0; ``math.inf`` is the ``Ideal`` channel).
+        **kwargs: :class:`swarmcast.sim.comm.MessageChannel`'s regime arguments (``n_neighbours``,
+            ``comm_range``, ``neighbour_rule``, ``lookahead``); left out, a closed-loop cell takes the
+            dataset's.
     """
 
-    def __init__(
-        self,
-        radius: float = 3.0,
-        n_neighbours: int = 4,
-        neighbour_rule: Literal["nearest", "closest_approach"] = "closest_approach",
-        lookahead: float = 1.6,
-    ) -> None:
-        # comm_range stays infinite: sensing picks the slots, the radio decides what arrives.
-        super().__init__(n_neighbours=n_neighbours, comm_range=math.inf, neighbour_rule=neighbour_rule,
-                         lookahead=lookahead)
+    def __init__(self, radius: float = 3.0, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
         if not radius > 0:
             raise ValueError(f"RangeLimited.radius must be > 0 metres, got {radius}")
         self.radius = float(radius)
