@@ -13,7 +13,7 @@ trainer:
       enable_version_counter: false  # a rerun replaces best.ckpt; nothing reads a stale one
   - class_path: swarmcast.train.replay.ReplayPreviousPredictions
     init_args:
-      start_epoch: 0
+      start_epoch: 0  # max_epochs 0: only the offline test replays (its inputs are the closed loop's)
   max_epochs: 0
 model:
   predictor:

@@ -12,7 +12,7 @@ trainer:
       enable_version_counter: false  # a rerun replaces best.ckpt; nothing reads a stale one
   - class_path: swarmcast.train.replay.ReplayPreviousPredictions
     init_args:
-      start_epoch: 1
+      start_epoch: 1  # Epoch 0 trains on the true previous plan (+ noise), later epochs on EG's own
 model:
   predictor:
     class_path: EvolveGCN

@@ -10,9 +10,6 @@ trainer:
       mode: min
       save_last: true
       enable_version_counter: false  # a rerun replaces best.ckpt; nothing reads a stale one
-  - class_path: swarmcast.train.replay.ReplayPreviousPredictions
-    init_args:
-      start_epoch: 0
 model:
   predictor:
     class_path: BayesFusion

@@ -54,7 +54,9 @@ def test_oracle_closed_loop_equals_the_simulator(workdir):
     # up to the re-planning, and finite everywhere.
     assert 0 <= module.summary["pred/error_step_1"] < module.summary["pred/error_step_16"]
     assert module.summary["pred/fallbacks"] == 0
-    assert module.summary["pred/through_obstacle"] == 0  # the oracle's plans keep clear of obstacles
+    # Plans are input references, which lead the drone: near an obstacle a reference sample may lie
+    # inside it (counted by pred/through_obstacle) while the drones themselves keep clear.
+    assert module.summary["distance/min_obstacle_distance_worst"] > 0.07
 
 
 def test_finished_episodes_are_not_simulated_again(workdir, monkeypatch):
@@ -201,7 +203,7 @@ def test_sweep_logs_parent_and_children_resumes_and_tables_are_rebuilt(workdir):
     markdown = build_tables(workdir / "runs", "test", workdir / "report")
     oracle_row = next(line for line in markdown.splitlines() if line.startswith("| DMPC |"))
     assert "| 1.00 |" in oracle_row  # the oracle's ratio to itself
-    assert "| CV |" in markdown and (workdir / "report" / "tables.tex").read_text().count("\\begin{tabular}") == 3
+    assert "| CV |" in markdown and (workdir / "report" / "tables.tex").read_text().count("\\begin{tabular}") == 4
     assert (workdir / "sweeps" / "table1" / "report" / "distance_comparison.png").is_file()
     assert list((workdir / "sweeps" / "table1" / "report").glob("*.gif"))
 

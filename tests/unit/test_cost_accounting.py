@@ -90,7 +90,7 @@ def test_planned_terms_by_hand(episode):
             assert math.isclose(terms[k, i, 0], migration, rel_tol=1e-4), (k, i)
             assert math.isclose(terms[k, i, 1], effort, rel_tol=1e-4, abs_tol=1e-3), (k, i)
             assert terms[k, i, 4] > 0  # cohesion slack pays for the 3 m gap
-    assert np.isnan(terms[:, 2]).all()  # the padded slot has no QP
+    assert (terms[:, 2] == 0).all()  # the padded slot has no QP
     total = eps[keys.QP_PLANNED_COST][0, :, :2].double().numpy()
     np.testing.assert_allclose(terms[:, :2].sum(-1), total, rtol=1e-7)  # the five sum to objective + constant
     for n, name in enumerate(COST_NAMES):

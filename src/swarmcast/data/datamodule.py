@@ -346,14 +346,13 @@ class PredictionDataModule(L.LightningDataModule):
     def predict_dataloader(self) -> DataLoader:
         return self._loader("test", shuffle=False)
 
-    def replay_previous_predictions(self, predictor: Any, splits: tuple[str, ...] = ("train", "val")) -> None:
-        """Replace the ``("prev_pred", ·)`` inputs of ``splits`` by ``predictor``'s own previous
-        predictions, replayed over their episodes as the closed loop runs it
-        (:func:`swarmcast.eval.replay.replay_previous_predictions`; only the scenarios the split
-        samples); pre-built features are rebuilt. Each split has its own view of the episodes, so
-        replaying one leaves the others' inputs alone."""
-        from swarmcast.eval.replay import replay_previous_predictions
-
+    def replay_previous_predictions(self, replay: Any, splits: tuple[str, ...] = ("train", "val")) -> None:
+        """Replace the ``("prev_pred", ·)`` inputs of ``splits`` by a predictor's own previous
+        predictions. ``replay(episodes) -> TensorDict`` computes them for a subset of episodes
+        (``("replay","prev_mean"|"prev_valid")``, e.g. :func:`swarmcast.eval.replay.replay_previous_predictions`
+        bound to a predictor); only the scenarios the split samples are replayed, and pre-built
+        features are rebuilt. Each split has its own view of the episodes, so replaying one leaves
+        the others' inputs alone."""
         if not self._sets:
             raise RuntimeError("call setup() before replaying previous predictions")
         for name in splits:
@@ -361,11 +360,11 @@ class PredictionDataModule(L.LightningDataModule):
             if len(ds) == 0:
                 continue
             rows = torch.unique(ds.index[:, 0])
-            replay = replay_previous_predictions(predictor, ds.episodes[rows], self.features)
+            result = replay(ds.episodes[rows])
             for entry in (REPLAY_PREV_MEAN, REPLAY_PREV_VALID):
-                full = torch.zeros(ds.episodes.batch_size[0], *replay.get(entry).shape[1:],
-                                   dtype=replay.get(entry).dtype)
-                full[rows] = replay.get(entry)
+                full = torch.zeros(ds.episodes.batch_size[0], *result.get(entry).shape[1:],
+                                   dtype=result.get(entry).dtype)
+                full[rows] = result.get(entry)
                 ds.episodes.set(entry, full)
             if ds.features is not None:
                 rebuilt = build_features(ds.episodes, ds.index, self.features)

@@ -217,7 +217,9 @@ def reproduce(preset: Preset, sweeps: tuple[str, ...] = SWEEP_ORDER, runs_dir: s
     for n, seed in enumerate(seeds):
         plan = Plan(preset, variant, seed)
         t1 = time.time()
-        for recipe in training_recipes(preset, table1_only=n > 0):
+        # The L-sweep rows serve only the latent sweep, which runs for the first seed alone.
+        table1_only = n > 0 or "latent" not in sweeps
+        for recipe in training_recipes(preset, table1_only=table1_only):
             train_row(plan.derive_training(recipe), log)
         timings[f"training seed {seed}"] = time.time() - t1
         t2 = time.time()

@@ -376,7 +376,11 @@ def _uniform_clear_point(
         ok = np.flatnonzero(_clear_of_obstacles(cand, obstacles, config.obstacle_inflation))
         if ok.size:
             return cand[ok[0]]
-    raise ValueError(
+    raise _no_clear_point(config)
+
+
+def _no_clear_point(config: ScenarioConfig) -> ValueError:
+    return ValueError(
         f"ScenarioConfig.start_box: no point of {config.start_box} out of "
         f"max_dart_tries={config.max_dart_tries} draws kept obstacle_inflation={config.obstacle_inflation} m "
         "from the obstacles; move start_box away from obstacle_center_boxes or lower obstacle_inflation"
@@ -429,6 +433,8 @@ def _dart(
                 if len(points) == n_agents:
                     break
         tried += chunk
+    if len(points) == 0:
+        raise _no_clear_point(config)
     if len(points) < n_agents:
         raise _spacing_error(len(points), n_agents, config, "dart throwing")
     return points

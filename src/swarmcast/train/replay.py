@@ -22,6 +22,8 @@ Example:
 
 from __future__ import annotations
 
+import functools
+
 import lightning as L
 
 
@@ -35,23 +37,26 @@ class ReplayPreviousPredictions(L.Callback):
         self.replays = 0
 
     @staticmethod
-    def _datamodule(trainer: L.Trainer):
+    def _replay(trainer: L.Trainer, pl_module: L.LightningModule, splits: tuple[str, ...]) -> None:
+        from swarmcast.eval.replay import replay_previous_predictions
+
         dm = trainer.datamodule
         if not hasattr(dm, "replay_previous_predictions"):
             raise TypeError("ReplayPreviousPredictions needs a PredictionDataModule (replay_previous_predictions)")
-        return dm
+        replay = functools.partial(replay_previous_predictions, pl_module.predictor, features=dm.features)
+        dm.replay_previous_predictions(replay, splits)
 
     def on_train_epoch_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         epoch = trainer.current_epoch
         if epoch < self.start_epoch or (epoch - self.start_epoch) % self.every_n_epochs:
             return
-        self._datamodule(trainer).replay_previous_predictions(pl_module.predictor, ("train",))
+        self._replay(trainer, pl_module, ("train",))
         self.replays += 1
 
     def on_validation_epoch_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         if not trainer.sanity_checking:
-            self._datamodule(trainer).replay_previous_predictions(pl_module.predictor, ("val",))
+            self._replay(trainer, pl_module, ("val",))
 
     def on_test_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         if self.on_test:
-            self._datamodule(trainer).replay_previous_predictions(pl_module.predictor, ("test",))
+            self._replay(trainer, pl_module, ("test",))

@@ -13,7 +13,7 @@ failures, hovers), and the failure is recorded in ``("agents","qp_status")``::
             ("agents","qp_status") [S,N], ("agents","fail_streak") [S,N],
             ("qp","iterations") [S,N], ("qp","primal_residual") [S,N], ("qp","planned_cost") [S,N],
             ("qp","planned_terms") [S,N,5] (migration, effort, safe-agent, safe-obstacle, cohesion over
-            the horizon at the solution; NaN for a failed QP)
+            the horizon at the solution; NaN for a failed QP, 0 for padded drones)
 
 Example:
     >>> from swarmcast_plugins.controllers.dmpc import DMPC
@@ -135,7 +135,7 @@ class DMPC(Controller):
         out_w[sel] = w
         planned = sol.objective.detach() + info.constant
         terms = planned_terms(sol.x.detach(), info, mats)
-        full_terms = torch.full((S, N, terms.shape[-1]), float("nan"), dtype=torch.float64, device=mask.device)
+        full_terms = torch.zeros(S, N, terms.shape[-1], dtype=torch.float64, device=mask.device)  # padding: 0
         full_terms[sel] = torch.where(ok[:, None], terms, float("nan"))
         td.set(keys.QP_PLANNED_TERMS, full_terms)
         results = {
