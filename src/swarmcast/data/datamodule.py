@@ -371,6 +371,12 @@ class PredictionDataModule(L.LightningDataModule):
                 for entry in (keys.PREV_PRED_MEAN, keys.PREV_PRED_VALID):
                     ds.features.set(entry, rebuilt.get(entry))
 
+    @property
+    def dataset_hash(self) -> str:
+        """The dataset's config hash (its manifest), for run tags."""
+        manifest = self.manifest or read_manifest(self.dataset)
+        return str(manifest.get("config_hash", ""))
+
     def dmpc_config(self):
         """The dataset's DMPC problem (:class:`~swarmcast.dmpc.problem.DMPCConfig`): the KKT loss
         rebuilds the target's QP with the weights the data was simulated with."""

@@ -178,11 +178,14 @@ def run_simulate(cfg: SimulateConfig, show_progress: bool = True) -> SimulateRes
         return SimulateResult(root, manifest, metrics, None, root / "report", already_complete=True)
     from swarmcast.data.simulate_module import ShardDataModule, SimulationModule
 
+    from swarmcast.core.output import is_verbose, quiet_libraries
+
+    quiet_libraries()
     os.environ.setdefault("OMP_NUM_THREADS", str(cfg.trainer.threads_per_rank))
     trainer = L.Trainer(
         accelerator=cfg.trainer.accelerator, devices=cfg.trainer.devices, num_nodes=cfg.trainer.num_nodes,
         strategy=cfg.trainer.strategy, logger=False, enable_checkpointing=False, enable_model_summary=False,
-        use_distributed_sampler=False, enable_progress_bar=show_progress,
+        use_distributed_sampler=False, enable_progress_bar=show_progress and is_verbose(),
     )
     trainer.predict(SimulationModule(cfg, root, show_steps=show_progress), datamodule=ShardDataModule(cfg),
                     return_predictions=False)

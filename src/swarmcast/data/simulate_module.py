@@ -61,22 +61,27 @@ class SimulationModule(L.LightningModule):
 
     def on_predict_start(self) -> None:
         torch.set_num_threads(max(1, self.config.trainer.threads_per_rank))
+        self._bar_context = None
+        if self.show_steps and self.trainer.is_global_zero:
+            from swarmcast.core.output import stage_bar
+
+            world = self.trainer.world_size
+            mine = [j for i, j in enumerate(shard_jobs(self.config)) if i % world == self.trainer.global_rank]
+            todo = [j for j in mine if not shard_complete(self.root, j["split"], j["index"])]
+            self._bar_context = stage_bar(len(todo) * self.config.simulation.steps,
+                                          f"simulate {self.root.name} ({len(todo)} shards)")
+            self._bar = self._bar_context.__enter__()
+
+    def on_predict_end(self) -> None:
+        if self._bar_context is not None:
+            self._bar_context.__exit__(None, None, None)
 
     def predict_step(self, batch: dict[str, Any], batch_idx: int) -> dict[str, Any]:
         split, index, seeds = batch["split"], batch["index"], batch["seeds"]
         if shard_complete(self.root, split, index):
             return {"split": split, "index": index, "skipped": True}
-        bar = None
-        if self.show_steps and self.trainer.is_global_zero:
-            from tqdm.auto import tqdm
-
-            bar = tqdm(total=self.config.simulation.steps, desc=f"{split} shard {index} steps",
-                       leave=False, position=1, dynamic_ncols=True)
-        try:
-            episodes = simulate_shard(self.config, seeds, on_step=(lambda _k: bar.update(1)) if bar else None)
-        finally:
-            if bar is not None:
-                bar.close()
+        bar = self._bar if self._bar_context is not None else None
+        episodes = simulate_shard(self.config, seeds, on_step=(lambda _k: bar.update(1)) if bar is not None else None)
         write_shard(self.root, split, index, episodes)
         return {"split": split, "index": index, "skipped": False}
 

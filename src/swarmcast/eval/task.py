@@ -277,8 +277,28 @@ class ClosedLoopEval(L.LightningModule):
     def _episode_path(self, seed: int) -> Path:
         return self.out_dir / "episodes" / f"{seed}.pt"
 
+    def on_test_start(self) -> None:
+        from swarmcast.core.output import is_verbose, stage_bar
+
+        self._bar_context = None
+        if self.trainer.is_global_zero and not is_verbose():
+            batches = sum(int(n) for n in self.trainer.num_test_batches)
+            self._bar_context = stage_bar(batches * self._sim_config().simulation.steps, str(self.row))
+            self._bar = self._bar_context.__enter__()
+
+    def on_test_end(self) -> None:
+        if getattr(self, "_bar_context", None) is not None:
+            self._bar_context.__exit__(None, None, None)
+            self._bar_context = None
+
+    def _on_step(self, _k: int) -> None:
+        if getattr(self, "_bar_context", None) is not None:
+            self._bar.update(1)
+
     def test_step(self, seeds: list[int], batch_idx: int) -> None:
         todo = [int(s) for s in seeds if not self._episode_path(int(s)).is_file()]
+        if not todo and getattr(self, "_bar_context", None) is not None:
+            self._bar.update(self._sim_config().simulation.steps)  # resumed: already simulated
         if todo:
             for seed, record in zip(todo, self.run_episodes(todo), strict=True):
                 tmp = self._episode_path(seed).with_suffix(".tmp")
@@ -303,7 +323,7 @@ class ClosedLoopEval(L.LightningModule):
             backend=self.hparams.backend, solver_options=cfg.simulation.solver_options, probes=[probe],
             channel_defaults=self.dataset_regime(cfg))
         torch.manual_seed(int(seeds[0]))  # sampled VAE messages: reproducible per batch
-        rollout = run_episodes(env, policy, cfg.simulation.steps)
+        rollout = run_episodes(env, policy, cfg.simulation.steps, on_step=self._on_step)
         episodes = to_episodes(rollout, scenarios, MetricsConfig.from_dmpc(cfg.dmpc))
         metrics = episode_metrics(episodes, MetricsConfig.from_dmpc(cfg.dmpc))
         errors = probe.summary()
@@ -377,14 +397,14 @@ class ClosedLoopEval(L.LightningModule):
 
 
 def format_summary(row: str, summary: dict[str, float], out_dir: Path) -> str:
-    """A few lines for the console: costs, safety, success and prediction error of one cell."""
-    return (f"\n{row}: total cost {summary['cost/total']:.3f}e5 (migration {summary['cost/migration']:.3f}, "
+    """One line for the console: costs, safety, success and prediction error of one cell."""
+    return (f"{row}: total cost {summary['cost/total']:.3f}e5 (migration {summary['cost/migration']:.3f}, "
             f"effort {summary['cost/effort']:.3f}, cohesion {summary['cost/cohesion']:.3f}), min/avg/max distance "
             f"{summary['distance/min_distance']:.3f}/{summary['distance/avg_distance']:.3f}/"
             f"{summary['distance/max_distance']:.3f} m, min obstacle {summary['distance/min_obstacle_distance']:.3f} m,"
             f" collisions {summary['safety/collisions']:.0f}, success {summary['episode/success_rate']:.0%}, "
             f"prediction ADE {summary['pred/ade']:.3f} m, QP failures {summary['qp/failures']:.0f}, "
-            f"fallbacks {summary['pred/fallbacks']:.0f}\n  episodes and summary.json: {out_dir}")
+            f"fallbacks {summary['pred/fallbacks']:.0f} ({out_dir})")
 
 
 def prediction_errors(records: list[dict[str, Any]]) -> tuple[torch.Tensor, torch.Tensor]:

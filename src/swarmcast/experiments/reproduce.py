@@ -167,7 +167,7 @@ def train_row(recipe: Path, log: list[str]) -> None:
 
     merged = load_recipe(recipe)
     if int((merged.get("trainer") or {}).get("max_epochs", 1) or 0) == 0:
-        log.append(f"{recipe}: nothing to train (max_epochs 0)")
+        _say(log, f"{recipe}: nothing to train (max_epochs 0)")
         return
     folder = checkpoint_dir(merged)
     if folder is None:
@@ -175,13 +175,12 @@ def train_row(recipe: Path, log: list[str]) -> None:
     stamp = folder / "recipe.json"
     digest = _stamp(recipe)
     if (folder / "best.ckpt").is_file() and stamp.is_file() and json.loads(stamp.read_text()).get("hash") == digest:
-        log.append(f"{recipe}: up to date ({folder / 'best.ckpt'})")
+        _say(log, f"{recipe}: up to date ({folder / 'best.ckpt'})")
         return
     if folder.exists():
         moved = backup(folder)
-        log.append(f"{recipe}: {folder} was trained by another recipe or is unfinished; moved to {moved}")
+        _say(log, f"{recipe}: {folder} was trained by another recipe or is unfinished; moved to {moved}")
     start = time.time()
-    print(f"\n=== training {recipe} ===", flush=True)
     lightning_main(["fit", "--config", str(recipe)])
     if not (folder / "best.ckpt").is_file():
         raise RuntimeError(f"{recipe}: training finished without {folder / 'best.ckpt'}")
@@ -190,6 +189,12 @@ def train_row(recipe: Path, log: list[str]) -> None:
     lightning_main(["test", "--config", str(recipe), "--ckpt_path", str(folder / "best.ckpt")])
     stamp.write_text(json.dumps({"hash": digest, "recipe": str(recipe)}))
     log.append(f"{recipe}: trained in {trained:.0f} s, tested in {time.time() - start - trained:.0f} s")
+
+
+def _say(log: list[str], line: str) -> None:
+    """A stage's one-line result: printed now and kept for ``log.txt``."""
+    log.append(line)
+    print(line, flush=True)
 
 
 def reproduce(preset: Preset, sweeps: tuple[str, ...] = SWEEP_ORDER, runs_dir: str = "runs",
@@ -212,7 +217,7 @@ def reproduce(preset: Preset, sweeps: tuple[str, ...] = SWEEP_ORDER, runs_dir: s
     cfg = load_simulate_config(first.simulate_recipe())
     cfg.tracking.runs_dir = runs_dir
     result = run_simulate(cfg)
-    log.append(f"dataset {result.dataset}: " + ("already complete" if result.already_complete else "simulated"))
+    _say(log, f"dataset {result.dataset}: " + ("already complete" if result.already_complete else "simulated"))
     timings["dataset"] = time.time() - t0
     for n, seed in enumerate(seeds):
         plan = Plan(preset, variant, seed)
@@ -226,11 +231,11 @@ def reproduce(preset: Preset, sweeps: tuple[str, ...] = SWEEP_ORDER, runs_dir: s
         for name in sweeps if n == 0 else tuple(s for s in sweeps if s == "table1"):
             path = recipes_dir(preset) / "sweeps" / f"{name}.yaml"
             if not path.is_file():
-                log.append(f"sweep {name}: no recipe {path}, skipped")
+                _say(log, f"sweep {name}: no recipe {path}, skipped")
                 continue
             sweep = load_sweep(plan.derive_sweep(path))
             sweep.runs_dir = runs_dir
-            print(f"\n=== sweep {name}, seed {seed} ({len(sweep.cells)} cells) ===", flush=True)
+            _say(log, f"sweep {name} (training seed {seed}): {len(sweep.cells)} cells")
             run_sweep(sweep)
         timings[f"closed loop seed {seed}"] = time.time() - t2
     report = Path(runs_dir) / "report" / first.name
@@ -240,8 +245,11 @@ def reproduce(preset: Preset, sweeps: tuple[str, ...] = SWEEP_ORDER, runs_dir: s
         folder = Path("runs/eval") / first.name / name / "report"
         if folder.is_dir():
             shutil.copytree(folder, report / name, dirs_exist_ok=True)
-    lines = [*log, "", tables, "", f"all tables (I–X): {report / 'tables.md'} (LaTeX: {report / 'tables.tex'})",
-             "time: " + ", ".join(f"{k} {v / 60:.1f} min" for k, v in timings.items())
-             + f", total {(time.time() - t0) / 60:.1f} min"]
-    (report / "log.txt").write_text("\n".join(lines) + "\n")
+    skipped = [s for s in SWEEP_ORDER if s not in sweeps]
+    lines = ["", tables, "", f"all tables: {report / 'tables.md'} (LaTeX: {report / 'tables.tex'})"]
+    if skipped:
+        lines.append(f"not run: the sweeps {', '.join(skipped)} (Tables III–X): swarmcast reproduce --preset {preset}")
+    lines.append("time: " + ", ".join(f"{k} {v / 60:.1f} min" for k, v in timings.items())
+                 + f", total {(time.time() - t0) / 60:.1f} min")
+    (report / "log.txt").write_text("\n".join([*log, *lines]) + "\n")
     return "\n".join(lines)

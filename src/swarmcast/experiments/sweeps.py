@@ -130,9 +130,11 @@ def run_sweep(cfg: SweepConfig, show_progress: bool = True) -> list[dict[str, An
     import mlflow
     from lightning.pytorch.loggers import MLFlowLogger
 
+    from swarmcast.core.output import is_verbose, quiet_libraries
     from swarmcast.core.tracking import default_tracking_uri, mlflow_run
     from swarmcast.eval.task import ClosedLoopEval, ScenarioDataModule
 
+    quiet_libraries()
     uri = default_tracking_uri(cfg.runs_dir)
     datamodule = ScenarioDataModule(cfg.dataset, cfg.split, cfg.scenarios_per_batch, cfg.max_scenarios)
     datamodule.setup("test")
@@ -173,13 +175,13 @@ def run_sweep(cfg: SweepConfig, show_progress: bool = True) -> list[dict[str, An
                 metrics = json.loads(summary_path.read_text())["metrics"]
                 _log_child(ml, cfg, label, tags, metrics, summary_path)
                 results.append({"label": label, "metrics": metrics, "tags": tags, "skipped": True})
-                print(f"{cfg.sweep}/{label}: already evaluated (same cell hash), logged from {summary_path}")
+                print(f"{cfg.sweep}/{label}: already evaluated (same cell hash), logged from {summary_path}", flush=True)
                 continue
             logger = MLFlowLogger(experiment_name=cfg.experiment, tracking_uri=uri, run_name=f"{cfg.sweep}/{label}",
                                   tags=tags, artifact_location=(Path(cfg.runs_dir).resolve() / "artifacts").as_uri())
             trainer = L.Trainer(accelerator="cpu", devices=cfg.devices, strategy=cfg.strategy, logger=logger,
                                 enable_checkpointing=False, enable_model_summary=False,
-                                enable_progress_bar=show_progress)
+                                enable_progress_bar=show_progress and is_verbose())
             trainer.test(module, datamodule=datamodule, verbose=False)
             mlflow.set_tracking_uri(uri)  # the logger's client may have moved the global URI
             results.append({"label": label, "metrics": module.summary, "tags": tags, "skipped": False})

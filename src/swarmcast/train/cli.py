@@ -15,6 +15,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+import lightning as L
 from lightning.pytorch.cli import LightningCLI, SaveConfigCallback
 
 from swarmcast.core.tracking import default_tracking_uri
@@ -65,33 +66,93 @@ class ConfigToTracking(SaveConfigCallback):
             return
         text = self.parser.dump(self.config, skip_none=False)
         logger.experiment.log_text(logger.run_id, text, "config.yaml")
-        predictor = type(pl_module.predictor).__name__
-        tags = {"predictor": predictor, "stage": stage,
-                "loss": "kkt" if pl_module.hparams.kkt_beta > 0 else "l2",
-                "latent_dim": str(getattr(pl_module.predictor, "latent_dim", "")),
-                "dataset": str(getattr(trainer.datamodule, "dataset", ""))}
+
+
+def predictor_plugins(predictor: Any) -> dict[str, str]:
+    """``{"plugin.<Class>": "dist==version"}`` for the predictor and every predictor inside it."""
+    from swarmcast.core.contracts import Predictor
+    from swarmcast.core.registry import plugin_versions
+
+    versions = plugin_versions(["predictors"])
+    names = {type(m).__name__ for m in predictor.modules() if isinstance(m, Predictor)}
+    return {f"plugin.{name}": versions.get(name, "unregistered") for name in sorted(names)}
+
+
+class RunTags(L.Callback):
+    """Tags every fit/validate/test run: recipe, seed, predictor and its plugins' versions, loss,
+    latent size, dataset and its hash, git sha (MLflow or any logger with ``experiment.set_tag``)."""
+
+    def __init__(self, recipe: str = "", seed: int | None = None) -> None:
+        self.recipe, self.seed = recipe, seed
+
+    def setup(self, trainer: L.Trainer, pl_module: L.LightningModule, stage: str) -> None:
+        logger = trainer.logger
+        if not trainer.is_global_zero or logger is None or not hasattr(logger, "experiment"):
+            return
+        from swarmcast.core.contracts import message_codec
         from swarmcast.core.tracking import git_sha
 
-        tags["git_sha"] = git_sha()
+        predictor = pl_module.predictor
+        codec = message_codec(predictor)
         datamodule = trainer.datamodule
-        if getattr(datamodule, "dataset_hash", None):
-            tags["dataset_hash"] = datamodule.dataset_hash
+        tags = {"predictor": type(predictor).__name__, "stage": stage, "job": "train",
+                "loss": "kkt" if pl_module.hparams.kkt_beta > 0 else "l2",
+                "latent_dim": str(codec.latent_dim) if codec is not None else "",
+                "dataset": str(getattr(datamodule, "dataset", "")), "recipe": self.recipe,
+                "seed": "" if self.seed is None else str(self.seed), "git_sha": git_sha(),
+                **predictor_plugins(predictor)}
+        dataset_hash = getattr(datamodule, "dataset_hash", None)
+        if dataset_hash:
+            tags["dataset_hash"] = str(dataset_hash)
+        run_id = getattr(logger, "run_id", None)
+        experiment = logger.experiment
         for key, value in tags.items():
-            logger.experiment.set_tag(logger.run_id, key, value)
+            if run_id is not None and hasattr(experiment, "set_tag"):
+                experiment.set_tag(run_id, key, value)
+
+
+def run_name(recipe: str | None) -> str | None:
+    """The tracking run name of a recipe: its path from the recipes folder, e.g. ``small/eg`` or
+    ``small/seed1/eg`` (a derived recipe under ``runs/recipes/``)."""
+    if not recipe:
+        return None
+    parts = Path(recipe).with_suffix("").parts
+    anchor = max((i for i, part in enumerate(parts) if part == "recipes"), default=None)
+    return "/".join(parts[anchor + 1:]) if anchor is not None else Path(recipe).stem
 
 
 class SwarmcastCLI(LightningCLI):
     """The Lightning CLI of swarmcast (see the module docstring)."""
 
-    def __init__(self, args: list[str] | None = None, runs_dir: str = "runs") -> None:
+    def __init__(self, args: list[str] | None = None, runs_dir: str = "runs", recipe: str | None = None) -> None:
+        from swarmcast.core.output import is_verbose
+
         preload_plugins()
+        self.recipe = recipe
+        logger = default_logger(runs_dir)
+        if run_name(recipe):
+            logger["init_args"]["run_name"] = run_name(recipe)
+        defaults: dict[str, Any] = {"logger": logger, "default_root_dir": str(Path(runs_dir) / "lightning")}
+        if not is_verbose():
+            defaults["enable_progress_bar"] = False  # StageProgress shows one bar per fit/test instead
+            defaults["enable_model_summary"] = False
         super().__init__(
             PredictionTask, PredictionDataModule, args=args,
             save_config_callback=ConfigToTracking, save_config_kwargs={"overwrite": True},
-            trainer_defaults={"logger": default_logger(runs_dir),
-                              "default_root_dir": str(Path(runs_dir) / "lightning")},
-            parser_kwargs={"prog": "swarmcast"}, auto_configure_optimizers=False,
+            trainer_defaults=defaults, parser_kwargs={"prog": "swarmcast"}, auto_configure_optimizers=False,
         )
+
+    def instantiate_trainer(self, **kwargs: Any):
+        from swarmcast.core.output import is_verbose
+        from swarmcast.train.progress import StageProgress
+
+        trainer = super().instantiate_trainer(**kwargs)
+        sub = self.config.get(self.subcommand, self.config) if self.subcommand else self.config
+        seed = sub.get("seed_everything") if hasattr(sub, "get") else None
+        trainer.callbacks.append(RunTags(self.recipe or "", seed if isinstance(seed, int) else None))
+        if not is_verbose():
+            trainer.callbacks.append(StageProgress(run_name(self.recipe) or ""))
+        return trainer
 
     def before_instantiate_classes(self) -> None:
         # Resuming from a checkpoint continues the MLflow run it came from.
@@ -175,10 +236,17 @@ class ClosedLoopCLI(LightningCLI):
 def main(argv: list[str] | None = None) -> int:
     import warnings
 
+    from swarmcast.core.output import is_verbose, quiet_libraries
+
     # We pass the merged argv ourselves (``__base__`` chains), which LightningCLI warns about.
     warnings.filterwarnings("ignore", message=".*LightningCLI's args parameter.*")
+    quiet_libraries()
     raw = list(argv if argv is not None else sys.argv[1:])
+    recipe = _first_config(raw)
     args, task = merged_config_args(raw)
+    if not is_verbose() and args and args[0] in ("test", "validate") and not any(
+            a == "--verbose" or a.startswith("--verbose=") for a in args):
+        args += ["--verbose", "false"]  # StageProgress prints a one-line result instead of the metrics table
     if task == "closed_loop":
         if args and args[0] != "test":
             raise SystemExit(f"swarmcast {args[0]}: closed-loop recipes run with `swarmcast test`")
@@ -186,5 +254,14 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if task is not None:
         raise SystemExit(f"unknown recipe __task__ {task!r} (known: closed_loop)")
-    SwarmcastCLI(args=args)
+    SwarmcastCLI(args=args, recipe=recipe)
     return 0
+
+
+def _first_config(argv: list[str]) -> str | None:
+    for n, arg in enumerate(argv):
+        if arg == "--config" and n + 1 < len(argv):
+            return argv[n + 1]
+        if arg.startswith("--config="):
+            return arg.split("=", 1)[1]
+    return None
