@@ -79,7 +79,7 @@ def test_one_shift_rule_holds_the_last_sample(observed):
     samples = build_features(episodes, index, features)
     plan = episodes.get(keys.AGENT_PLAN)
     for b in range(index.shape[0]):
-        s, k, i, j = index[b].tolist()
+        s, k, _i, j = index[b].tolist()
         if not samples[keys.PREV_PRED_VALID][b]:
             continue
         world = samples[keys.PREV_PRED_MEAN][b] * keys.S_P + samples[keys.FRAME_ORIGIN][b]

@@ -51,37 +51,25 @@ def test_a_variant_moves_data_checkpoints_and_evaluations(in_repo):
         Plan("small", "nosuch").simulate_recipe()
 
 
-def _fake_sweep(client, experiment_id: str, train_seed: int, totals: dict[str, float]) -> None:
-    """A real MLflow parent run with one child per cell, as ``run_sweep`` logs them."""
-    from mlflow.entities import Metric
+def _record(tmp_path: Path, train_seed: int, totals: dict[str, float], sweep: str = "table1") -> None:
+    """A finished sweep's record, as ``run_sweep`` writes it (and indexes it in runs/sweeps.jsonl)."""
+    from swarmcast.experiments.sweeps import SweepConfig, write_record
 
-    parent = client.create_run(experiment_id, tags={"job": "sweep", "sweep": "table1", "preset": "seeds",
-                                                     "train_seed": str(train_seed), "regime": "dart start"})
-    for label, total in totals.items():
-        tags = {"mlflow.parentRunId": parent.info.run_id, "cell": label, "train_seed": str(train_seed)}
-        if label == "DMPC":
-            tags["reference"] = "true"
-        child = client.create_run(experiment_id, tags=tags)
-        metrics = {"cost/total": total, "cost/migration": total / 2, "safety/collisions": 0.0,
-                   "episode/success_rate": 1.0}
-        client.log_batch(child.info.run_id, metrics=[Metric(k, v, 0, 0) for k, v in metrics.items()])
-        client.set_terminated(child.info.run_id)
-    client.set_terminated(parent.info.run_id)
+    cfg = SweepConfig(sweep=sweep, dataset="unused", preset="seeds", output_dir=str(tmp_path / "eval"),
+                      runs_dir=str(tmp_path / "runs"), train_seed=train_seed, cells=[{"label": "x"}])
+    results = [{"label": label, "tags": {"reference": "true"} if label == "DMPC" else {},
+                "metrics": {"cost/total": total, "cost/migration": total / 2, "safety/collisions": 0.0,
+                            "episode/success_rate": 1.0}} for label, total in totals.items()]
+    write_record(cfg, results, {"regime": "dart start"})
 
 
 def test_tables_show_mean_and_std_over_training_seeds(tmp_path):
-    import mlflow
+    from swarmcast.experiments.tables import build_tables, sweep_table
 
-    from swarmcast.core.tracking import default_tracking_uri
-    from swarmcast.experiments.tables import build_tables
-
-    client = mlflow.tracking.MlflowClient(default_tracking_uri(tmp_path))
-    experiment = client.create_experiment("swarmcast-eval", artifact_location=(tmp_path / "artifacts").as_uri())
-    eg_totals = [2.0, 2.4, 2.9]
-    for seed, eg in enumerate(eg_totals):
-        _fake_sweep(client, experiment, seed, {"DMPC": 1.0, "EG": eg})
-    _fake_sweep(client, experiment, 0, {"DMPC": 1.0, "EG": 9.0})  # a rerun of seed 0 supersedes its first run
-    table = build_tables(tmp_path, "seeds", only=("table1",))
+    for seed, eg in enumerate([2.0, 2.4, 2.9]):
+        _record(tmp_path, seed, {"DMPC": 1.0, "EG": eg})
+    _record(tmp_path, 0, {"DMPC": 1.0, "EG": 9.0})  # a rerun of seed 0 supersedes its first run
+    table = build_tables(tmp_path / "runs", "seeds", only=("table1",))
     values = [9.0, 2.4, 2.9]  # the latest run of each training seed
     row = next(line for line in table.splitlines() if line.startswith("| EG |"))
     cells = [c.strip() for c in row.strip("|").split("|")]
@@ -90,3 +78,9 @@ def test_tables_show_mean_and_std_over_training_seeds(tmp_path):
     assert "regime: dart start" in table
     oracle = next(line for line in table.splitlines() if line.startswith("| DMPC |"))
     assert "1.000 ± 0.000" in oracle
+    # Any sweep by name, from its own records (no paper numbers for a custom one).
+    _record(tmp_path, 0, {"DMPC": 1.0, "mine": 1.5}, sweep="custom")
+    custom = sweep_table(tmp_path / "runs", "custom")
+    assert "Sweep custom" in custom and "| mine | 1 |" in custom and "1.50" in custom
+    assert "EG" not in custom
+    assert "no finished run" in sweep_table(tmp_path / "runs", "never")

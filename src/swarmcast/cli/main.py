@@ -46,9 +46,12 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--strategy", help="Lightning strategy, e.g. ddp")
     sweep.add_argument("--runs", help="runs folder holding mlflow.db (default: runs)")
     tables = sub.add_parser("tables", help="rebuild the paper's tables from the MLflow runs of the sweeps")
-    tables.add_argument("--preset", default="tiny", help="preset whose sweeps to tabulate (tiny, small, paper)")
+    tables.add_argument("--preset", help="preset whose sweeps to tabulate (tiny, small, paper, small-compact; "
+                        "default tiny, or any preset with --sweep)")
+    tables.add_argument("--sweep", help="one sweep by name (any sweep recipe's `sweep:`), from its records")
     tables.add_argument("--runs", default="runs", help="runs folder holding mlflow.db")
     tables.add_argument("--format", choices=["markdown", "latex"], default="markdown")
+    tables.add_argument("--latex", dest="format", action="store_const", const="latex", help="same as --format latex")
     tables.add_argument("--out", help="folder for tables.md and tables.tex (default runs/report/<preset>)")
     rep = sub.add_parser("reproduce", help="dataset → training of every row → closed loop → sweeps → tables",
                          description="The whole paper pipeline for one preset, skipping work already done.")
@@ -144,19 +147,22 @@ def _sweep(args: argparse.Namespace) -> int:
     except (ConfigError, FileNotFoundError) as err:
         print(f"swarmcast sweep: {err}", file=sys.stderr)
         return 2
-    from swarmcast.experiments.tables import build_tables
+    from swarmcast.experiments.tables import sweep_table
 
-    print(build_tables(cfg.runs_dir, cfg.preset))
+    print(sweep_table(cfg.runs_dir, cfg.sweep, cfg.preset))
     print(f"\n{len(results)} cells; reports in {cfg.output_dir}/{cfg.sweep}/report; MLflow UI: "
           f"mlflow ui --backend-store-uri sqlite:///{os.path.abspath(cfg.runs_dir)}/mlflow.db")
     return 0
 
 
 def _tables(args: argparse.Namespace) -> int:
-    from swarmcast.experiments.tables import build_tables
+    from swarmcast.experiments.tables import build_tables, sweep_table
 
-    print(build_tables(args.runs, args.preset, args.out or os.path.join(args.runs, "report", args.preset),
-                       args.format))
+    if args.sweep:
+        print(sweep_table(args.runs, args.sweep, args.preset, args.format))
+        return 0
+    preset = args.preset or "tiny"
+    print(build_tables(args.runs, preset, args.out or os.path.join(args.runs, "report", preset), args.format))
     return 0
 
 

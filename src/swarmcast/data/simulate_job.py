@@ -176,9 +176,8 @@ def run_simulate(cfg: SimulateConfig, show_progress: bool = True) -> SimulateRes
     if complete:
         metrics = {}
         return SimulateResult(root, manifest, metrics, None, root / "report", already_complete=True)
-    from swarmcast.data.simulate_module import ShardDataModule, SimulationModule
-
     from swarmcast.core.output import is_verbose, quiet_libraries
+    from swarmcast.data.simulate_module import ShardDataModule, SimulationModule
 
     quiet_libraries()
     os.environ.setdefault("OMP_NUM_THREADS", str(cfg.trainer.threads_per_rank))

@@ -35,7 +35,7 @@ REPLAY_EPISODE_KEYS = (keys.AGENT_MASK, keys.AGENT_POS_MEASURED, keys.AGENT_PLAN
 def step_observation(episodes: TensorDictBase, k: int) -> TensorDict:
     """The env observation of step ``k`` as the ideal channel delivered it (batch ``[S]``)."""
     nbr = episodes.get(keys.AGENT_NEIGHBOURS)[:, k]  # [S,N,K]
-    S, N, K = nbr.shape
+    S, N, _ = nbr.shape
     plans = episodes.get(keys.AGENT_PLAN)
     if k == 0:  # everyone starts hovering at its start position, and knows it
         start = episodes.get(keys.AGENT_POS)[:, 0]

@@ -175,7 +175,8 @@ def run_sweep(cfg: SweepConfig, show_progress: bool = True) -> list[dict[str, An
                 metrics = json.loads(summary_path.read_text())["metrics"]
                 _log_child(ml, cfg, label, tags, metrics, summary_path)
                 results.append({"label": label, "metrics": metrics, "tags": tags, "skipped": True})
-                print(f"{cfg.sweep}/{label}: already evaluated (same cell hash), logged from {summary_path}", flush=True)
+                print(f"{cfg.sweep}/{label}: already evaluated (same cell hash), logged from {summary_path}",
+                      flush=True)
                 continue
             logger = MLFlowLogger(experiment_name=cfg.experiment, tracking_uri=uri, run_name=f"{cfg.sweep}/{label}",
                                   tags=tags, artifact_location=(Path(cfg.runs_dir).resolve() / "artifacts").as_uri())
@@ -186,7 +187,36 @@ def run_sweep(cfg: SweepConfig, show_progress: bool = True) -> list[dict[str, An
             mlflow.set_tracking_uri(uri)  # the logger's client may have moved the global URI
             results.append({"label": label, "metrics": module.summary, "tags": tags, "skipped": False})
         figures_for_sweep(ml, cfg, modules, results)
+    write_record(cfg, results, {**parent_tags, "git_sha": results[0]["tags"].get("git_sha", "") if results else ""})
     return results
+
+
+RECORD_INDEX = "sweeps.jsonl"  # under runs_dir: one line per finished sweep record
+
+
+def write_record(cfg: SweepConfig, results: list[dict[str, Any]], tags: dict[str, str]) -> Path:
+    """The sweep's record, written atomically once every cell is done (tables read only these, so an
+    unfinished or killed sweep never reaches a table), and its line in ``<runs_dir>/sweeps.jsonl``."""
+    import datetime as dt
+    import os
+
+    folder = Path(cfg.output_dir) / cfg.sweep
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / ("record.json" if cfg.train_seed == 0 else f"record-seed{cfg.train_seed}.json")
+    record = {"sweep": cfg.sweep, "preset": cfg.preset, "train_seed": cfg.train_seed,
+              "finished": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"), "tags": tags,
+              "cells": [{"label": r["label"], "reference": r["tags"].get("reference") == "true",
+                         "tags": r["tags"], "metrics": r["metrics"]} for r in results]}
+    tmp = path.with_suffix(f".tmp{os.getpid()}")
+    tmp.write_text(json.dumps(record, indent=1, default=str))
+    os.replace(tmp, path)
+    runs = Path(cfg.runs_dir)
+    runs.mkdir(parents=True, exist_ok=True)
+    line = json.dumps({"sweep": cfg.sweep, "preset": cfg.preset, "train_seed": cfg.train_seed,
+                       "record": str(path.resolve()), "finished": record["finished"]})
+    with open(runs / RECORD_INDEX, "a", encoding="utf-8") as index:  # one short line: an atomic append
+        index.write(line + "\n")
+    return path
 
 
 def _log_child(ml: Any, cfg: SweepConfig, label: str, tags: dict[str, str], metrics: dict[str, float],

@@ -1,9 +1,12 @@
-"""``swarmcast tables``: the paper's Tables I–X rebuilt from the MLflow runs of the sweeps, with the
-paper's numbers beside ours and every total cost as a ratio to the DMPC oracle on the same seeds.
+"""``swarmcast tables``: the paper's Tables I–X rebuilt from the sweeps' records, with the paper's
+numbers beside ours and every total cost as a ratio to the oracle on the same seeds; any other sweep
+as a table of its own (``--sweep NAME``).
 
-Runs are found by tags: the latest parent run per (preset, sweep, training seed) (``job = sweep``)
-and its children (one per cell, ``mlflow.parentRunId``). With several training seeds, cells show
-``mean ± std`` over seeds and the ``seeds`` column says how many. The reference (oracle) of a sweep is its cell marked ``reference: true``, else Table I's.
+Cells come from the sweep records (``<output_dir>/<sweep>/record*.json``, indexed in
+``<runs_dir>/sweeps.jsonl``): the latest finished run per (preset, sweep, training seed), whichever
+tracker logged it. With several training seeds, cells show ``mean ± std`` over seeds and the
+``seeds`` column says how many. The reference (oracle) of a sweep is its cell marked
+``reference: true``, else Table I's.
 
 Example:
     >>> from swarmcast.experiments.tables import format_value
@@ -34,33 +37,68 @@ def format_value(values: list[float], digits: int = 3) -> str:
     return f"{statistics.mean(values):.{digits}f} ± {statistics.stdev(values):.{digits}f}"
 
 
-def collect(runs_dir: str | Path, preset: str, sweep: str, experiment: str = "swarmcast-eval"
-            ) -> dict[str, list[dict[str, float]]]:
-    """``{cell label: [metrics of each seed's latest run]}`` in cell order (empty if never run)."""
-    import mlflow
+def load_records(runs_dir: str | Path) -> list[dict[str, Any]]:
+    """Every finished sweep record indexed in ``<runs_dir>/sweeps.jsonl`` (latest last; unreadable or
+    missing records are skipped)."""
+    import json
 
-    from swarmcast.core.tracking import default_tracking_uri
+    index = Path(runs_dir) / "sweeps.jsonl"
+    if not index.is_file():
+        return []
+    records = []
+    for line in index.read_text().splitlines():
+        try:
+            entry = json.loads(line)
+            records.append(json.loads(Path(entry["record"]).read_text()))
+        except (ValueError, KeyError, OSError):
+            continue
+    return records
 
-    mlflow.set_tracking_uri(default_tracking_uri(runs_dir))
-    client = mlflow.tracking.MlflowClient()
-    exp = client.get_experiment_by_name(experiment)
-    if exp is None:
-        return {}
-    parents = client.search_runs([exp.experiment_id], f"tags.job = 'sweep' and tags.sweep = '{sweep}' and "
-                                 f"tags.preset = '{preset}'", order_by=["attributes.start_time DESC"])
-    latest: dict[str, Any] = {}
-    for run in parents:  # the latest sweep run of each training seed
-        latest.setdefault(run.data.tags.get("train_seed", "0"), run)
+
+def collect(runs_dir: str | Path, preset: str | None, sweep: str) -> dict[str, list[dict[str, float]]]:
+    """``{cell label: [metrics of each training seed's latest run]}`` in cell order (empty if never run),
+    from the sweep records (whichever tracker logged the runs; only finished sweeps have a record)."""
+    latest: dict[int, dict[str, Any]] = {}
+    for record in load_records(runs_dir):
+        if record.get("sweep") == sweep and (preset is None or record.get("preset") == preset):
+            latest[int(record.get("train_seed", 0))] = record  # later lines supersede earlier ones
+    REGIMES[(preset or "", sweep)] = sorted({r.get("tags", {}).get("regime", "") for r in latest.values()} - {""})
     cells: dict[str, list[dict[str, float]]] = {}
-    REGIMES[(preset, sweep)] = sorted({r.data.tags.get("regime", "") for r in latest.values()} - {""})
-    for parent in sorted(latest.values(), key=lambda r: r.info.start_time):
-        children = client.search_runs([exp.experiment_id], f"tags.mlflow.parentRunId = '{parent.info.run_id}'",
-                                      order_by=["attributes.start_time ASC"])
-        for child in children:
-            metrics = dict(child.data.metrics)
-            metrics[REFERENCE] = 1.0 if child.data.tags.get("reference") == "true" else 0.0
-            cells.setdefault(child.data.tags.get("cell", child.info.run_name), []).append(metrics)
+    for seed in sorted(latest):
+        for cell in latest[seed]["cells"]:
+            metrics = {k: float(v) for k, v in cell["metrics"].items() if isinstance(v, int | float)}
+            metrics[REFERENCE] = 1.0 if cell.get("reference") else 0.0
+            cells.setdefault(cell["label"], []).append(metrics)
     return cells
+
+
+def custom_table(sweep: str, cells: dict[str, list[dict[str, float]]], fmt: Format = "markdown") -> str:
+    """Any sweep's table (no paper numbers): the five costs, total and its ratio to the reference cell,
+    safety, success and the closed-loop prediction error."""
+    reference = _oracle_total(cells, None)
+    header = ["cell", "seeds", *COSTS, "total / reference", "min agent–agent", "min agent–obstacle", "collisions",
+              "success", "prediction ADE"]
+    rows = []
+    for label, runs in cells.items():
+        row = [label, str(len(runs))] + [format_value([m.get(f"cost/{c}", math.nan) for m in runs]) for c in COSTS]
+        row.append(format_value([m["cost/total"] / reference for m in runs], 2) if reference else "–")
+        row += [format_value([m.get(f"distance/{k}", math.nan) for m in runs]) for k in
+                ("min_distance", "min_obstacle_distance")]
+        row += [format_value([m.get("safety/collisions", math.nan) for m in runs], 0),
+                format_value([100 * m.get("episode/success_rate", math.nan) for m in runs], 0) + " %",
+                format_value([m.get("pred/ade", math.nan) for m in runs])]
+        rows.append(row)
+    return _table(header, rows, fmt, f"Sweep {sweep} (costs in units of 1e5)")
+
+
+def sweep_table(runs_dir: str | Path, sweep: str, preset: str | None = None, fmt: Format = "markdown") -> str:
+    """The table of one sweep by name (a paper sweep is formatted as the paper's table)."""
+    cells = collect(runs_dir, preset, sweep)
+    if not cells:
+        return f"no finished run of sweep {sweep!r} in {runs_dir}/sweeps.jsonl; run `swarmcast sweep` first"
+    if sweep in SWEEPS and preset is not None:
+        return build_tables(runs_dir, preset, fmt=fmt, only=(sweep,))
+    return custom_table(sweep, cells, fmt)
 
 
 def _table(header: list[str], rows: list[list[str]], fmt: Format, caption: str) -> str:
@@ -126,7 +164,7 @@ def accounting_table(cells: dict[str, list[dict[str, float]]], fmt: Format = "ma
     for label, runs in cells.items():
         paper = TABLE_I.get(label, {})
 
-        def pp(name: str) -> str:
+        def pp(name: str, paper: dict[str, float] = paper) -> str:
             return f" ({paper[name]:.3g})" if name in paper else ""
 
         rows.append([label, f"{v(runs, 'migration')} / {v(runs, 'planned_migration')}{pp('migration')}",
@@ -191,8 +229,8 @@ def build_tables(runs_dir: str | Path, preset: str, out_dir: str | Path | None =
             else:
                 parts[kind].append(safety_table(sweep, cells, kind))
     if not parts["markdown"]:
-        return (f"no sweep runs for preset {preset!r} in {runs_dir}/mlflow.db; run `swarmcast reproduce --preset "
-                f"{preset}` (or `swarmcast sweep --config recipes/{preset}/sweeps/table1.yaml`) first")
+        return (f"no finished sweep for preset {preset!r} in {runs_dir}/sweeps.jsonl; run `swarmcast reproduce "
+                f"--preset {preset}` (or `swarmcast sweep --config recipes/{preset}/sweeps/table1.yaml`) first")
     regimes = sorted({r for sweep in found for r in REGIMES.get((preset, sweep), [])})
     if regimes:
         line = f"Preset {preset}; regime: {'; '.join(regimes)}"

@@ -43,7 +43,6 @@ Example:
 
 from __future__ import annotations
 
-import math
 import zlib
 from collections.abc import Sequence
 from typing import ClassVar, Literal

@@ -57,8 +57,9 @@ class StageProgress(L.Callback):
             from swarmcast.core.output import result_line
 
             best = getattr(trainer.checkpoint_callback, "best_model_path", "") or "no checkpoint"
-            result_line(f"fit {self.name}: {trainer.current_epoch} epochs, val/loss {_metric(trainer, 'val/loss'):.4g}, "
-                        f"val/ade {_metric(trainer, 'val/ade'):.3f} m, best {best}")
+            loss, ade = _metric(trainer, "val/loss"), _metric(trainer, "val/ade")
+            result_line(f"fit {self.name}: {trainer.current_epoch} epochs, val/loss {loss:.4g}, val/ade {ade:.3f} m, "
+                        f"best {best}")
 
     def on_test_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         if trainer.is_global_zero:
@@ -74,5 +75,6 @@ class StageProgress(L.Callback):
         if trainer.is_global_zero:
             from swarmcast.core.output import result_line
 
-            result_line(f"test {self.name}: ADE {_metric(trainer, 'test/ade'):.3f} m (step 1 "
-                        f"{_metric(trainer, 'test/error_step_1'):.3f}, step 16 {_metric(trainer, 'test/error_step_16'):.3f})")
+            first, last = _metric(trainer, "test/error_step_1"), _metric(trainer, "test/error_step_16")
+            result_line(f"test {self.name}: ADE {_metric(trainer, 'test/ade'):.3f} m (step 1 {first:.3f}, step 16 "
+                        f"{last:.3f})")
