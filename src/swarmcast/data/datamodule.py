@@ -326,10 +326,24 @@ class PredictionDataModule(L.LightningDataModule):
     # --- loaders -----------------------------------------------------------------------------------
 
     def _loader(self, name: str, shuffle: bool) -> DataLoader:
+        """One process: the whole split. Several ranks: training shards with a (padded)
+        ``DistributedSampler``; evaluation shards without padding (rank r takes samples r, r + world,
+        …), so gathered epoch metrics equal one process's."""
         if not self._sets:
             raise RuntimeError("call setup() before asking for a dataloader (the Trainer does it for you)")
+        dataset = self._sets[name]
+        trainer = self.trainer
+        world = trainer.world_size if trainer is not None else 1
+        if world > 1:
+            from torch.utils.data import DistributedSampler
+
+            rank = trainer.global_rank
+            sampler = (DistributedSampler(dataset, num_replicas=world, rank=rank, shuffle=True, seed=self.seed)
+                       if shuffle else list(range(rank, len(dataset), world)))
+            return DataLoader(dataset, batch_size=self.batch_size, sampler=sampler, collate_fn=collate_samples,
+                              num_workers=self.num_workers, persistent_workers=False)
         return DataLoader(
-            self._sets[name], batch_size=self.batch_size, shuffle=shuffle, collate_fn=collate_samples,
+            dataset, batch_size=self.batch_size, shuffle=shuffle, collate_fn=collate_samples,
             num_workers=self.num_workers, persistent_workers=False,
             generator=torch.Generator().manual_seed(self.seed) if shuffle else None,
         )

@@ -132,7 +132,9 @@ class SwarmcastCLI(LightningCLI):
         logger = default_logger(runs_dir)
         if run_name(recipe):
             logger["init_args"]["run_name"] = run_name(recipe)
-        defaults: dict[str, Any] = {"logger": logger, "default_root_dir": str(Path(runs_dir) / "lightning")}
+        # The data module shards over ranks itself (evaluation without padding: exact gathered metrics).
+        defaults: dict[str, Any] = {"logger": logger, "default_root_dir": str(Path(runs_dir) / "lightning"),
+                                    "use_distributed_sampler": False}
         if not is_verbose():
             defaults["enable_progress_bar"] = False  # StageProgress shows one bar per fit/test instead
             defaults["enable_model_summary"] = False

@@ -61,6 +61,7 @@ class PredictionTask(L.LightningModule):
         self._checked_weights = False
         self._kkt_layer = None
         self._errors: dict[str, list[torch.Tensor]] = {"val": [], "test": []}
+        self._loss_sums: dict[str, list[torch.Tensor]] = {"val": [], "test": []}  # [loss·b, l2·b, b] per batch
         self._residuals: dict[str, list[torch.Tensor]] = {}
         if isinstance(init_from, str):
             self.load_predictor_weights(init_from)
@@ -169,8 +170,8 @@ class PredictionTask(L.LightningModule):
         self._check_finite(batch, stage, batch_idx)
         terms = self._losses(batch)
         size = batch.batch_size[0]
-        self.log(f"{stage}/loss", terms["loss"], batch_size=size, prog_bar=True)
-        self.log(f"{stage}/l2", terms["l2"], batch_size=size)
+        loss, l2_term = terms["loss"].detach().double(), terms["l2"].detach().double()
+        self._loss_sums[stage].append(torch.stack([loss * size, l2_term * size, torch.ones_like(loss) * size]).cpu())
         self._errors[stage].append((terms["_mean"] - batch[keys.TARGET_PLAN]).norm(dim=-1).cpu())
         if stage == "val":
             for name, value in self.predictor.calibration_residuals(terms["_outputs"], batch).items():
@@ -186,11 +187,29 @@ class PredictionTask(L.LightningModule):
         out = self.predictor(batch)
         return out.select(keys.PRED_MEAN, keys.PRED_STD, keys.SAMPLE_INDEX, strict=False)
 
+    def _gather_rows(self, x: torch.Tensor) -> torch.Tensor:
+        """``x [n_rank, ...]`` of every rank concatenated (the rank's own rows with one process)."""
+        world = self.trainer.world_size if self._trainer is not None else 1
+        if world == 1:
+            return x
+        counts = self.all_gather(torch.tensor([x.shape[0]], device=self.device)).reshape(-1)
+        pad = torch.zeros(int(counts.max()) - x.shape[0], *x.shape[1:], dtype=x.dtype, device=x.device)
+        rows = self.all_gather(torch.cat([x, pad]).to(self.device))  # [world, max, ...]
+        return torch.cat([rows[r, : int(counts[r])] for r in range(world)]).cpu()
+
     def _end_epoch(self, stage: str) -> None:
-        if not self._errors[stage]:
+        """Epoch metrics over every sample of every rank (gathered, not averaged per rank), so a
+        multi-rank run logs what one process would (the loaders shard without padding)."""
+        local = torch.cat(self._errors[stage]) if self._errors[stage] else torch.zeros(0, 16)
+        sums = (torch.stack(self._loss_sums[stage]).sum(0) if self._loss_sums[stage]
+                else torch.zeros(3, dtype=torch.float64))
+        self._errors[stage], self._loss_sums[stage] = [], []
+        dist = self._gather_rows(local)  # [n, P]
+        sums = self._gather_rows(sums[None]).sum(0)
+        if dist.shape[0] == 0:
             return
-        dist = torch.cat(self._errors[stage])  # [n, P]
-        self._errors[stage] = []
+        self.log(f"{stage}/loss", float(sums[0] / sums[2]), prog_bar=True)
+        self.log(f"{stage}/l2", float(sums[1] / sums[2]))
         mean, rmse = dist.mean(0), dist.pow(2).mean(0).sqrt()
         for h in range(mean.shape[0]):
             self.log(f"{stage}/error_step_{h + 1}", mean[h])
@@ -202,7 +221,7 @@ class PredictionTask(L.LightningModule):
 
     def on_validation_epoch_end(self) -> None:
         self._end_epoch("val")
-        residuals = {k: torch.cat(v) for k, v in self._residuals.items()}
+        residuals = {k: self._gather_rows(torch.cat(v)) for k, v in sorted(self._residuals.items())}
         self._residuals = {}
         if not self.trainer.sanity_checking and residuals:
             self.calibrate(residuals)
