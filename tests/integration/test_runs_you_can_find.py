@@ -94,3 +94,40 @@ def test_two_ddp_ranks_log_the_validation_metrics_of_one(work: Path):
     assert one.keys() == two.keys() and "val/ade" in one
     for key in one:
         assert two[key] == pytest.approx(one[key], rel=1e-5, abs=1e-7), key
+
+
+def _tag_files(runs: Path) -> list[dict]:
+    import json
+
+    return [json.loads(p.read_text()) for p in sorted(runs.glob("wandb/offline-run-*/files/swarmcast-tags.json"))]
+
+
+def test_wandb_offline_fit_and_sweep_carry_our_tags_and_tables_read_the_records(work: Path):
+    pytest.importorskip("wandb")
+    env = {"WANDB_MODE": "offline"}
+    fit = swarmcast(work, "fit", "--config", "recipes/tiny/vae.yaml", "--tracker", "wandb", env=env)
+    assert fit.returncode == 0, fit.stderr[-3000:]
+    assert not (work / "runs" / "mlruns").exists() and not list((work / "runs").glob("mlruns*"))
+    trained = [t for t in _tag_files(work / "runs") if t.get("job") == "train"]
+    assert trained and trained[-1]["recipe"] == "recipes/tiny/vae.yaml" and trained[-1]["plugin.VAE"]
+    sweep = {"sweep": "custom_pair", "preset": "mine", "dataset": "datasets/tiny", "scenarios_per_batch": 1,
+             "output_dir": "runs/eval/mine", "tracker": "wandb", "defaults": {"steps": 10},
+             "cells": [{"label": "oracle", "reference": True, "predictor": {"class_path": "Oracle"}},
+                       {"label": "cv over loss", "predictor": {"class_path": "ConstantVelocity"},
+                        "channels": [{"class_path": "Lossy", "init_args": {"p_loss": 0.5}}]}]}
+    (work / "custom.yaml").write_text(yaml.safe_dump(sweep))
+    done = swarmcast(work, "sweep", "--config", "custom.yaml", env=env)
+    assert done.returncode == 0, done.stderr[-3000:]
+    cells = {t["cell"]: t for t in _tag_files(work / "runs") if t.get("sweep") == "custom_pair" and "cell" in t}
+    assert set(cells) == {"oracle", "cv over loss"}
+    assert cells["cv over loss"]["channel.p_loss"] == "0.5" and cells["cv over loss"]["tracker"] == "wandb"
+    assert "Sweep custom_pair" in done.stdout and "| cv over loss | 1 |" in done.stdout  # its own table
+    table = swarmcast(work, "tables", "--sweep", "custom_pair")
+    assert table.returncode == 0 and "| oracle | 1 |" in table.stdout
+
+
+def test_a_missing_tracker_fails_before_any_work(work: Path, tmp_path: Path):
+    bad = swarmcast(tmp_path, "simulate", "--config", str(REPO / "recipes/tiny/simulate.yaml"), "--out",
+                    str(tmp_path / "ds"), "--tracking-uri", "http://127.0.0.1:9/")
+    assert bad.returncode == 2 and "does not answer" in bad.stderr and "Traceback" not in bad.stderr
+    assert not (tmp_path / "ds").exists()  # nothing simulated

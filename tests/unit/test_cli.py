@@ -22,3 +22,19 @@ def test_plugins_list_shows_every_first_party_plugin(capsys):
     for name in ("DMPC", "Oracle", "ConstantVelocity", "Ideal", "MeasurementNoise"):
         line = next(row for row in table.splitlines() if row.split() and row.split()[0] == name)
         assert "ok" in line.split() and "swarmcast" in line
+
+
+def test_a_tracker_that_is_not_installed_names_the_install_line(monkeypatch):
+    import importlib.util
+
+    import pytest
+
+    from swarmcast.core.config import ConfigError
+    from swarmcast.core.tracking import tracker_backend
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "wandb" else real(name, *a))
+    with pytest.raises(ConfigError, match=r"pip install 'swarmcast\[wandb\]'"):
+        tracker_backend("wandb")
+    with pytest.raises(ConfigError, match="choose one of mlflow, wandb"):
+        tracker_backend("tensorboard")

@@ -35,6 +35,7 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--backend", help="QP backend: piqp, clarabel, qpth or condensed")
     sim.add_argument("--tracking-uri", help="MLflow tracking URI (default sqlite:///runs/mlflow.db)")
     sim.add_argument("--no-progress", action="store_true", help="hide progress bars")
+    _common(sim)
     for name in LIGHTNING_COMMANDS:
         sub.add_parser(name, help=f"Lightning {name} of a predictor recipe (see `swarmcast {name} --help`)",
                        add_help=False)
@@ -45,6 +46,7 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--devices", type=int, help="ranks to shard scenarios over (Lightning devices)")
     sweep.add_argument("--strategy", help="Lightning strategy, e.g. ddp")
     sweep.add_argument("--runs", help="runs folder holding mlflow.db (default: runs)")
+    _common(sweep)
     tables = sub.add_parser("tables", help="rebuild the paper's tables from the MLflow runs of the sweeps")
     tables.add_argument("--preset", help="preset whose sweeps to tabulate (tiny, small, paper, small-compact; "
                         "default tiny, or any preset with --sweep)")
@@ -61,11 +63,28 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--seeds", type=int, nargs="+", default=[0],
                      help="training seeds: every Table I row is trained with each (the other sweeps use the first)")
     rep.add_argument("--variant", help="a regime variant of the preset: recipes/<preset>/variants/<V>/ (e.g. compact)")
+    _common(rep)
     plugins = sub.add_parser("plugins", help="list registered plugins (predictors, controllers, channels)")
     plugins_sub = plugins.add_subparsers(dest="plugins_command", metavar="ACTION")
     lst = plugins_sub.add_parser("list", help="name, kind, distribution, version and load status")
     lst.add_argument("--kind", action="append", choices=["predictors", "controllers", "channels"])
     return parser
+
+
+def _common(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--tracker", choices=["mlflow", "wandb"],
+                        help="experiment tracker (default mlflow; wandb needs pip install 'swarmcast[wandb]', offline "
+                        "unless WANDB_MODE says otherwise); also SWARMCAST_TRACKER")
+    parser.add_argument("-v", "--verbose", action="store_true", help="show the libraries' own output too")
+
+
+def _apply_common(args: argparse.Namespace) -> None:
+    from swarmcast.core.output import set_verbose
+    from swarmcast.core.tracking import set_tracker
+
+    if getattr(args, "verbose", False):
+        set_verbose(True)
+    set_tracker(getattr(args, "tracker", None))
 
 
 def _simulate(args: argparse.Namespace) -> int:
@@ -202,16 +221,26 @@ def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] in LIGHTNING_COMMANDS:
         from swarmcast.core.config import ConfigError
+        from swarmcast.core.tracking import set_tracker
         from swarmcast.data.manifest import DatasetError
         from swarmcast.train.cli import main as lightning_main
 
         try:
+            if "--tracker" in argv[:-1]:  # ours, not Lightning's: choose the tracker, then drop it
+                at = argv.index("--tracker")
+                set_tracker(argv[at + 1])
+                argv = argv[:at] + argv[at + 2:]
             return lightning_main(argv)
         except (ConfigError, DatasetError) as err:  # recipe, plugin spec, checkpoint or dataset problems
             print(f"swarmcast {argv[0]}: {err}", file=sys.stderr)
             return 2
     parser = build_parser()
     args = parser.parse_args(argv)
+    try:
+        _apply_common(args)
+    except ValueError as err:
+        print(f"swarmcast {args.command}: {err}", file=sys.stderr)
+        return 2
     if args.command == "simulate":
         return _simulate(args)
     if args.command == "sweep":

@@ -129,7 +129,7 @@ def finalise(cfg: SimulateConfig, root: Path, manifest: dict[str, Any]) -> Simul
 
 
 def _log_run(cfg, root, manifest, per_split, all_metrics, all_episodes) -> tuple[str | None, Path | None]:
-    from swarmcast.core.tracking import flatten, log_figure, mlflow_run
+    from swarmcast.core.tracking import flatten, save_figure, tracked_run
     from swarmcast.sim.plotting import distance_over_time, top_view
 
     report_dir = root / "report"
@@ -154,17 +154,16 @@ def _log_run(cfg, root, manifest, per_split, all_metrics, all_episodes) -> tuple
             "noise": str(cfg.sensing.sigma), "seed": str(cfg.simulation.seed),
             "dataset_hash": manifest["config_hash"], "dataset": str(root.resolve()),
             "qp_backend": cfg.simulation.backend}
-    with mlflow_run(cfg.tracking.uri, cfg.tracking.runs_dir, cfg.tracking.experiment,
-                    cfg.tracking.run_name, tags) as mlflow:
-        params = {k: str(v)[:500] for k, v in flatten(to_mapping(cfg)).items()}
-        mlflow.log_params(params)
+    with tracked_run(cfg.tracking.runs_dir, cfg.tracking.experiment, cfg.tracking.run_name, tags,
+                     uri=cfg.tracking.uri, job_type="simulate") as run:
+        run.log_params({k: str(v)[:500] for k, v in flatten(to_mapping(cfg)).items()})
         for split, summary in per_split.items():
-            mlflow.log_metrics({f"{split}/{k}": v for k, v in summary.items() if v == v and abs(v) != float("inf")})
-        mlflow.log_dict(to_mapping(cfg), "config.yaml")
-        mlflow.log_dict({k: v for k, v in manifest.items() if k != "episode_stats"}, "manifest.json")
+            run.log_metrics({f"{split}/{k}": v for k, v in summary.items()})
+        run.log_dict(to_mapping(cfg), "config.yaml")
+        run.log_dict({k: v for k, v in manifest.items() if k != "episode_stats"}, "manifest.json")
         for fig, name in figures:
-            log_figure(mlflow, fig, name, also_to=report_dir)
-        run_id = mlflow.active_run().info.run_id
+            save_figure(run, fig, name, also_to=report_dir)
+        run_id = run.run_id
     return run_id, report_dir
 
 
@@ -172,6 +171,11 @@ def run_simulate(cfg: SimulateConfig, show_progress: bool = True) -> SimulateRes
     """Run (or resume) the job. Returns the result on rank 0, ``None`` on other ranks."""
     import lightning as L
 
+    from swarmcast.core.tracking import check_tracking_uri, tracker_backend
+
+    if cfg.tracking.enabled:  # an unusable tracker fails before any simulation
+        tracker_backend()
+        check_tracking_uri(cfg.tracking.uri)
     root, manifest, complete = prepare_dataset_dir(cfg)
     if complete:
         metrics = {}

@@ -359,19 +359,16 @@ class ClosedLoopEval(L.LightningModule):
         print(format_summary(self.row, summary, self.out_dir))
         logger = self.trainer.logger
         if logger is not None:
+            import matplotlib.pyplot as plt
+
+            from swarmcast.core.tracking import git_sha, logger_figure, tag_logger
+
             logger.log_metrics({k: v for k, v in summary.items() if v == v and abs(v) != float("inf")})
-            experiment, run_id = getattr(logger, "experiment", None), getattr(logger, "run_id", None)
-            if experiment is not None and run_id and hasattr(experiment, "set_tag"):
-                from swarmcast.core.tracking import git_sha
-
-                for key, value in {**summary_tags, "job": "closed_loop_eval", "git_sha": git_sha(),
-                                   "checkpoint": self._info.get("checkpoint", "")[:5000]}.items():
-                    experiment.set_tag(run_id, key, str(value))
-                for fig, name in self.figures(records, cfg):
-                    experiment.log_figure(run_id, fig, name)
-                    import matplotlib.pyplot as plt
-
-                    plt.close(fig)
+            tag_logger(logger, {**summary_tags, "job": "closed_loop_eval", "git_sha": git_sha(),
+                                "checkpoint": self._info.get("checkpoint", "")[:5000]})
+            for fig, name in self.figures(records, cfg):
+                logger_figure(logger, fig, name)
+                plt.close(fig)
 
     def load_records(self) -> list[dict[str, Any]]:
         seeds = self._dm.seeds

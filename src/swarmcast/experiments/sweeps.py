@@ -13,7 +13,8 @@ A sweep recipe (``recipes/<preset>/sweeps/*.yaml``)::
 
 Each cell is ``defaults`` deep-merged with the cell (minus ``label``) and run by
 ``trainer.test(ClosedLoopEval(...), ScenarioDataModule(...))`` under an ``MLFlowLogger`` whose run is
-a child of the sweep's parent run (tag ``mlflow.parentRunId``), tagged with sweep, cell, row,
+a child of the sweep's parent run (MLflow: tag ``mlflow.parentRunId``; W&B: the sweep is a group and
+each cell a job type), tagged with sweep, cell, row,
 predictor, L, period, p_loss, noise, seed, dataset hash and git sha. A cell whose summary already
 holds the same cell hash (same recipe, weights, channel, noise, dataset) is skipped, so an
 interrupted sweep resumes; a half-finished cell resumes per episode.
@@ -30,7 +31,7 @@ import dataclasses
 import json
 import re
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from swarmcast.core.config import ConfigError, from_mapping
 from swarmcast.core.recipes import load_recipe
@@ -54,6 +55,7 @@ class SweepConfig:
     devices: int = 1
     strategy: str = "auto"
     train_seed: int = 0  # the training seed of the recipes' weights (tables group runs by it)
+    tracker: Literal["mlflow", "wandb"] | None = None  # None: --tracker / SWARMCAST_TRACKER / mlflow
 
     def validate(self) -> None:
         if not self.cells:
@@ -127,15 +129,16 @@ def _describe(spec: dict[str, Any]) -> str:
 def run_sweep(cfg: SweepConfig, show_progress: bool = True) -> list[dict[str, Any]]:
     """Run (or resume) every cell; returns ``[{"label", "metrics", "tags", "skipped"}]`` in cell order."""
     import lightning as L
-    import mlflow
-    from lightning.pytorch.loggers import MLFlowLogger
 
     from swarmcast.core.output import is_verbose, quiet_libraries
-    from swarmcast.core.tracking import default_tracking_uri, mlflow_run
+    from swarmcast.core.tracking import lightning_logger, tracked_run, tracker_backend
     from swarmcast.eval.task import ClosedLoopEval, ScenarioDataModule
 
     quiet_libraries()
-    uri = default_tracking_uri(cfg.runs_dir)
+    from swarmcast.core.tracking import set_tracker
+
+    set_tracker(cfg.tracker)
+    backend = tracker_backend()  # a tracker that is not installed fails here, before any work
     datamodule = ScenarioDataModule(cfg.dataset, cfg.split, cfg.scenarios_per_batch, cfg.max_scenarios)
     datamodule.setup("test")
     seed = int(datamodule.sim_config.simulation.seed)
@@ -161,32 +164,38 @@ def run_sweep(cfg: SweepConfig, show_progress: bool = True) -> list[dict[str, An
                    "regime": regime_text,
                    "dataset": str(Path(cfg.dataset).resolve()), "seed": str(seed), "train_seed": str(cfg.train_seed)}
     results = []
-    with mlflow_run(None, cfg.runs_dir, cfg.experiment, f"{cfg.preset}/{cfg.sweep}", parent_tags) as ml:
-        parent_id = ml.active_run().info.run_id
-        ml.log_dict(dataclasses.asdict(cfg), "sweep.yaml")
+    group = f"{cfg.preset}/{cfg.sweep}"  # W&B: the sweep is a group, every cell a job type
+    with tracked_run(cfg.runs_dir, cfg.experiment, group, parent_tags, group=group, job_type="sweep") as parent:
+        parent_id = parent.run_id
+        parent.log_dict(dataclasses.asdict(cfg), "sweep.yaml")
         for module, args in zip(modules, all_args, strict=True):
             label = args["tags"]["cell"]
-            tags = {**_cell_tags(args, module, datamodule.dataset_hash, seed), "mlflow.parentRunId": parent_id,
-                    "cell_hash": module.cell_hash(), "train_seed": str(cfg.train_seed)}
+            tags = {**_cell_tags(args, module, datamodule.dataset_hash, seed), "cell_hash": module.cell_hash(),
+                    "train_seed": str(cfg.train_seed), "tracker": backend}
+            if backend == "mlflow":
+                tags["mlflow.parentRunId"] = parent_id
             summary_path = Path(args["output_dir"]) / "summary.json"
             done = summary_path.is_file() and json.loads(summary_path.read_text()).get("tags", {}).get(
                 "cell_hash") == tags["cell_hash"]
             if done:
                 metrics = json.loads(summary_path.read_text())["metrics"]
-                _log_child(ml, cfg, label, tags, metrics, summary_path)
+                with tracked_run(cfg.runs_dir, cfg.experiment, f"{cfg.sweep}/{label}",
+                                 {**tags, "resumed_from": str(summary_path)}, group=group, job_type=label) as child:
+                    child.log_metrics(metrics)
                 results.append({"label": label, "metrics": metrics, "tags": tags, "skipped": True})
                 print(f"{cfg.sweep}/{label}: already evaluated (same cell hash), logged from {summary_path}",
                       flush=True)
                 continue
-            logger = MLFlowLogger(experiment_name=cfg.experiment, tracking_uri=uri, run_name=f"{cfg.sweep}/{label}",
-                                  tags=tags, artifact_location=(Path(cfg.runs_dir).resolve() / "artifacts").as_uri())
+            logger = lightning_logger(cfg.runs_dir, cfg.experiment, f"{cfg.sweep}/{label}", tags, group=group,
+                                      job_type=label)
             trainer = L.Trainer(accelerator="cpu", devices=cfg.devices, strategy=cfg.strategy, logger=logger,
                                 enable_checkpointing=False, enable_model_summary=False,
                                 enable_progress_bar=show_progress and is_verbose())
             trainer.test(module, datamodule=datamodule, verbose=False)
-            mlflow.set_tracking_uri(uri)  # the logger's client may have moved the global URI
+            if hasattr(logger, "experiment") and hasattr(logger.experiment, "finish"):
+                logger.experiment.finish()  # W&B: close the cell's run before the next one opens
             results.append({"label": label, "metrics": module.summary, "tags": tags, "skipped": False})
-        figures_for_sweep(ml, cfg, modules, results)
+        figures_for_sweep(parent, cfg, modules, results)
     write_record(cfg, results, {**parent_tags, "git_sha": results[0]["tags"].get("git_sha", "") if results else ""})
     return results
 
@@ -219,28 +228,11 @@ def write_record(cfg: SweepConfig, results: list[dict[str, Any]], tags: dict[str
     return path
 
 
-def _log_child(ml: Any, cfg: SweepConfig, label: str, tags: dict[str, str], metrics: dict[str, float],
-               summary_path: Path) -> None:
-    """Log an already evaluated cell as a child run (so every sweep run has all its cells)."""
-    client = ml.tracking.MlflowClient()
-    experiment = ml.get_experiment_by_name(cfg.experiment)
-    run = client.create_run(experiment.experiment_id, tags={**tags, "resumed_from": str(summary_path)},
-                            run_name=f"{cfg.sweep}/{label}")
-    clean = {k: v for k, v in metrics.items() if v == v and abs(v) != float("inf")}
-    import time
-
-    from mlflow.entities import Metric
-
-    now = int(time.time() * 1000)
-    client.log_batch(run.info.run_id, metrics=[Metric(k, float(v), now, 0) for k, v in clean.items()])
-    client.set_terminated(run.info.run_id)
-
-
-def figures_for_sweep(ml: Any, cfg: SweepConfig, modules: list[Any], results: list[dict[str, Any]]) -> None:
+def figures_for_sweep(run: Any, cfg: SweepConfig, modules: list[Any], results: list[dict[str, Any]]) -> None:
     """Fig. 4 (distance comparison), Fig. 5 (distances over time, first scenario), error against
     horizon per cell and a GIF of the first scenario of the first and last cells, to the parent run
     and ``<output_dir>/<sweep>/report/``."""
-    from swarmcast.core.tracking import log_figure
+    from swarmcast.core.tracking import save_figure
     from swarmcast.eval.task import prediction_errors
     from swarmcast.sim.plotting import animate_episode, distance_comparison, distances_per_method, error_vs_horizon
 
@@ -249,20 +241,21 @@ def figures_for_sweep(ml: Any, cfg: SweepConfig, modules: list[Any], results: li
     records = {r["label"]: m.load_records() for r, m in zip(results, modules, strict=True)}
     dt = modules[0]._sim_config().model.dt
     r_min = modules[0]._sim_config().dmpc.r_min
-    log_figure(ml, distance_comparison({r["label"]: r["metrics"] for r in results}), "plots/distance_comparison.png",
+    save_figure(run, distance_comparison({r["label"]: r["metrics"] for r in results}), "plots/distance_comparison.png",
                also_to=report)
     first = {label: {k: recs[0]["metrics"][k].numpy() for k in ("min_distance_t", "avg_distance_t",
                                                                  "max_distance_t", "min_obstacle_distance_t")}
              for label, recs in records.items()}
-    log_figure(ml, distances_per_method(first, dt, r_min), "plots/distances_over_time.png", also_to=report)
+    save_figure(run, distances_per_method(first, dt, r_min), "plots/distances_over_time.png", also_to=report)
     errors = {label: prediction_errors(recs)[0].numpy() for label, recs in records.items()}
-    log_figure(ml, error_vs_horizon(errors, f"{cfg.sweep}: closed-loop prediction error"), "plots/error_vs_horizon.png",
+    save_figure(run, error_vs_horizon(errors, f"{cfg.sweep}: closed-loop prediction error"),
+                "plots/error_vs_horizon.png",
                also_to=report)
     for label in dict.fromkeys([results[0]["label"], results[-1]["label"]]):
         rec = records[label][0]
         gif = report / f"episode_{slug(label)}_seed{rec['seed']}.gif"
         animate_episode(rec["pos"], rec["mask"], rec["obstacle_center"], rec["obstacle_axes"], rec["goal"], gif,
                         title=f"{label} (seed {rec['seed']})", every=3)
-        ml.log_artifact(str(gif), "animations")
+        run.log_artifact(gif, "animations")
     summary = {r["label"]: r["metrics"] for r in results}
     (report / "summary.json").write_text(json.dumps(summary, indent=1))

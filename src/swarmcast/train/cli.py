@@ -18,19 +18,16 @@ from typing import Any
 import lightning as L
 from lightning.pytorch.cli import LightningCLI, SaveConfigCallback
 
-from swarmcast.core.tracking import default_tracking_uri
+from swarmcast.core.tracking import logger_spec, logger_text, tag_logger
 from swarmcast.data.datamodule import PredictionDataModule
 from swarmcast.train.task import PredictionTask
 from swarmcast.train.weights import RUN_ID_TAG, CheckpointError, load_checkpoint
 
 
-def default_logger(runs_dir: str = "runs", experiment: str = "swarmcast-train") -> dict[str, Any]:
-    runs = Path(runs_dir).resolve()
-    return {
-        "class_path": "lightning.pytorch.loggers.MLFlowLogger",
-        "init_args": {"experiment_name": experiment, "tracking_uri": default_tracking_uri(runs),
-                      "artifact_location": (runs / "artifacts").as_uri(), "log_model": False},
-    }
+def default_logger(runs_dir: str = "runs", experiment: str = "swarmcast-train", run_name: str | None = None) -> dict:
+    """The default logger spec: the chosen tracker's (``--tracker`` / ``SWARMCAST_TRACKER``; MLflow on
+    the embedded sqlite store unless W&B is chosen)."""
+    return logger_spec(runs_dir, experiment, run_name)
 
 
 def preload_plugins() -> None:
@@ -64,8 +61,7 @@ class ConfigToTracking(SaveConfigCallback):
         logger = trainer.logger
         if logger is None or not hasattr(logger, "run_id") or not hasattr(logger, "experiment"):
             return
-        text = self.parser.dump(self.config, skip_none=False)
-        logger.experiment.log_text(logger.run_id, text, "config.yaml")
+        logger_text(logger, self.parser.dump(self.config, skip_none=False), "config.yaml")
 
 
 def predictor_plugins(predictor: Any) -> dict[str, str]:
@@ -104,11 +100,7 @@ class RunTags(L.Callback):
         dataset_hash = getattr(datamodule, "dataset_hash", None)
         if dataset_hash:
             tags["dataset_hash"] = str(dataset_hash)
-        run_id = getattr(logger, "run_id", None)
-        experiment = logger.experiment
-        for key, value in tags.items():
-            if run_id is not None and hasattr(experiment, "set_tag"):
-                experiment.set_tag(run_id, key, value)
+        tag_logger(logger, tags)
 
 
 def run_name(recipe: str | None) -> str | None:
@@ -129,9 +121,7 @@ class SwarmcastCLI(LightningCLI):
 
         preload_plugins()
         self.recipe = recipe
-        logger = default_logger(runs_dir)
-        if run_name(recipe):
-            logger["init_args"]["run_name"] = run_name(recipe)
+        logger = default_logger(runs_dir, run_name=run_name(recipe))
         # The data module shards over ranks itself (evaluation without padding: exact gathered metrics).
         defaults: dict[str, Any] = {"logger": logger, "default_root_dir": str(Path(runs_dir) / "lightning"),
                                     "use_distributed_sampler": False}

@@ -248,10 +248,12 @@ class PredictionTask(L.LightningModule):
         ax.set_title(f"{type(self.predictor).__name__}: prediction error against horizon step")
         ax.legend()
         fig.tight_layout()
+        from swarmcast.core.tracking import logger_figure
+
         logger = self.logger
         experiment = getattr(logger, "experiment", None)
-        if experiment is not None and hasattr(experiment, "log_figure") and getattr(logger, "run_id", None):
-            experiment.log_figure(logger.run_id, fig, "plots/error_vs_horizon.png")
+        if experiment is not None and (hasattr(experiment, "log_figure") or hasattr(experiment, "config")):
+            logger_figure(logger, fig, "plots/error_vs_horizon.png")
         elif logger is not None and getattr(logger, "log_dir", None):
             fig.savefig(f"{logger.log_dir}/error_vs_horizon.png", dpi=120)
         plt.close(fig)
