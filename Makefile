@@ -21,7 +21,7 @@ venv: $(VENV)/.installed
 # The whole pipeline on the tiny preset: dataset, every training row, closed-loop Table I, the four
 # sweeps, tables and figures; prints Table I, the report folder and how to open the MLflow UI.
 demo: venv
-	$(VENV)/bin/swarmcast reproduce --preset tiny
+	$(VENV)/bin/swarmcast reproduce --preset tiny --sweeps table1
 
 # The suite and every docstring example under src/. pytest exits 5 when it collects no test: that is
 # not a failure of the suite itself.

@@ -27,5 +27,5 @@ model:
         class_path: VAE
         init_args:
           latent_dim: 24
-          hidden: 32
+          hidden: 128
       message_source: encode

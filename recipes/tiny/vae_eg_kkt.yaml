@@ -25,7 +25,7 @@ model:
         class_path: VAE
         init_args:
           latent_dim: 24
-          hidden: 32
+          hidden: 128
       message_source: encode
       # Fine-tuning through the fusion would otherwise push sigma_EG up (so the fusion leans on the
       # VAE) and wreck the prior, which stale and lost messages leave alone (small: prior ADE 0.28 -> 0.99).

@@ -22,6 +22,6 @@ model:
         class_path: VAE
         init_args:
           latent_dim: 6
-          hidden: 32
+          hidden: 128
       message_source: encode
       detach_prior_std: true

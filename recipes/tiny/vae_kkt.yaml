@@ -18,6 +18,6 @@ model:
     class_path: VAE
     init_args:
       latent_dim: 24
-      hidden: 32
+      hidden: 128
   kkt_alpha: 1.0
   kkt_beta: 0.1  # chosen on validation (small): beta 1 degraded accuracy, 0.1 improved it (issue 3 note)
