@@ -35,7 +35,7 @@ from swarmcast.core import keys
 from swarmcast.core.contracts import Predictor
 from swarmcast.qp.solve import Backend
 from swarmcast.train.losses import kkt_loss
-from swarmcast.train.weights import PREDICTOR_TAG, RUN_ID_TAG, load_weights
+from swarmcast.train.weights import PREDICTOR_TAG, RUN_ID_TAG, CheckpointError, load_weights
 
 
 class PredictionTask(L.LightningModule):
@@ -50,6 +50,7 @@ class PredictionTask(L.LightningModule):
         kkt_beta: float = 0.0,
         kkt_backend: Backend = "condensed",
         init_from: str | dict[str, str] | None = None,
+        allow_untrained: bool = False,
     ) -> None:
         super().__init__()
         for name, weight in (loss_weights or {}).items():
@@ -63,6 +64,7 @@ class PredictionTask(L.LightningModule):
         self._errors: dict[str, list[torch.Tensor]] = {"val": [], "test": []}
         self._loss_sums: dict[str, list[torch.Tensor]] = {"val": [], "test": []}  # [loss·b, l2·b, b] per batch
         self._residuals: dict[str, list[torch.Tensor]] = {}
+        self._has_weights = not any(p.requires_grad for p in predictor.parameters())  # nothing to train
         if isinstance(init_from, str):
             self.load_predictor_weights(init_from)
         elif init_from:
@@ -77,6 +79,7 @@ class PredictionTask(L.LightningModule):
         if target is None:
             raise ValueError(f"model.init_from: {type(self.predictor).__name__} has no sub-predictor {submodule!r}")
         load_weights(target, path, "model.init_from" + (f".{submodule}" if submodule else ""))
+        self._has_weights = True
 
     def _check_predictor_class(self, checkpoint: dict[str, Any]) -> None:
         saved = checkpoint.get(PREDICTOR_TAG)
@@ -93,6 +96,24 @@ class PredictionTask(L.LightningModule):
 
     def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         self._check_predictor_class(checkpoint)
+        self._has_weights = True
+
+    def on_fit_start(self) -> None:
+        self._has_weights = True  # trained from here on
+
+    def _refuse_untrained(self, stage: str) -> None:
+        if not self._has_weights and not self.hparams.allow_untrained:
+            raise CheckpointError(
+                f"{stage}: {type(self.predictor).__name__} has trainable weights but none were loaded (no --ckpt_path, "
+                "no model.init_from, not trained in this run): it would be evaluated with random weights; pass "
+                "--ckpt_path, or set model.allow_untrained: true if that is what you want")
+
+    def on_test_start(self) -> None:
+        self._refuse_untrained("test")
+
+    def on_validation_start(self) -> None:
+        if not self.trainer.training and self.trainer.state.fn == "validate":
+            self._refuse_untrained("validate")
 
     # --- forward and losses ------------------------------------------------------------------
     def forward(self, batch: TensorDictBase) -> TensorDictBase:

@@ -113,6 +113,11 @@ def trained_predictor(recipe_path: str | Path, checkpoint: str | Path | None = N
                                   f"{type(predictor).__name__} does not have")
             load_weights(target, path, f"{recipe_path}: model.init_from")
             loaded.append(str(path))
+    trainable = any(p.requires_grad for p in predictor.parameters())
+    if trainable and not loaded and not model.get("allow_untrained", False):
+        raise CheckpointError(f"{recipe_path}: {type(predictor).__name__} has trainable weights but the recipe loads "
+                              "none (max_epochs 0 and no model.init_from): it would fly with random weights; train it, "
+                              "point model.init_from to a checkpoint, or set model.allow_untrained: true")
     if closed_loop:
         predictor = predictor.for_closed_loop()
     features = ((recipe.get("data") or {}).get("features")) or {}
