@@ -62,7 +62,7 @@ def test_fit_is_named_tagged_quiet_and_a_rerun_replaces_best(work: Path):
     assert weights_hash(best) != before  # what an evaluation reads now are the new weights
     from swarmcast.train.weights import trained_predictor
 
-    predictor, info = trained_predictor(work / "recipes/tiny/vae.yaml")
+    _, info = trained_predictor(work / "recipes/tiny/vae.yaml")
     assert info["checkpoint"].endswith("best.ckpt")
     client = mlflow.MlflowClient(tracking_uri=f"sqlite:///{work / 'runs' / 'mlflow.db'}")
     runs = client.search_runs([client.get_experiment_by_name("swarmcast-train").experiment_id],

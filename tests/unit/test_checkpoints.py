@@ -39,7 +39,8 @@ def test_every_reader_refuses_a_hostile_pickle(tmp_path: Path):
     with pytest.raises(CheckpointError, match="weights-only"):
         load_checkpoint(path)
     with pytest.raises(CheckpointError, match="weights-only"):
-        PredictionTask(instantiate({"class_path": "VAE", "init_args": {"hidden": 8}}, "predictors"), init_from=str(path))
+        vae = instantiate({"class_path": "VAE", "init_args": {"hidden": 8}}, "predictors")
+        PredictionTask(vae, init_from=str(path))
     with pytest.raises(CheckpointError, match="weights-only"):
         trained_predictor(REPO / "recipes/tiny/vae.yaml", checkpoint=path)
     assert not marker.exists()  # nothing ran
@@ -52,7 +53,7 @@ def test_a_truncated_checkpoint_is_named(tmp_path: Path):
     torch.save({"state_dict": {"predictor.w": torch.ones(3)}}, good)
     bad = tmp_path / "bad.ckpt"
     bad.write_bytes(good.read_bytes()[:40])
-    with pytest.raises(CheckpointError, match="bad.ckpt"):
+    with pytest.raises(CheckpointError, match=r"bad\.ckpt"):
         load_checkpoint(bad)
 
 
