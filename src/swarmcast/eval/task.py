@@ -269,8 +269,13 @@ class ClosedLoopEval(L.LightningModule):
             if stamp.is_file():
                 old = json.loads(stamp.read_text())
                 if old.get("cell_hash") != mine["cell_hash"]:
-                    for old_ep in (self.out_dir / "episodes").glob("*.pt"):
-                        old_ep.unlink()  # another configuration's episodes: not resumable
+                    # Another configuration's episodes: not resumable; moved aside, never deleted.
+                    import datetime as dt
+                    import shutil
+
+                    stamp = dt.datetime.now(dt.UTC).strftime("%Y%m%dT%H%M%S")
+                    shutil.move(str(self.out_dir / "episodes"), str(self.out_dir / f"episodes.bak-{stamp}"))
+                    (self.out_dir / "episodes").mkdir()
             stamp.write_text(json.dumps(mine, indent=1))
         self.trainer.strategy.barrier()
 
