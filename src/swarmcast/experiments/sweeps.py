@@ -165,6 +165,10 @@ def run_sweep(cfg: SweepConfig, show_progress: bool = True) -> list[dict[str, An
                    "dataset": str(Path(cfg.dataset).resolve()), "seed": str(seed), "train_seed": str(cfg.train_seed)}
     results = []
     group = f"{cfg.preset}/{cfg.sweep}"  # W&B: the sweep is a group, every cell a job type
+    devices, strategy = cfg.devices, cfg.strategy
+    if backend == "wandb" and devices > 1:  # a W&B run object cannot follow the cell into spawned ranks
+        print(f"sweep {cfg.sweep}: the wandb tracker runs cells in one process (devices 1)", flush=True)
+        devices, strategy = 1, "auto"
     with tracked_run(cfg.runs_dir, cfg.experiment, group, parent_tags, group=group, job_type="sweep") as parent:
         parent_id = parent.run_id
         parent.log_dict(dataclasses.asdict(cfg), "sweep.yaml")
@@ -188,13 +192,15 @@ def run_sweep(cfg: SweepConfig, show_progress: bool = True) -> list[dict[str, An
                 continue
             logger = lightning_logger(cfg.runs_dir, cfg.experiment, f"{cfg.sweep}/{label}", tags, group=group,
                                       job_type=label)
-            trainer = L.Trainer(accelerator="cpu", devices=cfg.devices, strategy=cfg.strategy, logger=logger,
+            trainer = L.Trainer(accelerator="cpu", devices=devices, strategy=strategy, logger=logger,
                                 enable_checkpointing=False, enable_model_summary=False,
                                 enable_progress_bar=show_progress and is_verbose())
             trainer.test(module, datamodule=datamodule, verbose=False)
             if hasattr(logger, "experiment") and hasattr(logger.experiment, "finish"):
                 logger.experiment.finish()  # W&B: close the cell's run before the next one opens
-            results.append({"label": label, "metrics": module.summary, "tags": tags, "skipped": False})
+            # Read back from disk: under a spawning strategy the ranks ran in child processes.
+            metrics = json.loads(summary_path.read_text())["metrics"]
+            results.append({"label": label, "metrics": metrics, "tags": tags, "skipped": False})
         figures_for_sweep(parent, cfg, modules, results)
     write_record(cfg, results, {**parent_tags, "git_sha": results[0]["tags"].get("git_sha", "") if results else ""})
     return results
