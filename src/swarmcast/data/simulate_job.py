@@ -19,6 +19,7 @@ import yaml
 
 from swarmcast.core import keys
 from swarmcast.core.config import to_mapping
+from swarmcast.core.fingerprint import code_fingerprint
 from swarmcast.data.manifest import (
     FORMAT_NAME,
     FORMAT_VERSION,
@@ -71,7 +72,7 @@ def prepare_dataset_dir(cfg: SimulateConfig) -> tuple[Path, dict[str, Any], bool
         "config_hash": digest, "config": cfg.dataset_mapping(), "seeds": split_seeds(cfg),
         "shard_size": cfg.simulation.shard_size,
         "shards": {split: sum(1 for j in jobs if j["split"] == split) for split in cfg.simulation.splits},
-        "versions": package_versions(),
+        "versions": package_versions(), "code": code_fingerprint(),
     }
     write_manifest(root, manifest)
     return root, manifest, False

@@ -232,12 +232,13 @@ class ClosedLoopEval(L.LightningModule):
         return transforms
 
     def cell_hash(self) -> str:
-        """What determines this cell's episodes (recipe content, weights' files, channel, noise …)."""
+        """What determines this cell's episodes (recipe content, weights' files, channel, noise, code …)."""
         if self._cell_hash is None:
             self._cell_hash = self._compute_cell_hash()
         return self._cell_hash
 
     def _compute_cell_hash(self) -> str:
+        from swarmcast.core.fingerprint import code_fingerprint
         from swarmcast.core.recipes import load_recipe
 
         hp = dict(self.hparams)
@@ -257,6 +258,7 @@ class ClosedLoopEval(L.LightningModule):
         hp["noise"] = cfg.sensing.sigma if hp.get("noise") is None else float(hp["noise"])
         hp["channels"] = hp.get("channels") or [to_mapping(cfg.channel)]
         hp["steps"] = cfg.simulation.steps
+        hp["code"] = code_fingerprint()
         return config_hash(hp)
 
     # --- Lightning hooks ---------------------------------------------------------------------

@@ -11,7 +11,8 @@ Table I rows and run Table I only (the tables say how many seeds each cell has).
 
 Skipping: the dataset resumes/skips through its manifest (config hash); a training row is skipped
 when its ``best.ckpt`` exists next to a ``recipe.json`` stamp holding the same hash of the merged
-recipe and the dataset (else its folder is moved to a dated backup and it is retrained); closed-loop
+recipe, the dataset and the code (:func:`~swarmcast.core.fingerprint.code_fingerprint`); else its
+folder is moved to a dated backup and it is retrained; closed-loop
 cells skip or resume per episode (:mod:`swarmcast.experiments.sweeps`). An interrupted reproduce
 therefore resumes where it stopped.
 
@@ -34,6 +35,7 @@ from typing import Any, Literal
 import yaml
 
 from swarmcast.core.config import ConfigError, config_hash
+from swarmcast.core.fingerprint import code_fingerprint
 
 Preset = Literal["tiny", "small", "paper"]
 #: Training rows in dependency order (KKT rows fine-tune from eg/vae; the L sweep's from vae_L*).
@@ -149,7 +151,7 @@ def _stamp(recipe: Path) -> str:
     merged = load_recipe(recipe)
     dataset = (merged.get("data") or {}).get("dataset")
     digest = read_manifest(dataset).get("config_hash") if dataset and Path(dataset, "manifest.json").is_file() else ""
-    return config_hash({"recipe": merged, "dataset": digest})
+    return config_hash({"recipe": merged, "dataset": digest, "code": code_fingerprint()})
 
 
 def backup(folder: Path) -> Path:
@@ -201,6 +203,7 @@ def reproduce(preset: Preset, sweeps: tuple[str, ...] = SWEEP_ORDER, runs_dir: s
               seeds: tuple[int, ...] = (0,), variant: str | None = None) -> str:
     """Run the whole pipeline for ``preset`` (and variant, and training seeds); returns the printed
     report (Table I first)."""
+    from swarmcast.data.manifest import read_manifest
     from swarmcast.data.simulate import load_simulate_config
     from swarmcast.data.simulate_job import run_simulate
     from swarmcast.experiments.sweeps import load_sweep, run_sweep
@@ -218,6 +221,10 @@ def reproduce(preset: Preset, sweeps: tuple[str, ...] = SWEEP_ORDER, runs_dir: s
     cfg.tracking.runs_dir = runs_dir
     result = run_simulate(cfg)
     _say(log, f"dataset {result.dataset}: " + ("already complete" if result.already_complete else "simulated"))
+    simulated_by = read_manifest(result.dataset).get("code")
+    if result.already_complete and simulated_by != code_fingerprint():
+        _say(log, f"dataset {result.dataset}: simulated by other code ({simulated_by or 'unrecorded'}, now "
+                  f"{code_fingerprint()}); reused — move the folder aside to resimulate it")
     timings["dataset"] = time.time() - t0
     for n, seed in enumerate(seeds):
         plan = Plan(preset, variant, seed)

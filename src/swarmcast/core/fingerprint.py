@@ -1,0 +1,54 @@
+"""What code computed a result: a digest of the framework's and first-party plugins' sources.
+
+Caches that skip work (a trained row's ``recipe.json`` stamp, a closed-loop cell's hash) include
+:func:`code_fingerprint`, so a result computed by other code is recomputed instead of silently
+reused. The digest covers:
+
+- every ``*.py`` file of the ``swarmcast`` and ``swarmcast_plugins`` packages (path and bytes),
+- ``dist==version`` of every distribution that registers a plugin (third-party code changes are
+  seen through its version), and the versions of torch, tensordict and torchrl.
+
+Docs, tests and recipes are not code here (recipes are hashed by content where they are used).
+A dataset records the fingerprint in its manifest but is not rebuilt when it differs (simulating
+can take hours); ``swarmcast reproduce`` names the difference in one line.
+
+Example:
+    >>> from swarmcast.core.fingerprint import code_fingerprint
+    >>> digest = code_fingerprint()
+    >>> len(digest), digest == code_fingerprint()
+    (16, True)
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+from importlib import import_module
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+
+#: Packages whose source files are hashed byte for byte.
+SOURCE_PACKAGES = ("swarmcast", "swarmcast_plugins")
+#: Libraries whose version is part of the digest (numbers may change with them).
+LIBRARIES = ("torch", "tensordict", "torchrl")
+
+
+@functools.lru_cache(maxsize=1)
+def code_fingerprint() -> str:
+    """16 hex digits identifying the code in this process (stable across processes and machines)."""
+    from swarmcast.core.registry import plugin_versions
+
+    digest = hashlib.sha256()
+    for package in SOURCE_PACKAGES:
+        root = Path(import_module(package).__file__ or "").parent
+        for path in sorted(root.rglob("*.py")):
+            digest.update(f"{package}/{path.relative_to(root).as_posix()}\0".encode())
+            digest.update(path.read_bytes())
+    for name in LIBRARIES:
+        try:
+            digest.update(f"{name}=={version(name)}\0".encode())
+        except PackageNotFoundError:
+            digest.update(f"{name}==none\0".encode())
+    for name, pin in plugin_versions().items():
+        digest.update(f"{name}:{pin}\0".encode())
+    return digest.hexdigest()[:16]
