@@ -18,10 +18,11 @@ $(VENV)/.installed: pyproject.toml
 
 venv: $(VENV)/.installed
 
-# The whole pipeline on the tiny preset: dataset, every training row, closed-loop Table I, the four
-# sweeps, tables and figures; prints Table I, the report folder and how to open the MLflow UI.
+# The pipeline on the tiny preset: dataset, the Table I training rows, closed-loop Table I, tables
+# and figures; prints Table I, the report folder and how to open the MLflow UI. --check: fails
+# unless the message rows fly with 0 collisions within 10 % of the oracle (the paper's claim).
 demo: venv
-	$(VENV)/bin/swarmcast reproduce --preset tiny --sweeps table1
+	$(VENV)/bin/swarmcast reproduce --preset tiny --sweeps table1 --check
 
 # The suite and every docstring example under src/. pytest exits 5 when it collects no test: that is
 # not a failure of the suite itself.

@@ -63,6 +63,8 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--seeds", type=int, nargs="+", default=[0],
                      help="training seeds: every Table I row is trained with each (the other sweeps use the first)")
     rep.add_argument("--variant", help="a regime variant of the preset: recipes/<preset>/variants/<V>/ (e.g. compact)")
+    rep.add_argument("--check", action="store_true",
+                     help="exit 1 unless Table I's message rows fly with 0 collisions within 10%% of the oracle")
     _common(rep)
     plugins = sub.add_parser("plugins", help="list registered plugins (predictors, controllers, channels)")
     plugins_sub = plugins.add_subparsers(dest="plugins_command", metavar="ACTION")
@@ -195,7 +197,8 @@ def _reproduce(args: argparse.Namespace) -> int:
         print(f"swarmcast reproduce: unknown sweeps {unknown}; known: {', '.join(SWEEP_ORDER)}", file=sys.stderr)
         return 2
     try:
-        report = reproduce(args.preset, sweeps, args.runs, seeds=tuple(args.seeds), variant=args.variant)
+        report, claim_holds = reproduce(args.preset, sweeps, args.runs, seeds=tuple(args.seeds),
+                                        variant=args.variant)
     except (ConfigError, FileNotFoundError) as err:
         print(f"swarmcast reproduce: {err}", file=sys.stderr)
         return 2
@@ -203,7 +206,17 @@ def _reproduce(args: argparse.Namespace) -> int:
     print(report)
     name = args.preset if args.variant is None else f"{args.preset}-{args.variant}"
     print(f"\nreport folder: {runs}/report/{name}  (tables.md, tables.tex, figures, GIFs)")
-    print(f"MLflow UI:     mlflow ui --backend-store-uri sqlite:///{runs}/mlflow.db   then open http://127.0.0.1:5000")
+    from swarmcast.core.tracking import tracker_backend
+
+    if tracker_backend() == "wandb":
+        print(f"W&B runs:      {runs}/wandb (offline unless WANDB_MODE says otherwise); upload with: "
+              f"wandb sync {runs}/wandb/offline-run-*")
+    else:
+        print(f"MLflow UI:     mlflow ui --backend-store-uri sqlite:///{runs}/mlflow.db   then open http://127.0.0.1:5000")
+    if args.check and not claim_holds:
+        print("swarmcast reproduce --check: the message rows do not hold the claim (line above Table I's "
+              "folder); see the report", file=sys.stderr)
+        return 1
     return 0
 
 

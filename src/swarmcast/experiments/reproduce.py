@@ -200,12 +200,14 @@ def _say(log: list[str], line: str) -> None:
 
 
 def reproduce(preset: Preset, sweeps: tuple[str, ...] = SWEEP_ORDER, runs_dir: str = "runs",
-              seeds: tuple[int, ...] = (0,), variant: str | None = None) -> str:
+              seeds: tuple[int, ...] = (0,), variant: str | None = None) -> tuple[str, bool]:
     """Run the whole pipeline for ``preset`` (and variant, and training seeds); returns the printed
-    report (Table I first)."""
+    report (Table I first) and whether the message rows of Table I passed
+    :func:`~swarmcast.experiments.claims.message_rows_check`."""
     from swarmcast.data.manifest import read_manifest
     from swarmcast.data.simulate import load_simulate_config
     from swarmcast.data.simulate_job import run_simulate
+    from swarmcast.experiments.claims import message_rows_check
     from swarmcast.experiments.sweeps import load_sweep, run_sweep
     from swarmcast.experiments.tables import build_tables
 
@@ -216,6 +218,7 @@ def reproduce(preset: Preset, sweeps: tuple[str, ...] = SWEEP_ORDER, runs_dir: s
     timings: dict[str, float] = {}
     log: list[str] = []
     t0 = time.time()
+    claim = ("message rows: not checked (no Table I sweep)", False)
     first = Plan(preset, variant, seeds[0])
     cfg = load_simulate_config(first.simulate_recipe())
     cfg.tracking.runs_dir = runs_dir
@@ -243,7 +246,9 @@ def reproduce(preset: Preset, sweeps: tuple[str, ...] = SWEEP_ORDER, runs_dir: s
             sweep = load_sweep(plan.derive_sweep(path))
             sweep.runs_dir = runs_dir
             _say(log, f"sweep {name} (training seed {seed}): {len(sweep.cells)} cells")
-            run_sweep(sweep)
+            results = run_sweep(sweep)
+            if name == "table1" and n == 0:
+                claim = message_rows_check(results)
         timings[f"closed loop seed {seed}"] = time.time() - t2
     report = Path(runs_dir) / "report" / first.name
     build_tables(runs_dir, first.name, report)  # every table, to tables.md / tables.tex
@@ -253,10 +258,10 @@ def reproduce(preset: Preset, sweeps: tuple[str, ...] = SWEEP_ORDER, runs_dir: s
         if folder.is_dir():
             shutil.copytree(folder, report / name, dirs_exist_ok=True)
     skipped = [s for s in SWEEP_ORDER if s not in sweeps]
-    lines = ["", tables, "", f"all tables: {report / 'tables.md'} (LaTeX: {report / 'tables.tex'})"]
+    lines = ["", tables, "", claim[0], f"all tables: {report / 'tables.md'} (LaTeX: {report / 'tables.tex'})"]
     if skipped:
         lines.append(f"not run: the sweeps {', '.join(skipped)} (Tables III–X): swarmcast reproduce --preset {preset}")
     lines.append("time: " + ", ".join(f"{k} {v / 60:.1f} min" for k, v in timings.items())
                  + f", total {(time.time() - t0) / 60:.1f} min")
     (report / "log.txt").write_text("\n".join([*log, *lines]) + "\n")
-    return "\n".join(lines)
+    return "\n".join(lines), claim[1]
