@@ -146,7 +146,7 @@ def test_external_message_predictor_fits_and_runs_in_a_sweep_cell(site: Path, tm
     work = tmp_path / "work"
     work.mkdir()
     _run(site, [*_swarmcast(), "simulate", "--config", str(REPO / "recipes" / "tiny" / "simulate.yaml"),
-                "--out", "datasets/tiny"], cwd=work, timeout=600)
+                "--out", "datasets/tiny", "--steps", "50"], cwd=work, timeout=600)  # 10 s episodes: enough to fly
     shutil.copytree(EXAMPLE / "recipes", work / "recipes")
 
     _run(site, [*_swarmcast(), "fit", "--config", "recipes/fusion_linear.yaml"], cwd=work)

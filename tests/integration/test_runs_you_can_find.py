@@ -28,6 +28,7 @@ def work(tmp_path_factory):
     run_simulate(cfg, show_progress=False)
     recipe = yaml.safe_load((REPO / "recipes/tiny/vae.yaml").read_text())
     recipe["__base__"] = str(REPO / "recipes/tiny/train_base.yaml")
+    recipe.setdefault("trainer", {})["max_epochs"] = 3  # what is tested is naming and tags, not accuracy
     (root / "recipes" / "tiny").mkdir(parents=True)
     (root / "recipes/tiny/vae.yaml").write_text(yaml.safe_dump(recipe))
     return root
@@ -46,7 +47,7 @@ def weights_hash(path: Path) -> str:
     return hashlib.sha256(b"".join(state[k].numpy().tobytes() for k in sorted(state))).hexdigest()
 
 
-def test_fit_is_named_tagged_quiet_and_a_rerun_replaces_best(work: Path):
+def test_fit_is_named_tagged_quiet_and_a_rerun_replaces_best(work: Path, monkeypatch):
     import mlflow
 
     first = swarmcast(work, "fit", "--config", "recipes/tiny/vae.yaml")
@@ -62,6 +63,7 @@ def test_fit_is_named_tagged_quiet_and_a_rerun_replaces_best(work: Path):
     assert weights_hash(best) != before  # what an evaluation reads now are the new weights
     from swarmcast.train.weights import trained_predictor
 
+    monkeypatch.chdir(work)  # the recipe's paths are relative to where it is run
     _, info = trained_predictor(work / "recipes/tiny/vae.yaml")
     assert info["checkpoint"].endswith("best.ckpt")
     client = mlflow.MlflowClient(tracking_uri=f"sqlite:///{work / 'runs' / 'mlflow.db'}")
