@@ -22,7 +22,7 @@ def fresh_cache():
     fingerprint.code_fingerprint.cache_clear()
 
 
-def test_editing_one_source_file_changes_the_fingerprint(tmp_path, monkeypatch, fresh_cache):
+def test_editing_code_changes_the_fingerprint_and_prose_does_not(tmp_path, monkeypatch, fresh_cache):
     package = tmp_path / "fp_probe_pkg"
     (package / "sub").mkdir(parents=True)
     (package / "__init__.py").write_text("")
@@ -36,6 +36,7 @@ def test_editing_one_source_file_changes_the_fingerprint(tmp_path, monkeypatch, 
     fingerprint.code_fingerprint.cache_clear()
     changed = fingerprint.code_fingerprint()
     (package / "notes.txt").write_text("not code")
+    (package / "sub" / "mod.py").write_text('"""A docstring."""\n# a comment\nX = 2  # same code\n')
     fingerprint.code_fingerprint.cache_clear()
     assert changed != before and fingerprint.code_fingerprint() == changed
     sys.modules.pop("fp_probe_pkg", None)

@@ -4,7 +4,9 @@ Caches that skip work (a trained row's ``recipe.json`` stamp, a closed-loop cell
 :func:`code_fingerprint`, so a result computed by other code is recomputed instead of silently
 reused. The digest covers:
 
-- every ``*.py`` file of the ``swarmcast`` and ``swarmcast_plugins`` packages (path and bytes),
+- every ``*.py`` file of the ``swarmcast`` and ``swarmcast_plugins`` packages: its path and its
+  syntax tree without docstrings (so editing a comment, a docstring or a docstring example does not
+  invalidate results; any change to what runs does),
 - ``dist==version`` of every distribution that registers a plugin (third-party code changes are
   seen through its version), and the versions of torch, tensordict and torchrl.
 
@@ -21,6 +23,7 @@ Example:
 
 from __future__ import annotations
 
+import ast
 import functools
 import hashlib
 from importlib import import_module
@@ -43,7 +46,7 @@ def code_fingerprint() -> str:
         root = Path(import_module(package).__file__ or "").parent
         for path in sorted(root.rglob("*.py")):
             digest.update(f"{package}/{path.relative_to(root).as_posix()}\0".encode())
-            digest.update(path.read_bytes())
+            digest.update(_code_of(path.read_text(encoding="utf-8")).encode())
     for name in LIBRARIES:
         try:
             digest.update(f"{name}=={version(name)}\0".encode())
@@ -52,3 +55,15 @@ def code_fingerprint() -> str:
     for name, pin in plugin_versions().items():
         digest.update(f"{name}:{pin}\0".encode())
     return digest.hexdigest()[:16]
+
+
+def _code_of(source: str) -> str:
+    """The syntax tree of ``source`` without docstrings or comments, as text (positions dropped)."""
+    tree = ast.parse(source)
+    for node in ast.walk(tree):
+        body = getattr(node, "body", None)
+        if (isinstance(node, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef)) and body
+                and isinstance(body[0], ast.Expr) and isinstance(body[0].value, ast.Constant)
+                and isinstance(body[0].value.value, str)):
+            node.body = body[1:] or [ast.Pass()]
+    return ast.dump(tree, include_attributes=False)
