@@ -7,11 +7,11 @@ imported only by :func:`list_plugins`, which has to try them to report their sta
 Example:
     >>> from swarmcast.cli.plugins import format_plugin_table
     >>> from swarmcast.core.registry import PluginRecord
-    >>> rec = PluginRecord("Oracle", "predictors", "m:Oracle", "swarmcast", "0.1.0", status="ok")
+    >>> rec = PluginRecord("MyPredictor", "predictors", "m:MyPredictor", "swarmcast", "0.1.0", status="ok")
     >>> print(format_plugin_table([rec]))
-    name    kind        distribution  version  status  error
-    ------  ----------  ------------  -------  ------  -----
-    Oracle  predictors  swarmcast     0.1.0    ok
+    name         kind        distribution  version  status  error
+    -----------  ----------  ------------  -------  ------  -----
+    MyPredictor  predictors  swarmcast     0.1.0    ok
 """
 
 from __future__ import annotations

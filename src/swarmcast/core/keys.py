@@ -66,7 +66,7 @@ EPISODE_QP_FAILURES: NestedKey = ("episode", "qp_failures")  # [S] int64
 FRAME_ORIGIN: NestedKey = ("frame", "origin")  # [*B, 3] m, p_hat_j(k) (world)
 TARGET_POS_HIST: NestedKey = ("target", "pos_hist")  # [*B, H+1, 3] sensed j, k-H..k, target frame
 TARGET_PLAN: NestedKey = ("target", "plan")  # [*B, P, 3] m, ground truth U_j^k (world; training/eval only)
-SWARM_POS_HIST: NestedKey = ("swarm", "pos_hist")  # [*B, H+1, N-1, 3] other drones, target frame (LIA)
+SWARM_POS_HIST: NestedKey = ("swarm", "pos_hist")  # [*B, H+1, N-1, 3] other drones, target frame (swarm-level)
 SWARM_MASK: NestedKey = ("swarm", "mask")  # [*B, N-1] bool
 GRAPH_POS: NestedKey = ("graph", "pos")  # [*B, H, 5, 3] node positions per history step, target frame
 GRAPH_VEL: NestedKey = ("graph", "vel")  # [*B, H, 5, 3] node velocities (own id-tracked history) / S_V
@@ -78,7 +78,7 @@ PREV_PRED_MEAN: NestedKey = ("prev_pred", "mean")  # [*B, P, 3] i's previous pre
 PREV_PRED_VALID: NestedKey = ("prev_pred", "valid")  # [*B] bool
 MSG_Z: NestedKey = ("message", "z")  # [*B, L] latest latent received from j
 MSG_ORIGIN: NestedKey = ("message", "origin")  # [*B, 3] m, p_hat_j when that message was sent (world)
-SENDER_PLAN: NestedKey = ("sender", "plan")  # [*B, P, 3] (U_j^k - p_j(k)) / S_P, the VAE encoder's input
+SENDER_PLAN: NestedKey = ("sender", "plan")  # [*B, P, 3] (U_j^k - p_j(k)) / S_P, a message encoder's input
 SAMPLE_INDEX: NestedKey = ("sample", "index")  # [*B, 4] int64 (scenario, step k, ego i, target j)
 
 S_P = 2.0  # m, position scale of the target frame

@@ -5,7 +5,7 @@ A plugin is a class that some installed distribution declares under the entry-po
 with the entry-point name equal to the class name::
 
     [project.entry-points."swarmcast.predictors"]
-    Oracle = "swarmcast_plugins.predictors.oracle:Oracle"
+    MyPredictor = "my_package.predictors:MyPredictor"
 
 Discovery reads metadata only, lazily, on first use (never at import), so ``swarmcast`` imports fast
 and a broken third-party package cannot break it. A plugin that fails to load (import error, name
@@ -17,12 +17,12 @@ original error.
 Example:
     >>> from swarmcast.core.registry import registry
     >>> reg = registry("predictors")
-    >>> "Oracle" in reg.names()
+    >>> len(reg.names()) > 0  # every installed distribution's predictors
     True
-    >>> reg.get("Oracel")  # doctest: +ELLIPSIS
+    >>> reg.get("NoSuchPredictor")  # doctest: +ELLIPSIS
     Traceback (most recent call last):
     ...
-    swarmcast.core.registry.PluginError: no predictors plugin named 'Oracel' ...; did you mean 'Oracle'? ...
+    swarmcast.core.registry.PluginError: no predictors plugin named 'NoSuchPredictor' ...
 """
 
 from __future__ import annotations
@@ -345,7 +345,7 @@ def clear_cache() -> None:
 
 
 def resolve_class_path(kind: Kind, class_path: str, base: type | None = None) -> type:
-    """A plugin class from a short entry-point name (``'Oracle'``) or a dotted path.
+    """A plugin class from a short entry-point name (``'MyPredictor'``) or a dotted path.
 
     Dotted paths (``'pkg.module.Class'`` or ``'pkg.module:Class'``) are imported directly, so
     unregistered classes (a notebook's, a test's) work too. Raises :class:`PluginError`.

@@ -16,7 +16,7 @@ re-aligned with the one shift rule of the framework (:func:`swarmcast.sim.bezier
 holds the last sample, as the closed loop does). When the episodes carry the predictor's *own*
 previous predictions (``("replay","prev_mean"|"prev_valid")`` per ego and neighbour slot, written by
 :func:`swarmcast.eval.replay.replay_previous_predictions`), those are used instead: the input the
-closed loop feeds at the same episode and step. The sender's VAE input ``("sender","plan")`` uses the same
+closed loop feeds at the same episode and step. The sender's message-encoder input ``("sender","plan")`` uses the same
 sensed origin (j's DMPC plans from its sensed position too, so that is what j knows of itself),
 and ``("message","origin") = o`` is the origin the receiver adds back for a fresh message.
 
@@ -60,7 +60,7 @@ class FeatureConfig:
         horizon: P, plan samples (must match the dataset's plans).
         n_neighbours: graph neighbours of the target (nodes = ``n_neighbours + 1``); must equal the
             dataset's neighbour slots K.
-        max_swarm: LIA's other-UAV slots (``N − 1`` padded up to this).
+        max_swarm: the other-drone slots of swarm-level predictors (``N − 1`` padded up to this).
         dt: ΔT in seconds (velocities are ``Δp̂ / ΔT``); must match the dataset's ``model.dt``.
         include_goal: write ``("context","goal")``; ``False`` drops the key (strict paper inputs).
         prev_pred_noise: std (m) of the Gaussian noise added to the ground-truth previous plan when a
@@ -213,7 +213,7 @@ def build_features(
     hist_t = (k[:, None] - H + torch.arange(H + 1)).clamp_min(0)  # [B,H+1], left padding by clamping
     target_hist = rel(_take(pm_f, (base[:, None] + hist_t) * N + j[:, None]))
 
-    # LIA's other drones: real ones first in id order (padded slots may sit anywhere in N), j removed.
+    # Swarm slots: real ones first in id order (padded slots may sit anywhere in N), j removed.
     order = torch.sort((~agent_mask).to(torch.int8), dim=1, stable=True).indices  # [S,N]
     order_b = order[s]  # [B,N]
     not_j = order_b != j[:, None]

@@ -11,7 +11,7 @@ env's neighbour slots. What it adds for the closed loop (docs/predictors.md §3)
   ground truth the dataset features use; a pair seen for the first time gets the constant-velocity
   fallback, as in training.
 - Messages: what the channel delivered (``("message","received"|"age"|"valid")``, a plan sent
-  ``age`` steps ago) is what the sender's VAE encoder would have compressed; it is encoded here on
+  ``age`` steps ago) is what the sender's encoder would have compressed; it is encoded here on
   the sender's behalf by the predictor's codec (:func:`swarmcast.core.contracts.message_codec`: the
   bits on the radio are the latent ``z``, the receiver never sees the plan), with the sender's sensed
   position at sending time as origin, and given to the predictor as

@@ -1,7 +1,8 @@
 """Replay a predictor over stored episodes, step by step, the way the closed loop runs it: its own
 previous predictions become the ``("prev_pred", ·)`` inputs of training (docs/predictors.md §2.3, §3).
 
-The EvolveGCN query module reads ``Ũ_j^{k−1}``, the drone's *previous prediction* of ``j``. Trained
+A sensing predictor's query module (the paper's EG) reads ``Ũ_j^{k−1}``, the drone's *previous
+prediction* of ``j``. Trained
 on ``j``'s true previous plan, it meets its own (worse) predictions in the closed loop. Replaying
 the predictor over the dataset's episodes with :class:`~swarmcast.eval.closed_loop.ClosedLoopPredictor`
 — the same wrapper, the same window, the same shift rule and cold start, messages as the dataset's

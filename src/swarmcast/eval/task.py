@@ -88,7 +88,7 @@ class ClosedLoopEval(L.LightningModule):
     """Closed-loop evaluation of one predictor under one channel condition (one table cell).
 
     Args:
-        row: the name in tables (e.g. ``"VAE + EG + KKT"``).
+        row: the name in tables (e.g. ``"Fused + KKT"``).
         recipe: the training recipe of a learned row: the predictor and its trained weights come from
             it (:func:`swarmcast.train.weights.trained_predictor`); ``checkpoint`` overrides the weights.
         predictor: instead of a recipe, a ``{"class_path", "init_args"}`` spec of a parameter-free
@@ -329,7 +329,7 @@ class ClosedLoopEval(L.LightningModule):
             sensing=cfg.sensing.component(), channels=self.channel_specs(cfg), controller=cfg.controller,
             backend=self.hparams.backend, solver_options=cfg.simulation.solver_options, probes=[probe],
             channel_defaults=self.dataset_regime(cfg))
-        torch.manual_seed(int(seeds[0]))  # sampled VAE messages: reproducible per batch
+        torch.manual_seed(int(seeds[0]))  # sampled messages: reproducible per batch
         rollout = run_episodes(env, policy, cfg.simulation.steps, on_step=self._on_step)
         episodes = to_episodes(rollout, scenarios, MetricsConfig.from_dmpc(cfg.dmpc))
         metrics = episode_metrics(episodes, MetricsConfig.from_dmpc(cfg.dmpc))

@@ -8,13 +8,13 @@ is an end-to-end test of the claim and not only a printout.
 Example:
     >>> cells = [{"label": "DMPC", "tags": {"reference": "true", "latent_dim": ""},
     ...           "metrics": {"cost/total": 100.0, "safety/collisions": 0}},
-    ...          {"label": "VAE", "tags": {"latent_dim": "24"},
+    ...          {"label": "codec", "tags": {"latent_dim": "24"},
     ...           "metrics": {"cost/total": 104.0, "safety/collisions": 0}},
-    ...          {"label": "EG", "tags": {"latent_dim": ""},
+    ...          {"label": "sensing", "tags": {"latent_dim": ""},
     ...           "metrics": {"cost/total": 150.0, "safety/collisions": 3}}]
     >>> line, ok = message_rows_check(cells)
     >>> ok, line
-    (True, 'message rows (VAE): 0 collisions, total at most +4.0% over DMPC (allowed: 0, +10%)')
+    (True, 'message rows (codec): 0 collisions, total at most +4.0% over DMPC (allowed: 0, +10%)')
 """
 
 from __future__ import annotations

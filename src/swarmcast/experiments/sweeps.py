@@ -7,7 +7,7 @@ A sweep recipe (``recipes/<preset>/sweeps/*.yaml``)::
     dataset: datasets/small       # the scenarios (its test split)
     scenarios_per_batch: 8
     output_dir: runs/eval/small   # cells write to <output_dir>/cells/<cell hash>/, reports to <output_dir>/<sweep>/
-    defaults: {row: "VAE + EG + KKT", recipe: recipes/small/vae_eg_kkt.yaml}   # ClosedLoopEval args
+    defaults: {row: "Fused + KKT", recipe: recipes/small/vae_eg_kkt.yaml}   # ClosedLoopEval args
     cells:
       - {label: "1/2", tags: {p_loss: "0.5"}, channels: [{class_path: Lossy, init_args: {p_loss: 0.5}}]}
 
@@ -150,7 +150,7 @@ def run_sweep(cfg: SweepConfig, show_progress: bool = True) -> list[dict[str, An
         except TypeError as err:
             raise ConfigError(f"sweep {cfg.sweep}, cell {cell['label']!r}: {err}") from err
         module.prepare(datamodule)
-        # Content-addressed: the same cell in two sweeps (e.g. Table I's VAE + EG + KKT and the L = 24
+        # Content-addressed: the same cell in two sweeps (e.g. Table I's fused KKT row and the L = 24
         # cell) is simulated once.
         args["output_dir"] = str(Path(cfg.output_dir) / "cells" / module.cell_hash()[:16])
         module.hparams.output_dir = args["output_dir"]

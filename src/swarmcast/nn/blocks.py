@@ -6,7 +6,7 @@
   prediction exists (docs/predictors.md §2.3 (i), §8 item 4).
 - :class:`SeqDecoder`: context vector repeated P times → LSTM → per-step heads; with
   ``gaussian=True`` it also returns a softplus std (EG, §2.3 (iv)); with ``hidden_fc=True`` it has
-  LIA's per-step ``FC+ReLU`` before the output head (§2.1).
+  a per-step ``FC+ReLU`` before the output head (§2.1).
 
 Example:
     >>> import torch
@@ -64,11 +64,11 @@ class SeqDecoder(nn.Module):
     ``gaussian``, ``softplus(·) + std_floor``, same units as ``out``; else ``None``).
 
     Args:
-        in_dim: context width (EG 384, LIA 256).
+        in_dim: context width (e.g. 384 or 256).
         hidden: LSTM width and per-step FC width.
         horizon: P output steps.
         out_dim: per-step output width (3).
-        hidden_fc: insert ``FC(hidden→hidden)+ReLU`` per step before the output head(s) (LIA).
+        hidden_fc: insert ``FC(hidden→hidden)+ReLU`` per step before the output head(s).
         gaussian: add the parallel std head (EG).
         std_floor: added to the softplus so the std never collapses (scaled units).
     """
@@ -104,7 +104,7 @@ class SeqDecoder(nn.Module):
 @torch.no_grad()
 def set_rmse_buffer(buffer: torch.Tensor, residuals: torch.Tensor, floor: float = 1e-3) -> torch.Tensor:
     """Set a ``[P, 3]`` std buffer in place to the per-step, per-axis RMSE of residuals ``[n, P, 3]`` (m),
-    floored at ``floor``; returns a copy (the calibrated std of LIA and Y-Net)."""
+    floored at ``floor``; returns a copy (a calibrated std for predictors without a std head)."""
     if residuals.shape[-2:] != buffer.shape:
         raise ValueError(f"residuals must be [n, {buffer.shape[0]}, {buffer.shape[1]}], got {tuple(residuals.shape)}")
     rmse = residuals.reshape(-1, *buffer.shape).to(buffer.dtype).pow(2).mean(0).sqrt()

@@ -1,4 +1,5 @@
-"""Dense, masked EvolveGCN-O (EGCU-O) for the tiny j-centred communication graphs (docs/predictors.md §2.3).
+"""Dense, masked EGCN-O (evolving GCN, "O" variant) for the tiny j-centred communication graphs
+(docs/predictors.md §2.3).
 
 Graphs have at most 5 nodes (node 0 = target j, nodes 1..4 = its nearest UAVs in comm range) at each
 of T = 20 history steps, so a dense ``einsum`` GCN over ``[B, T, 5, 5]`` beats any sparse graph
@@ -60,7 +61,7 @@ def normalized_adjacency(adj: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
 
 
 class EGCNOLayer(nn.Module):
-    """One EvolveGCN-O layer: a GCN whose weight matrix evolves over time through an LSTM.
+    """One EGCN-O layer: a GCN whose weight matrix evolves over time through an LSTM.
 
     Shapes: ``a_hat [B, T, N, N]``, ``x [B, T, N, d_in]`` → ``[B, T, N, d_out]``.
     Parameters: ``W_0 [d_in, d_out]`` + ``LSTMCell(d_in, d_in)``

@@ -1,5 +1,5 @@
 """Training losses of the predictors (docs/predictors.md §2): L2, Gaussian NLL for the std head (mean
-detached), the VAE's KL term, the paper's KKT loss α‖Ũ−U‖² + β‖Ũ−U*‖², and Y-Net's heatmap BCE.
+detached), a variational encoder's KL term, the paper's KKT loss α‖Ũ−U‖² + β‖Ũ−U*‖², and Y-Net's heatmap BCE.
 
 All but the heatmap BCE take world-frame metres; means are over every element (samples × 16 × 3).
 

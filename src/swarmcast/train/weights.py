@@ -82,7 +82,7 @@ def trained_predictor(recipe_path: str | Path, checkpoint: str | Path | None = N
 
     Weights: ``checkpoint`` if given, else ``best.ckpt`` in the recipe's ModelCheckpoint folder if
     the recipe trains (``max_epochs > 0``), else the recipe's ``model.init_from`` (e.g. the fusion
-    of separately trained EG and VAE), else none (parameter-free predictors). ``closed_loop``
+    of a separately trained prior and observation), else none (parameter-free predictors). ``closed_loop``
     switches it to what the closed loop runs (:meth:`~swarmcast.core.contracts.Predictor.for_closed_loop`).
     ``info`` = ``{"recipe", "checkpoint", "predictor", "features"}`` (features: the recipe's
     ``data.features`` mapping, so the closed loop builds the inputs the model was trained on).
