@@ -55,7 +55,9 @@ def test_fit_is_named_tagged_quiet_and_a_rerun_replaces_best(work: Path, monkeyp
     best = work / "runs/checkpoints/tiny/vae/best.ckpt"
     before = weights_hash(best)
     # Quiet: no Lightning banner or tip, one result line on stdout.
-    assert "GPU available" not in first.stdout + first.stderr and "Tip:" not in first.stdout + first.stderr
+    printed = first.stdout + first.stderr
+    for noise in ("GPU available", "Tip:", "INFO mlflow", "Creating initial MLflow", "not found. Creating it"):
+        assert noise not in printed, noise
     assert [line for line in first.stdout.splitlines() if line.startswith("fit tiny/vae:")]
     again = swarmcast(work, "fit", "--config", "recipes/tiny/vae.yaml", "--seed_everything", "7")
     assert again.returncode == 0, again.stderr

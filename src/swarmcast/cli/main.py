@@ -81,11 +81,12 @@ def _common(parser: argparse.ArgumentParser) -> None:
 
 
 def _apply_common(args: argparse.Namespace) -> None:
-    from swarmcast.core.output import set_verbose
+    from swarmcast.core.output import quiet_libraries, set_verbose
     from swarmcast.core.tracking import set_tracker
 
     if getattr(args, "verbose", False):
         set_verbose(True)
+    quiet_libraries()  # before MLflow is imported: it reads its log level then
     set_tracker(getattr(args, "tracker", None))
 
 

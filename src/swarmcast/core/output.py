@@ -40,6 +40,8 @@ NOISE = (
     r".*is deprecated.*",
 )
 LIBRARY_LOGGERS = ("lightning", "lightning.pytorch", "lightning.fabric", "pytorch_lightning", "mlflow", "alembic")
+#: Loggers whose warnings are routine for us (e.g. "Experiment with name … not found. Creating it.").
+CHATTY_LOGGERS = ("lightning.pytorch.loggers.mlflow",)
 
 
 def set_verbose(verbose: bool) -> None:
@@ -56,8 +58,11 @@ def quiet_libraries() -> None:
     loggers to INFO when it is imported, so call this after importing it."""
     if is_verbose():
         return
+    os.environ.setdefault("MLFLOW_LOGGING_LEVEL", "WARNING")  # MLflow resets its loggers from this on import
     for name in LIBRARY_LOGGERS:
         logging.getLogger(name).setLevel(logging.WARNING)
+    for name in CHATTY_LOGGERS:
+        logging.getLogger(name).setLevel(logging.ERROR)
     for pattern in NOISE:
         warnings.filterwarnings("ignore", message=pattern)
 
