@@ -17,9 +17,11 @@ data:
   kkt: true
   batch_size: 16
 model:
+  lr: 1.0e-4  # fine-tuning the trained row (as in the small preset)
   predictor:
     class_path: EvolveGCN
     init_args:
       hidden: 32
   kkt_alpha: 1.0
   kkt_beta: 0.1  # chosen on validation (small): beta 1 degraded accuracy, 0.1 improved it (issue 3 note)
+  init_from: runs/checkpoints/tiny/eg/best.ckpt

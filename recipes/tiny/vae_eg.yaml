@@ -14,7 +14,7 @@ trainer:
   - class_path: swarmcast.train.replay.ReplayPreviousPredictions
     init_args:
       start_epoch: 0  # max_epochs 0: only the offline test replays (its inputs are the closed loop's)
-  max_epochs: 1
+  max_epochs: 0  # no training: the fusion of the trained EG and VAE (as in the small preset)
 model:
   predictor:
     class_path: BayesFusion
@@ -29,3 +29,6 @@ model:
           latent_dim: 24
           hidden: 128
       message_source: encode
+  init_from:
+    prior: runs/checkpoints/tiny/eg/best.ckpt
+    observation: runs/checkpoints/tiny/vae/best.ckpt

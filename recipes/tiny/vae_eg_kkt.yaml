@@ -14,6 +14,7 @@ data:
   kkt: true
   batch_size: 16
 model:
+  lr: 1.0e-4  # fine-tuning the trained row (as in the small preset)
   predictor:
     class_path: BayesFusion
     init_args:
@@ -32,3 +33,6 @@ model:
       detach_prior_std: true
   kkt_alpha: 1.0
   kkt_beta: 0.1  # chosen on validation (small): beta 1 degraded accuracy, 0.1 improved it (issue 3 note)
+  init_from:
+    prior: runs/checkpoints/tiny/eg/best.ckpt
+    observation: runs/checkpoints/tiny/vae/best.ckpt

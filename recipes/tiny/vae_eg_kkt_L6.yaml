@@ -25,3 +25,6 @@ model:
           hidden: 128
       message_source: encode
       detach_prior_std: true
+  init_from:
+    prior: runs/checkpoints/tiny/eg/best.ckpt
+    observation: runs/checkpoints/tiny/vae_L6/best.ckpt
