@@ -22,6 +22,7 @@ venv: $(VENV)/.installed
 # and figures; prints Table I, the report folder and how to open the MLflow UI. --check: fails
 # unless the message rows fly with 0 collisions within 10 % of the oracle (the paper's claim).
 demo: venv
+	@echo "tiny preset (2 training scenarios): the sensing-only rows (CV, LIA, Y-Net, EG) collide at this size; the claim checked is that the message rows fly like the oracle. All rows apart: swarmcast reproduce --preset small"
 	$(VENV)/bin/swarmcast reproduce --preset tiny --sweeps table1 --check
 
 # The suite and every docstring example under src/. pytest exits 5 when it collects no test: that is
