@@ -72,6 +72,29 @@ def test_finished_episodes_are_not_simulated_again(workdir, monkeypatch):
     assert again.summary["episode/count"] == 2
 
 
+def test_a_cell_of_other_code_is_simulated_again(workdir, monkeypatch):
+    from swarmcast.core import fingerprint
+    from swarmcast.eval.task import ClosedLoopEval
+
+    cv = {"class_path": "ConstantVelocity"}
+    first = _evaluate(workdir, row="CV other code", predictor=cv)
+    simulated = []
+    original = ClosedLoopEval.run_episodes
+
+    def counting(self, seeds):
+        simulated.append(list(seeds))
+        return original(self, seeds)
+
+    monkeypatch.setattr(ClosedLoopEval, "run_episodes", counting)
+    monkeypatch.setattr(fingerprint, "code_fingerprint", lambda: "0" * 16)  # as if the sources had changed
+    again = _evaluate(workdir, row="CV other code", predictor=cv)
+    assert again.cell_hash() != first.cell_hash()
+    assert simulated, "the episodes of other code were reused"
+    assert again.summary["episode/count"] == 2
+    moved = list((workdir / "eval" / "CV other code").glob("episodes.bak-*"))
+    assert len(moved) == 1 and len(list(moved[0].glob("*.pt"))) == 2  # the old episodes kept, not deleted
+
+
 class _NaNPredictor(Predictor):
     """Test-only predictor that fails: NaN for every second sample (exercises our containment path)."""
 

@@ -275,8 +275,8 @@ class ClosedLoopEval(L.LightningModule):
                     import datetime as dt
                     import shutil
 
-                    stamp = dt.datetime.now(dt.UTC).strftime("%Y%m%dT%H%M%S")
-                    shutil.move(str(self.out_dir / "episodes"), str(self.out_dir / f"episodes.bak-{stamp}"))
+                    when = dt.datetime.now(dt.UTC).strftime("%Y%m%dT%H%M%S")
+                    shutil.move(str(self.out_dir / "episodes"), str(self.out_dir / f"episodes.bak-{when}"))
                     (self.out_dir / "episodes").mkdir()
             stamp.write_text(json.dumps(mine, indent=1))
         self.trainer.strategy.barrier()
