@@ -5,6 +5,8 @@ VENV ?= .venv
 TORCH_SPEC ?= torch==2.13.0
 PY := $(VENV)/bin/python
 PYTEST_ARGS ?=
+# Two pytest workers on the 2-core CI machine; a file's tests stay in one worker (module fixtures).
+PYTEST_WORKERS ?= -n 2 --dist loadfile
 # One intra-op thread: the batched QP solvers are 2-5x slower with two threads on a 2-core machine.
 export OMP_NUM_THREADS ?= 1
 
@@ -28,7 +30,7 @@ demo: venv
 # The suite and every docstring example under src/. pytest exits 5 when it collects no test: that is
 # not a failure of the suite itself.
 test: venv
-	$(PY) -m pytest -q --doctest-modules src tests --ignore=tests/benchmarks $(PYTEST_ARGS); rc=$$?; \
+	$(PY) -m pytest -q $(PYTEST_WORKERS) --doctest-modules src tests --ignore=tests/benchmarks $(PYTEST_ARGS); rc=$$?; \
 	if [ $$rc -eq 5 ]; then echo "pytest: no tests collected"; exit 0; fi; exit $$rc
 
 bench: venv
