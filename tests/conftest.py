@@ -36,3 +36,19 @@ def one_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(before)
+
+
+def simulate_short_tiny(root, steps: int = 25, splits: dict | None = None):
+    """``root/datasets/tiny``: the tiny recipe's scenarios with ``steps``-step episodes, untracked."""
+    from pathlib import Path
+
+    from swarmcast.data.simulate import load_simulate_config
+    from swarmcast.data.simulate_job import run_simulate
+
+    repo = Path(__file__).resolve().parents[1]
+    cfg = load_simulate_config(repo / "recipes/tiny/simulate.yaml", out=str(Path(root) / "datasets/tiny"), steps=steps)
+    if splits is not None:
+        cfg.simulation.splits = splits
+    cfg.tracking.enabled = False
+    run_simulate(cfg, show_progress=False)
+    return Path(root)

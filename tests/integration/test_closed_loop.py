@@ -16,15 +16,9 @@ STEPS = 30
 @pytest.fixture(scope="module")
 def workdir(tmp_path_factory):
     """A folder with a real tiny dataset (1 train + 1 test scenario, 30 steps) and runs/."""
-    from swarmcast.data.simulate import load_simulate_config
-    from swarmcast.data.simulate_job import run_simulate
+    from conftest import simulate_short_tiny
 
-    work = tmp_path_factory.mktemp("closed_loop")
-    cfg = load_simulate_config(REPO / "recipes/tiny/simulate.yaml", out=str(work / "datasets/tiny"), steps=STEPS)
-    cfg.simulation.splits = {"train": 1, "test": 2}
-    cfg.tracking.enabled = False
-    run_simulate(cfg, show_progress=False)
-    return work
+    return simulate_short_tiny(tmp_path_factory.mktemp("closed_loop"), STEPS, {"train": 1, "test": 2})
 
 
 def _evaluate(workdir, **model_args):

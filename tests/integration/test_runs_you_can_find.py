@@ -19,13 +19,9 @@ REPO = Path(__file__).resolve().parents[2]
 
 @pytest.fixture(scope="module")
 def work(tmp_path_factory):
-    from swarmcast.data.simulate import load_simulate_config
-    from swarmcast.data.simulate_job import run_simulate
+    from conftest import simulate_short_tiny
 
-    root = tmp_path_factory.mktemp("runs_you_can_find")
-    cfg = load_simulate_config(REPO / "recipes/tiny/simulate.yaml", out=str(root / "datasets/tiny"), steps=25)
-    cfg.tracking.enabled = False
-    run_simulate(cfg, show_progress=False)
+    root = simulate_short_tiny(tmp_path_factory.mktemp("runs_you_can_find"))
     recipe = yaml.safe_load((REPO / "recipes/tiny/vae.yaml").read_text())
     recipe["__base__"] = str(REPO / "recipes/tiny/train_base.yaml")
     recipe.setdefault("trainer", {})["max_epochs"] = 3  # what is tested is naming and tags, not accuracy

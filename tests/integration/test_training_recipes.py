@@ -39,14 +39,9 @@ def test_recipe_parses_with_print_config(recipe, tmp_path, monkeypatch):
 @pytest.fixture(scope="module")
 def tiny_workdir(tmp_path_factory):
     """A folder with datasets/tiny (short real episodes) for the tiny recipes."""
-    from swarmcast.data.simulate import load_simulate_config
-    from swarmcast.data.simulate_job import run_simulate
+    from conftest import simulate_short_tiny
 
-    work = tmp_path_factory.mktemp("tiny")
-    cfg = load_simulate_config(REPO / "recipes/tiny/simulate.yaml", out=str(work / "datasets/tiny"), steps=25)
-    cfg.tracking.enabled = False
-    run_simulate(cfg, show_progress=False)
-    return work
+    return simulate_short_tiny(tmp_path_factory.mktemp("tiny"))
 
 
 @pytest.mark.slow

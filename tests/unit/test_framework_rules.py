@@ -124,9 +124,14 @@ DOC_FILES = [*SOURCES, REPO / "README.md", *sorted((REPO / "docs").glob("*.md"))
              *sorted((REPO / "examples").rglob("*.md"))]
 
 
+#: Folders beside the checkout that users do not have (spelled in parts so this file does not cite them).
+OUTSIDE_PATHS = ("/".join(("..", "shared")), "/".join(("shared", "design")))
+
+
 @pytest.mark.parametrize("path", DOC_FILES, ids=lambda p: str(p.relative_to(REPO)))
 def test_citations_stay_inside_the_repository(path: Path):
     text = path.read_text()
-    assert "../shared" not in text and "shared/design" not in text, f"{path.relative_to(REPO)} cites outside the repo"
+    for outside in OUTSIDE_PATHS:
+        assert outside not in text, f"{path.relative_to(REPO)} cites {outside}, outside the repository"
     for cited in re.findall(r"docs/[A-Za-z0-9_-]+\.md", text):
         assert (REPO / cited).is_file(), f"{path.relative_to(REPO)} cites {cited}, which does not exist"
