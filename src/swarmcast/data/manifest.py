@@ -53,14 +53,38 @@ def read_manifest(root: str | Path) -> dict[str, Any]:
     try:
         data = json.loads(path.read_text())
     except json.JSONDecodeError as err:
-        raise DatasetError(f"{path} is corrupt ({err}); delete the folder and rerun `swarmcast simulate`") from err
+        raise DatasetError(f"{path} is corrupt ({err}); move the folder aside and rerun `swarmcast simulate`") from err
     if not isinstance(data, dict) or data.get("format") != FORMAT_NAME:
-        raise DatasetError(f"{path} is not a swarmcast dataset manifest (format={data.get('format')!r} "
-                           f"if a mapping); point to a folder written by `swarmcast simulate`")
+        got = f"format={data.get('format')!r}" if isinstance(data, dict) else f"a JSON {type(data).__name__}"
+        raise DatasetError(f"{path} is not a swarmcast dataset manifest ({got}); point to a folder written by "
+                           "`swarmcast simulate`")
+    _check_shape(path, data)
     if int(data.get("format_version", -1)) > FORMAT_VERSION:
         raise DatasetError(f"{path} has format_version {data['format_version']}, newer than this swarmcast "
                            f"({FORMAT_VERSION}); upgrade swarmcast")
     return data
+
+
+_FIELD_TYPES: dict[str, tuple[type, ...]] = {
+    "format_version": (int,), "status": (str,), "config_hash": (str,), "config": (dict,),
+    "seeds": (dict,), "shard_size": (int,), "shards": (dict,),
+}
+
+
+def _check_shape(path: Path, data: dict[str, Any]) -> None:
+    """A manifest of our format whose fields have the wrong types (hand-edited, or written by a
+    tool that only looks like ours) is refused with the field named."""
+    for field, types in _FIELD_TYPES.items():
+        if field in data and not isinstance(data[field], types):
+            raise DatasetError(f"{path}: field {field!r} must be {' or '.join(t.__name__ for t in types)}, got "
+                               f"{type(data[field]).__name__}; the manifest was edited or damaged — rerun "
+                               "`swarmcast simulate` into a new folder")
+    for field in ("shards", "seeds"):
+        for split, value in (data.get(field) or {}).items():
+            ok = isinstance(value, int) if field == "shards" else isinstance(value, list)
+            if not ok:
+                raise DatasetError(f"{path}: {field}.{split} must be {'an integer' if field == 'shards' else 'a list'}"
+                                   f", got {type(value).__name__}; rerun `swarmcast simulate` into a new folder")
 
 
 def write_manifest(root: str | Path, manifest: dict[str, Any]) -> None:

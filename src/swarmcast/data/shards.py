@@ -1,9 +1,13 @@
-"""Writing and reading dataset shards: TensorDict memmaps under ``shards/<split>/<index>/``.
+"""Writing, verifying and reading dataset shards: TensorDict memmaps under ``shards/<split>/<index>/``.
 
 A shard is the episodes of one fixed block of scenarios (``shard_size`` seeds), so the dataset is
 identical whatever the number of ranks that wrote it. Each shard is written to a temporary folder
-and renamed into place, and carries a ``.complete`` marker: a killed run loses at most the shard in
-flight, and a rerun with the same arguments skips complete shards.
+and renamed into place; its completion marker ``.complete`` is written last and records what the
+shard must hold — the sha256 of its files, its scenario seeds and the hash of the dataset config
+it belongs to. Reading a shard checks all three against the bytes on disk and the manifest, so a
+truncated or edited file, or a shard copied from another dataset, is refused by name instead of
+being read (a truncated memmap would otherwise read as zeros). ``swarmcast simulate`` rerun on the
+folder moves exactly the damaged shards aside and simulates them again (:func:`damaged_shards`).
 
 Example:
     >>> from swarmcast.data.shards import shard_dir
@@ -13,17 +17,22 @@ Example:
 
 from __future__ import annotations
 
+import datetime as dt
+import json
 import os
 import shutil
 from pathlib import Path
+from typing import Any
 
 import torch
 from tensordict import TensorDict, TensorDictBase
 
 from swarmcast.core import keys
+from swarmcast.core.files import folder_digest
 from swarmcast.data.manifest import DatasetError, read_manifest
 
 COMPLETE = ".complete"
+LEGACY_MARKER = "ok"  # markers of datasets written before shards carried checksums
 
 
 def shard_dir(root: str | Path, split: str, index: int) -> Path:
@@ -31,21 +40,37 @@ def shard_dir(root: str | Path, split: str, index: int) -> Path:
 
 
 def shard_complete(root: str | Path, split: str, index: int) -> bool:
+    """Whether shard ``index`` of ``split`` has its completion marker (not whether it is intact:
+    see :func:`shard_problem`)."""
     return (shard_dir(root, split, index) / COMPLETE).is_file()
 
 
-def write_shard(root: str | Path, split: str, index: int, episodes: TensorDictBase) -> Path:
-    """Write ``episodes [S_shard]`` as shard ``index`` of ``split``; atomic, idempotent."""
+def expected_seeds(manifest: dict[str, Any], split: str, index: int) -> list[int]:
+    """The scenario seeds shard ``index`` of ``split`` must hold, from the manifest."""
+    seeds = (manifest.get("seeds") or {}).get(split) or []
+    size = int(manifest.get("shard_size") or len(seeds) or 1)
+    return [int(s) for s in seeds[index * size:(index + 1) * size]]
+
+
+def write_shard(root: str | Path, split: str, index: int, episodes: TensorDictBase,
+                dataset_hash: str = "") -> Path:
+    """Write ``episodes [S_shard]`` as shard ``index`` of ``split``; atomic, idempotent.
+
+    The marker (last file written, inside the temporary folder before the rename) records the
+    files' sha256, the episodes' scenario seeds and ``dataset_hash`` (the manifest's
+    ``config_hash``)."""
     final = shard_dir(root, split, index)
     if (final / COMPLETE).is_file():
         return final
     tmp = final.parent / f".tmp-{index:05d}-{os.getpid()}"
-    if tmp.exists():
+    if tmp.exists():  # our own leftover from a killed attempt with the same pid
         shutil.rmtree(tmp)
     tmp.parent.mkdir(parents=True, exist_ok=True)
     episodes.memmap(tmp, num_threads=0)
-    (tmp / COMPLETE).write_text("ok\n")
-    if final.exists():  # an incomplete leftover of a killed run
+    marker = {"sha256": folder_digest(tmp), "seeds": [int(s) for s in episodes[keys.SCENARIO_SEED].tolist()],
+              "dataset": dataset_hash}
+    (tmp / COMPLETE).write_text(json.dumps(marker) + "\n")
+    if final.exists():  # an unfinished shard of a killed run (no marker): never complete data
         shutil.rmtree(final)
     try:
         os.rename(tmp, final)
@@ -54,36 +79,118 @@ def write_shard(root: str | Path, split: str, index: int, episodes: TensorDictBa
     return final
 
 
-def read_shard(root: str | Path, split: str, index: int) -> TensorDict:
+def _read_marker(path: Path) -> dict[str, Any] | None:
+    """The marker's record; ``{}`` for a legacy marker; ``None`` if unreadable."""
+    text = (path / COMPLETE).read_text(errors="replace").strip()
+    if text == LEGACY_MARKER:
+        return {}
+    try:
+        marker = json.loads(text)
+    except json.JSONDecodeError:
+        return None
+    return marker if isinstance(marker, dict) else None
+
+
+def shard_problem(root: str | Path, split: str, index: int, manifest: dict[str, Any] | None = None,
+                  check_contents: bool = True) -> str | None:
+    """Why shard ``index`` of ``split`` cannot be used, or ``None`` if it is intact.
+
+    Checks, in order: the marker exists and is readable; it belongs to this dataset (config hash);
+    its seeds are the ones the manifest assigns to this shard; the files' sha256 matches the
+    marker's (skipped with ``check_contents=False``). Legacy markers (no record) pass the first
+    three checks and are verified by the episodes' own seeds on load instead."""
     path = shard_dir(root, split, index)
     if not (path / COMPLETE).is_file():
-        raise DatasetError(f"shard {path} is missing or incomplete; rerun `swarmcast simulate` with the same "
-                           "arguments to finish it")
+        return "missing or unfinished (no completion marker)"
+    marker = _read_marker(path)
+    if marker is None:
+        return f"its marker {path / COMPLETE} is unreadable"
+    if not marker:
+        return None
+    manifest = manifest if manifest is not None else read_manifest(root)
+    if marker.get("dataset") and marker["dataset"] != manifest.get("config_hash"):
+        return (f"it belongs to another dataset (config hash {marker['dataset']}, this dataset's is "
+                f"{manifest.get('config_hash')})")
+    want = expected_seeds(manifest, split, index)
+    if want and marker.get("seeds") != want:
+        return f"it holds the scenarios {marker.get('seeds')}, the manifest assigns {want}"
+    if check_contents and marker.get("sha256") != folder_digest(path, exclude=(COMPLETE,)):
+        return "its files do not match their checksum (truncated, edited or damaged)"
+    return None
+
+
+def damaged_shards(root: str | Path, manifest: dict[str, Any], jobs: list[dict[str, Any]]) -> dict[tuple[str, int], str]:
+    """``{(split, index): problem}`` for every shard of ``jobs`` that has a marker but fails
+    :func:`shard_problem`, and for every marker-less shard of a dataset marked complete."""
+    complete = manifest.get("status") == "complete"
+    damaged = {}
+    for job in jobs:
+        split, index = job["split"], int(job["index"])
+        if not shard_complete(root, split, index) and not complete:
+            continue  # simply not simulated yet
+        problem = shard_problem(root, split, index, manifest)
+        if problem is not None:
+            damaged[(split, index)] = problem
+    return damaged
+
+
+def move_aside(root: str | Path, split: str, index: int) -> Path | None:
+    """Move a damaged shard folder to ``shards/<split>/.damaged-<index>-<UTC time>`` (kept as
+    evidence, never deleted); returns the new place, ``None`` if there was no folder."""
+    path = shard_dir(root, split, index)
+    if not path.exists():
+        return None
+    stamp = dt.datetime.now(dt.UTC).strftime("%Y%m%dT%H%M%S%f")
+    target = path.with_name(f".damaged-{index:05d}-{stamp}")
+    os.rename(path, target)
+    return target
+
+
+def read_shard(root: str | Path, split: str, index: int, manifest: dict[str, Any] | None = None) -> TensorDict:
+    """Shard ``index`` of ``split``, verified (:func:`shard_problem`) before a byte is mapped."""
+    path = shard_dir(root, split, index)
+    manifest = manifest if manifest is not None else read_manifest(root)
+    problem = shard_problem(root, split, index, manifest)
+    if problem is not None:
+        raise DatasetError(f"shard {path} is unusable: {problem}; rerun `swarmcast simulate` with the same "
+                           "arguments: it moves the damaged shard aside and simulates it again")
     try:
-        return TensorDict.load_memmap(path).to_tensordict()
+        episodes = TensorDict.load_memmap(path).to_tensordict()
     except Exception as err:
-        raise DatasetError(f"shard {path} is corrupt ({type(err).__name__}: {err}); delete that folder and "
-                           "rerun `swarmcast simulate` with the same arguments to rebuild it") from err
+        raise DatasetError(f"shard {path} is corrupt ({type(err).__name__}: {err}); rerun `swarmcast simulate` "
+                           "with the same arguments to rebuild it") from err
+    want = expected_seeds(manifest, split, index)
+    have = [int(s) for s in episodes[keys.SCENARIO_SEED].tolist()] if keys.SCENARIO_SEED in episodes.keys(True) else []
+    if want and have != want:
+        raise DatasetError(f"shard {path} holds the scenarios {have}, the manifest assigns {want} (a shard of "
+                           "another dataset?); rerun `swarmcast simulate` with the same arguments to rebuild it")
+    return episodes
 
 
-def load_episodes(root: str | Path, split: str = "train", successful_only: bool = False) -> TensorDict:
+def load_episodes(root: str | Path, split: str = "train", successful_only: bool = False,
+                  require_complete: bool = True) -> TensorDict:
     """All episodes of ``split`` as one TensorDict with batch ``[S]`` (keys: ``docs/dataset.md``).
 
     ``successful_only`` keeps the episodes flagged ``("episode","success")`` (the paper trains on
-    successful episodes only).
+    successful episodes only). ``require_complete=False`` reads the shards of a dataset whose
+    manifest is not yet marked complete (what ``simulate`` does while finalising it).
 
     Example:
         >>> # episodes = load_episodes("datasets/tiny", "train"); episodes["agents", "plan"].shape
         >>> # torch.Size([S, T, N, 16, 3])
     """
     manifest = read_manifest(root)
-    if manifest.get("status") != "complete":
+    if require_complete and manifest.get("status") != "complete":
         raise DatasetError(f"dataset {root} is not complete (status {manifest.get('status')!r}); rerun "
                            "`swarmcast simulate` with the same arguments to resume it")
-    n_shards = manifest.get("shards", {}).get(split)
+    shards = manifest.get("shards")
+    if not isinstance(shards, dict):
+        raise DatasetError(f"{Path(root) / 'manifest.json'}: field 'shards' must map each split to its shard "
+                           f"count, got {type(shards).__name__}; rerun `swarmcast simulate` into a new folder")
+    n_shards = shards.get(split)
     if n_shards is None:
-        raise DatasetError(f"dataset {root} has no split {split!r}; it has {sorted(manifest.get('shards', {}))}")
-    parts = [read_shard(root, split, i) for i in range(int(n_shards))]
+        raise DatasetError(f"dataset {root} has no split {split!r}; it has {sorted(shards)}")
+    parts = [read_shard(root, split, i, manifest) for i in range(int(n_shards))]
     if not parts:
         raise DatasetError(f"split {split!r} of {root} is empty")
     episodes = torch.cat(parts, dim=0)

@@ -19,6 +19,7 @@ import yaml
 
 from swarmcast.core import keys
 from swarmcast.core.config import to_mapping
+from swarmcast.core.files import atomic_save_figure, atomic_write_text
 from swarmcast.core.fingerprint import code_fingerprint
 from swarmcast.data.manifest import (
     FORMAT_NAME,
@@ -29,7 +30,7 @@ from swarmcast.data.manifest import (
     read_manifest,
     write_manifest,
 )
-from swarmcast.data.shards import load_episodes, shard_complete
+from swarmcast.data.shards import damaged_shards, load_episodes, move_aside, shard_complete
 from swarmcast.data.simulate import SimulateConfig, shard_jobs, split_seeds
 
 
@@ -60,6 +61,10 @@ def prepare_dataset_dir(cfg: SimulateConfig) -> tuple[Path, dict[str, Any], bool
             raise DatasetError(
                 f"{root} holds a dataset of another config (hash {manifest.get('config_hash')} vs this recipe's "
                 f"{digest}); pass --out with a new folder, or delete {root} to rebuild it")
+        damaged = damaged_shards(root, manifest, shard_jobs(cfg))
+        if damaged:
+            _repair(root, manifest, damaged)
+            return root, read_manifest(root), False
         return root, manifest, manifest.get("status") == "complete"
     if root.exists() and any(root.iterdir()):
         raise DatasetError(f"{root} exists and is not a swarmcast dataset (no {MANIFEST}); pass --out with an "
@@ -76,6 +81,18 @@ def prepare_dataset_dir(cfg: SimulateConfig) -> tuple[Path, dict[str, Any], bool
     }
     write_manifest(root, manifest)
     return root, manifest, False
+
+
+def _repair(root: Path, manifest: dict[str, Any], damaged: dict[tuple[str, int], str]) -> None:
+    """Move every damaged shard aside (one line each) and reopen the dataset, so the run simulates
+    exactly those shards again and finalises the manifest anew."""
+    from swarmcast.core.output import result_line
+
+    for (split, index), problem in sorted(damaged.items()):
+        moved = move_aside(root, split, index)
+        result_line(f"shard {split}/{index:05d} of {root}: {problem}; "
+                    + (f"moved to {moved.name}, " if moved else "") + "simulating it again")
+    write_manifest(root, dict(manifest, status="in_progress"))
 
 
 def _episode_stats(split: str, episodes, metrics) -> list[dict[str, Any]]:
@@ -95,21 +112,19 @@ def _episode_stats(split: str, episodes, metrics) -> list[dict[str, Any]]:
 
 
 def finalise(cfg: SimulateConfig, root: Path, manifest: dict[str, Any]) -> SimulateResult:
-    """Mark the dataset complete, compute the oracle metrics, log them (MLflow) with plots."""
+    """Compute the oracle metrics, log them (MLflow) with plots, then mark the dataset complete."""
     from swarmcast.sim.metrics import MetricsConfig, episode_metrics, summarise
 
     missing = [j for j in shard_jobs(cfg) if not shard_complete(root, j["split"], j["index"])]
     if missing:
         raise DatasetError(f"{len(missing)} shards of {root} are not complete (first: {missing[0]['split']} "
                            f"{missing[0]['index']}); rerun the same command to finish them")
-    manifest = dict(manifest, status="complete")
-    write_manifest(root, manifest)
     mcfg = MetricsConfig.from_dmpc(cfg.dmpc)
     per_split, stats, all_metrics, all_episodes = {}, [], {}, {}
     for split, count in cfg.simulation.splits.items():
         if count == 0:
             continue
-        episodes = load_episodes(root, split)
+        episodes = load_episodes(root, split, require_complete=False)
         metrics = episode_metrics(episodes, mcfg)
         per_split[split] = summarise(metrics)
         per_split[split]["episode/qp_failures"] = float(episodes[keys.EPISODE_QP_FAILURES].sum())
@@ -119,10 +134,11 @@ def finalise(cfg: SimulateConfig, root: Path, manifest: dict[str, Any]) -> Simul
         "episodes": {s: int(c) for s, c in cfg.simulation.splits.items()},
         "successes": {s: int(m["success"].sum()) for s, m in all_metrics.items()},
         "episode_stats": stats,
-        "finished": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
+        "finished": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"), "status": "complete",
     })
-    write_manifest(root, manifest)
     run_id, report_dir = _log_run(cfg, root, manifest, per_split, all_metrics, all_episodes)
+    # The completion mark is the last thing written: a kill before it only repeats the finalising.
+    write_manifest(root, manifest)
     from swarmcast.core.tracking import default_tracking_uri
 
     uri = cfg.tracking.uri or default_tracking_uri(cfg.tracking.runs_dir)
@@ -135,7 +151,7 @@ def _log_run(cfg, root, manifest, per_split, all_metrics, all_episodes) -> tuple
 
     report_dir = root / "report"
     report_dir.mkdir(exist_ok=True)
-    (report_dir / "config.yaml").write_text(yaml.safe_dump(to_mapping(cfg), sort_keys=False))
+    atomic_write_text(report_dir / "config.yaml", yaml.safe_dump(to_mapping(cfg), sort_keys=False))
     figures = []
     for split, metrics in all_metrics.items():
         figures.append((distance_over_time(metrics, cfg.model.dt, cfg.dmpc.r_min, f"DMPC oracle ({split})"),
@@ -145,7 +161,7 @@ def _log_run(cfg, root, manifest, per_split, all_metrics, all_episodes) -> tuple
         import matplotlib.pyplot as plt
 
         for fig, name in figures:
-            fig.savefig(report_dir / Path(name).name, dpi=120, bbox_inches="tight")
+            atomic_save_figure(fig, report_dir / Path(name).name, dpi=120, bbox_inches="tight")
             plt.close(fig)
         return None, report_dir
     from swarmcast.core.registry import role_class

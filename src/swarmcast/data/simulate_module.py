@@ -58,6 +58,7 @@ class SimulationModule(L.LightningModule):
         self.config = config
         self.root = Path(root)
         self.show_steps = show_steps
+        self.dataset_hash = config.dataset_hash()
 
     def on_predict_start(self) -> None:
         torch.set_num_threads(max(1, self.config.trainer.threads_per_rank))
@@ -82,7 +83,7 @@ class SimulationModule(L.LightningModule):
             return {"split": split, "index": index, "skipped": True}
         bar = self._bar if self._bar_context is not None else None
         episodes = simulate_shard(self.config, seeds, on_step=(lambda _k: bar.update(1)) if bar is not None else None)
-        write_shard(self.root, split, index, episodes)
+        write_shard(self.root, split, index, episodes, self.dataset_hash)
         return {"split": split, "index": index, "skipped": False}
 
     def configure_optimizers(self) -> None:
