@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import sys
 from collections.abc import Sequence
 
@@ -229,6 +230,24 @@ def _plugins(args: argparse.Namespace) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """``swarmcast ...``: the command's exit code; Ctrl-C and SIGTERM end it with one line (130 / 143),
+    its tracking runs closed as ``KILLED``, its finished work kept for a rerun to resume."""
+    from swarmcast.core.signals import Terminated, terminate_as_exception
+
+    previous = terminate_as_exception()
+    command = next(iter(sys.argv[1:] if argv is None else argv), "")
+    try:
+        return _main(argv)
+    except (KeyboardInterrupt, Terminated) as stop:
+        why = "interrupted" if isinstance(stop, KeyboardInterrupt) else str(stop)
+        print(f"swarmcast {command}: {why}; rerun the same command to resume", file=sys.stderr)
+        return 130 if isinstance(stop, KeyboardInterrupt) else 143
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _main(argv: Sequence[str] | None = None) -> int:
     # Small batched factorisations (the QP solvers) run several times slower with 2 intra-op threads
     # than with 1 on small CPUs; scale out with ranks instead. Set OMP_NUM_THREADS to override.
     os.environ.setdefault("OMP_NUM_THREADS", "1")

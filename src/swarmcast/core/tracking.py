@@ -30,6 +30,7 @@ from typing import Any, Literal
 from swarmcast.core.config import ConfigError
 
 Backend = Literal["mlflow", "wandb"]
+RunStatus = Literal["FINISHED", "FAILED", "KILLED"]
 TRACKERS: tuple[str, ...] = ("mlflow", "wandb")
 TRACKER_ENV = "SWARMCAST_TRACKER"
 WANDB_PROJECT = "swarmcast"
@@ -120,25 +121,21 @@ class Run:
 
     def log_artifact(self, path: str | Path, folder: str | None = None) -> None: ...
 
-    def finish(self, failed: bool = False) -> None: ...
+    def finish(self, status: RunStatus = "FINISHED") -> None: ...
 
 
 class _MLflowRun(Run):
     def __init__(self, uri: str, runs_dir: Path, experiment: str, run_name: str | None, tags: dict[str, str]) -> None:
         import mlflow
 
+        from swarmcast.core.store import prepare_store, process_tags, reap_orphans
+
+        artifacts = (runs_dir / "artifacts").as_uri() if uri.startswith("sqlite") else None
+        exp_id = prepare_store(uri, experiment, artifacts)
         self.client = mlflow.tracking.MlflowClient(uri)
-        exp = self.client.get_experiment_by_name(experiment)
-        if exp is None:
-            artifacts = (runs_dir / "artifacts").as_uri() if uri.startswith("sqlite") else None
-            try:
-                exp_id = self.client.create_experiment(experiment, artifact_location=artifacts)
-            except Exception:  # created by a concurrent process meanwhile
-                exp_id = self.client.get_experiment_by_name(experiment).experiment_id
-        else:
-            exp_id = exp.experiment_id
-        self.run_id = self.client.create_run(exp_id, tags={k: str(v) for k, v in tags.items()},
+        self.run_id = self.client.create_run(exp_id, tags={**{k: str(v) for k, v in tags.items()}, **process_tags()},
                                              run_name=run_name).info.run_id
+        reap_orphans(uri, exp_id, keep=self.run_id)
 
     def set_tags(self, tags: dict[str, Any]) -> None:
         for key, value in tags.items():
@@ -167,8 +164,8 @@ class _MLflowRun(Run):
     def log_artifact(self, path: str | Path, folder: str | None = None) -> None:
         self.client.log_artifact(self.run_id, str(path), folder)
 
-    def finish(self, failed: bool = False) -> None:
-        self.client.set_terminated(self.run_id, "FAILED" if failed else "FINISHED")
+    def finish(self, status: RunStatus = "FINISHED") -> None:
+        self.client.set_terminated(self.run_id, status)
 
 
 class _WandbRun(Run):
@@ -218,15 +215,16 @@ class _WandbRun(Run):
         target.parent.mkdir(parents=True, exist_ok=True)
         shutil.copy2(path, target)
 
-    def finish(self, failed: bool = False) -> None:
-        self.run.finish(exit_code=1 if failed else 0)
+    def finish(self, status: RunStatus = "FINISHED") -> None:
+        self.run.finish(exit_code={"FINISHED": 0, "FAILED": 1, "KILLED": 130}[status])
 
 
 @contextlib.contextmanager
 def tracked_run(runs_dir: str | Path, experiment: str, run_name: str | None, tags: dict[str, str], *,
                 uri: str | None = None, group: str | None = None, job_type: str | None = None,
                 backend: str | None = None) -> Iterator[Run]:
-    """Open a run on the chosen backend (tagged with the git sha); it is marked failed if the block raises."""
+    """Open a run on the chosen backend (tagged with the git sha); it is marked ``KILLED`` if the block
+    is interrupted (Ctrl-C, SIGTERM: :mod:`swarmcast.core.signals`) and ``FAILED`` if it raises."""
     chosen = tracker_backend(backend)
     runs = Path(runs_dir).resolve()
     runs.mkdir(parents=True, exist_ok=True)
@@ -238,8 +236,10 @@ def tracked_run(runs_dir: str | Path, experiment: str, run_name: str | None, tag
         run = _WandbRun(runs, experiment, run_name, tags, group, job_type)
     try:
         yield run
-    except BaseException:
-        run.finish(failed=True)
+    except BaseException as error:
+        from swarmcast.core.signals import was_interrupted
+
+        run.finish("KILLED" if was_interrupted(error) else "FAILED")
         raise
     run.finish()
 
@@ -275,7 +275,29 @@ def lightning_logger(runs_dir: str | Path, experiment: str, run_name: str, tags:
         return WandbLogger(experiment=run.run, save_dir=str(Path(runs_dir).resolve()))
     from lightning.pytorch.loggers import MLFlowLogger
 
-    return MLFlowLogger(**spec["init_args"], tags={k: str(v) for k, v in tags.items()})
+    from swarmcast.core.store import process_tags
+
+    prepare_logger_store(spec["init_args"])
+    return MLFlowLogger(**spec["init_args"], tags={**{k: str(v) for k, v in tags.items()}, **process_tags()})
+
+
+def prepare_logger_store(init_args: Any) -> None:
+    """Before a Lightning ``MLFlowLogger`` opens its run: the store's schema and the experiment made
+    race-free, and the experiment's orphaned runs marked ``KILLED`` (:mod:`swarmcast.core.store`)."""
+    from swarmcast.core.store import prepare_store, reap_orphans
+
+    def get(key: str) -> Any:
+        try:
+            return init_args[key] if key in init_args else None
+        except (TypeError, KeyError):
+            return getattr(init_args, key, None)
+
+    uri = get("tracking_uri") or os.environ.get("MLFLOW_TRACKING_URI")
+    experiment = get("experiment_name") or "lightning_logs"
+    if not uri or not str(uri).startswith("sqlite"):
+        return
+    exp_id = prepare_store(str(uri), experiment, get("artifact_location"))
+    reap_orphans(str(uri), exp_id)
 
 
 def tag_logger(logger: Any, tags: dict[str, Any]) -> None:

@@ -100,7 +100,9 @@ class RunTags(L.Callback):
         dataset_hash = getattr(datamodule, "dataset_hash", None)
         if dataset_hash:
             tags["dataset_hash"] = str(dataset_hash)
-        tag_logger(logger, tags)
+        from swarmcast.core.store import process_tags
+
+        tag_logger(logger, {**tags, **process_tags()})
 
 
 def run_name(recipe: str | None) -> str | None:
@@ -147,21 +149,46 @@ class SwarmcastCLI(LightningCLI):
         return trainer
 
     def before_instantiate_classes(self) -> None:
-        # Resuming from a checkpoint continues the MLflow run it came from.
+        # The store made safe for concurrent processes; resuming from a checkpoint continues the
+        # MLflow run it came from (back to RUNNING: the killed process could not close it).
         sub = self.config.get(self.subcommand, self.config) if self.subcommand else self.config
         ckpt = _get(sub, "ckpt_path")
         logger = _get(_get(sub, "trainer"), "logger")
-        if not ckpt or not Path(str(ckpt)).is_file() or "MLFlowLogger" not in str(_get(logger, "class_path") or ""):
+        if "MLFlowLogger" not in str(_get(logger, "class_path") or ""):
+            return
+        from swarmcast.core.tracking import prepare_logger_store
+
+        init_args = _get(logger, "init_args")
+        if init_args is not None:
+            prepare_logger_store(init_args)
+        if not ckpt or not Path(str(ckpt)).is_file():
             return
         try:
             run_id = load_checkpoint(str(ckpt), "--ckpt_path").get(RUN_ID_TAG)
         except CheckpointError:
             return  # Lightning reports the unusable file itself, when it loads it
         if run_id:
-            init_args = _get(logger, "init_args")
             if init_args is None:
                 logger["init_args"] = init_args = {}
             init_args["run_id"] = run_id
+            _reopen_run(_get(init_args, "tracking_uri"), run_id)
+
+
+def _reopen_run(uri: str | None, run_id: str) -> None:
+    """Mark a resumed run ``RUNNING`` again (it ends ``FINISHED`` or ``FAILED`` with this process)."""
+    if not uri:
+        return
+    import mlflow
+
+    from swarmcast.core.store import process_tags
+
+    client = mlflow.tracking.MlflowClient(str(uri))
+    try:
+        client.update_run(run_id, status="RUNNING")
+        for key, value in process_tags().items():  # this process owns it now (see reap_orphans)
+            client.set_tag(run_id, key, value)
+    except mlflow.exceptions.MlflowException:
+        return  # the run is gone (another store, deleted): Lightning opens it or reports it
 
 
 def _get(node: Any, key: str) -> Any:

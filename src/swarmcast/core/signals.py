@@ -1,0 +1,41 @@
+"""SIGTERM as an exception: a terminated command unwinds like an interrupted one, so its tracking
+runs close as ``KILLED`` (not ``RUNNING`` forever) and every atomic write in flight is abandoned whole.
+
+Example:
+    >>> import signal
+    >>> from swarmcast.core.signals import Terminated, terminate_as_exception
+    >>> previous = terminate_as_exception()
+    >>> try:
+    ...     signal.raise_signal(signal.SIGTERM)
+    ... except Terminated as err:
+    ...     print(err)
+    terminated by SIGTERM
+    >>> _ = signal.signal(signal.SIGTERM, previous)
+"""
+
+from __future__ import annotations
+
+import signal
+import threading
+from typing import Any
+
+
+class Terminated(BaseException):
+    """Raised in the main thread when the process receives SIGTERM (not an ``Exception``: it must
+    not be swallowed by ``except Exception`` handlers on its way out)."""
+
+
+def _raise_terminated(signum: int, frame: Any) -> None:
+    raise Terminated(f"terminated by {signal.Signals(signum).name}")
+
+
+def terminate_as_exception() -> Any:
+    """Make SIGTERM raise :class:`Terminated` (main thread only); returns the previous handler."""
+    if threading.current_thread() is not threading.main_thread():
+        return signal.getsignal(signal.SIGTERM)
+    return signal.signal(signal.SIGTERM, _raise_terminated)
+
+
+def was_interrupted(error: BaseException) -> bool:
+    """Whether ``error`` is a user's or the system's stop (Ctrl-C, SIGTERM) rather than a failure."""
+    return isinstance(error, KeyboardInterrupt | Terminated)

@@ -1,0 +1,145 @@
+"""The MLflow store under concurrent processes and killed runs: no lost run, no RUNNING forever,
+a resumed fit continuing its own run. Real processes, real signals, a real sqlite store."""
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[2]
+OPEN_RUN = textwrap.dedent("""
+    import sys, time
+    from swarmcast.core.signals import terminate_as_exception
+    from swarmcast.core.tracking import tracked_run
+    terminate_as_exception()
+    name, seconds = sys.argv[1], float(sys.argv[2])
+    with tracked_run("runs", "faults", name, {"name": name}) as run:
+        run.log_metrics({"x": 1.0})
+        print("open", run.run_id, flush=True)
+        time.sleep(seconds)
+""")
+
+
+def client(root: Path):
+    import mlflow
+
+    return mlflow.MlflowClient(tracking_uri=f"sqlite:///{root / 'runs' / 'mlflow.db'}")
+
+
+def runs_by_name(root: Path, experiment: str = "faults") -> dict[str, object]:
+    store = client(root)
+    exp = store.get_experiment_by_name(experiment)
+    return {r.info.run_name: r for r in store.search_runs([exp.experiment_id])}
+
+
+def start(root: Path, name: str, seconds: float) -> subprocess.Popen:
+    script = root / "open_run.py"
+    script.write_text(OPEN_RUN)
+    return subprocess.Popen([sys.executable, str(script), name, str(seconds)], cwd=root, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+
+
+def wait_open(proc: subprocess.Popen) -> str:
+    line = proc.stdout.readline()
+    assert line.startswith("open"), (line, proc.stderr.read())
+    return line.split()[1]
+
+
+def test_first_runs_of_concurrent_processes_on_a_fresh_store_all_land(tmp_path):
+    """Four processes opening the first runs of a new store at once: MLflow's schema migrations
+    used to collide (alembic "0 found", "duplicate column") and every process crashed."""
+    procs = [start(tmp_path, f"run{i}", 0) for i in range(4)]
+    outputs = [p.communicate(timeout=300) for p in procs]
+    assert [p.returncode for p in procs] == [0, 0, 0, 0], [err[-500:] for _, err in outputs]
+    runs = runs_by_name(tmp_path)
+    assert sorted(runs) == ["run0", "run1", "run2", "run3"]
+    assert {r.info.status for r in runs.values()} == {"FINISHED"}
+
+
+@pytest.mark.parametrize("stop", [signal.SIGTERM, signal.SIGINT])
+def test_a_run_stopped_by_a_signal_is_marked_killed(tmp_path, stop):
+    proc = start(tmp_path, "stopped", 120)
+    wait_open(proc)
+    proc.send_signal(stop)
+    proc.communicate(timeout=60)
+    assert proc.returncode != 0
+    assert runs_by_name(tmp_path)["stopped"].info.status == "KILLED"
+
+
+def test_a_sigkilled_run_is_marked_killed_by_the_next_run_and_a_live_one_is_left_alone(tmp_path):
+    alive = start(tmp_path, "alive", 120)
+    wait_open(alive)
+    doomed = start(tmp_path, "doomed", 120)
+    wait_open(doomed)
+    doomed.kill()
+    doomed.wait()
+    assert runs_by_name(tmp_path)["doomed"].info.status == "RUNNING"  # it could not say anything
+    later = start(tmp_path, "later", 0)
+    later.communicate(timeout=120)
+    runs = runs_by_name(tmp_path)
+    assert runs["doomed"].info.status == "KILLED"
+    assert runs["alive"].info.status == "RUNNING"  # its process still exists
+    alive.send_signal(signal.SIGTERM)
+    alive.communicate(timeout=60)
+
+
+def test_the_cli_ends_a_sigterm_with_one_line(tmp_path):
+    """``swarmcast simulate`` terminated mid-run: exit 143, one line, no traceback, and a rerun
+    resumes (the shards it finished are kept)."""
+    import yaml
+
+    recipe = tmp_path / "r.yaml"
+    recipe.write_text(yaml.safe_dump({"simulation": {"steps": 60, "splits": {"train": 3}, "shard_size": 1},
+                                      "scenario": {"n_agents_range": [6, 7]}, "tracking": {"enabled": False}}))
+    out = tmp_path / "ds"
+    command = [sys.executable, "-m", "swarmcast.cli.main", "simulate", "--config", str(recipe), "--out", str(out),
+               "--no-progress"]
+    proc = subprocess.Popen(command, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    first = out / "shards" / "train" / "00000" / ".complete"
+    deadline = time.time() + 300
+    while not first.exists() and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert first.exists()
+    assert proc.returncode == 143, err
+    assert "Traceback" not in err and "terminated by SIGTERM; rerun the same command to resume" in err
+    before = first.stat().st_mtime_ns
+    res = subprocess.run(command, cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr
+    assert first.stat().st_mtime_ns == before
+
+
+@pytest.mark.slow
+def test_a_killed_fit_resumed_from_its_last_checkpoint_continues_its_own_run(tmp_path_factory):
+    from conftest import simulate_short_tiny
+
+    root = simulate_short_tiny(tmp_path_factory.mktemp("resume"))
+    recipe = REPO / "recipes/tiny/vae.yaml"
+    base = [sys.executable, "-m", "swarmcast.cli.main", "fit", "--config", str(recipe)]
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    proc = subprocess.Popen([*base, "--trainer.max_epochs", "50"], cwd=root, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, env=env, start_new_session=True)
+    last = root / "runs/checkpoints/tiny/vae/last.ckpt"
+    deadline = time.time() + 600
+    while not last.exists() and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.1)
+    time.sleep(0.5)  # let the file finish
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert last.is_file(), "no checkpoint was written before the kill"
+    (killed,) = runs_by_name(root, "swarmcast-train").values()
+    assert killed.info.status == "RUNNING"
+    res = subprocess.run([*base, "--ckpt_path", str(last), "--trainer.max_epochs", "3"], cwd=root,
+                         capture_output=True, text=True, env=env, timeout=600)
+    assert res.returncode == 0, res.stderr[-2000:]
+    runs = runs_by_name(root, "swarmcast-train")
+    assert list(runs.values())[0].info.run_id == killed.info.run_id and len(runs) == 1
+    assert list(runs.values())[0].info.status == "FINISHED"
+    epochs = [m.value for m in client(root).get_metric_history(killed.info.run_id, "epoch")]
+    assert max(epochs) == 2
