@@ -110,7 +110,7 @@ def test_a_shard_copied_from_another_dataset_of_the_same_shapes_is_refused(datas
     # And a marker forged to the right seeds over the foreign data: the episodes' own seeds.
     marker["seeds"] = read_manifest(root)["seeds"]["train"][2:3]
     (target / COMPLETE).write_text(json.dumps(marker))
-    with pytest.raises(DatasetError, match="holds the scenarios|checksum"):
+    with pytest.raises(DatasetError, match=r"holds the scenarios|checksum"):
         load_episodes(root, "train")
 
 

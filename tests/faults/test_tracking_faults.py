@@ -139,7 +139,8 @@ def test_a_killed_fit_resumed_from_its_last_checkpoint_continues_its_own_run(tmp
                          capture_output=True, text=True, env=env, timeout=600)
     assert res.returncode == 0, res.stderr[-2000:]
     runs = runs_by_name(root, "swarmcast-train")
-    assert list(runs.values())[0].info.run_id == killed.info.run_id and len(runs) == 1
-    assert list(runs.values())[0].info.status == "FINISHED"
+    (resumed,) = runs.values()
+    assert resumed.info.run_id == killed.info.run_id
+    assert resumed.info.status == "FINISHED"
     epochs = [m.value for m in client(root).get_metric_history(killed.info.run_id, "epoch")]
     assert max(epochs) == 2

@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from swarmcast.core.config import ConfigError
+from swarmcast.core.files import atomic_save_figure, atomic_write_text
 
 Backend = Literal["mlflow", "wandb"]
 RunStatus = Literal["FINISHED", "FAILED", "KILLED"]
@@ -183,7 +184,7 @@ class _WandbRun(Run):
 
     def _write_tags(self) -> None:
         path = Path(self.run.dir) / TAGS_FILE
-        path.write_text(json.dumps({k: str(v) for k, v in self._tags.items()}, indent=1))
+        atomic_write_text(path, json.dumps({k: str(v) for k, v in self._tags.items()}, indent=1))
 
     def set_tags(self, tags: dict[str, Any]) -> None:
         self._tags.update(tags)
@@ -201,7 +202,7 @@ class _WandbRun(Run):
 
     def log_dict(self, data: dict[str, Any], name: str) -> None:
         path = Path(self.run.dir) / Path(name).name
-        path.write_text(json.dumps(data, indent=1, default=str))
+        atomic_write_text(path, json.dumps(data, indent=1, default=str))
 
     def log_figure(self, figure: Any, name: str) -> None:
         import wandb
@@ -313,7 +314,7 @@ def tag_logger(logger: Any, tags: dict[str, Any]) -> None:
         experiment.config.update({k: str(v) for k, v in tags.items()}, allow_val_change=True)
         path = Path(experiment.dir) / TAGS_FILE
         known = json.loads(path.read_text()) if path.is_file() else {}
-        path.write_text(json.dumps({**known, **{k: str(v) for k, v in tags.items()}}, indent=1))
+        atomic_write_text(path, json.dumps({**known, **{k: str(v) for k, v in tags.items()}}, indent=1))
 
 
 def logger_figure(logger: Any, figure: Any, name: str) -> None:
@@ -335,7 +336,7 @@ def logger_text(logger: Any, text: str, name: str) -> None:
     if run_id is not None and hasattr(experiment, "log_text"):
         experiment.log_text(run_id, text, name)
     elif experiment is not None and hasattr(experiment, "dir"):
-        (Path(experiment.dir) / Path(name).name).write_text(text)
+        atomic_write_text(Path(experiment.dir) / Path(name).name, text)
 
 
 def save_figure(run: Run, figure: Any, name: str, also_to: Path | None = None) -> None:
@@ -345,5 +346,5 @@ def save_figure(run: Run, figure: Any, name: str, also_to: Path | None = None) -
     run.log_figure(figure, name)
     if also_to is not None:
         also_to.mkdir(parents=True, exist_ok=True)
-        figure.savefig(also_to / Path(name).name, dpi=120, bbox_inches="tight")
+        atomic_save_figure(figure, also_to / Path(name).name, dpi=120, bbox_inches="tight")
     plt.close(figure)

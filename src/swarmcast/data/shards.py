@@ -119,7 +119,8 @@ def shard_problem(root: str | Path, split: str, index: int, manifest: dict[str, 
     return None
 
 
-def damaged_shards(root: str | Path, manifest: dict[str, Any], jobs: list[dict[str, Any]]) -> dict[tuple[str, int], str]:
+def damaged_shards(root: str | Path, manifest: dict[str, Any],
+                   jobs: list[dict[str, Any]]) -> dict[tuple[str, int], str]:
     """``{(split, index): problem}`` for every shard of ``jobs`` that has a marker but fails
     :func:`shard_problem`, and for every marker-less shard of a dataset marked complete."""
     complete = manifest.get("status") == "complete"

@@ -35,6 +35,7 @@ from typing import Any, Literal
 import yaml
 
 from swarmcast.core.config import ConfigError, config_hash
+from swarmcast.core.files import atomic_write_text
 from swarmcast.core.fingerprint import code_fingerprint
 
 Preset = Literal["tiny", "small", "paper"]
@@ -189,7 +190,7 @@ def train_row(recipe: Path, log: list[str]) -> None:
     trained = time.time() - start
     # Offline prediction metrics of the held-out scenarios (test/error_step_h, the error plot) in MLflow.
     lightning_main(["test", "--config", str(recipe), "--ckpt_path", str(folder / "best.ckpt")])
-    stamp.write_text(json.dumps({"hash": digest, "recipe": str(recipe)}))
+    atomic_write_text(stamp, json.dumps({"hash": digest, "recipe": str(recipe)}))
     log.append(f"{recipe}: trained in {trained:.0f} s, tested in {time.time() - start - trained:.0f} s")
 
 
@@ -263,5 +264,5 @@ def reproduce(preset: Preset, sweeps: tuple[str, ...] = SWEEP_ORDER, runs_dir: s
         lines.append(f"not run: the sweeps {', '.join(skipped)} (Tables III–X): swarmcast reproduce --preset {preset}")
     lines.append("time: " + ", ".join(f"{k} {v / 60:.1f} min" for k, v in timings.items())
                  + f", total {(time.time() - t0) / 60:.1f} min")
-    (report / "log.txt").write_text("\n".join([*log, *lines]) + "\n")
+    atomic_write_text(report / "log.txt", "\n".join([*log, *lines]) + "\n")
     return "\n".join(lines), claim[1]

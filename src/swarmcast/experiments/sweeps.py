@@ -34,6 +34,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from swarmcast.core.config import ConfigError, from_mapping
+from swarmcast.core.files import atomic_write_text
 from swarmcast.core.recipes import load_recipe
 
 
@@ -264,4 +265,4 @@ def figures_for_sweep(run: Any, cfg: SweepConfig, modules: list[Any], results: l
                         title=f"{label} (seed {rec['seed']})", every=3)
         run.log_artifact(gif, "animations")
     summary = {r["label"]: r["metrics"] for r in results}
-    (report / "summary.json").write_text(json.dumps(summary, indent=1))
+    atomic_write_text(report / "summary.json", json.dumps(summary, indent=1))

@@ -21,6 +21,7 @@ import statistics
 from pathlib import Path
 from typing import Any, Literal
 
+from swarmcast.core.files import atomic_write_text
 from swarmcast.experiments.paper import COSTS, SAFETY, SWEEPS, TABLE_II, paper_reference_total
 
 Format = Literal["markdown", "latex"]
@@ -239,8 +240,8 @@ def build_tables(runs_dir: str | Path, preset: str, out_dir: str | Path | None =
     if out_dir is not None:
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
-        (out / "tables.md").write_text("\n\n".join(parts["markdown"]) + "\n")
-        (out / "tables.tex").write_text("\n\n".join(parts["latex"]) + "\n")
+        atomic_write_text(out / "tables.md", "\n\n".join(parts["markdown"]) + "\n")
+        atomic_write_text(out / "tables.tex", "\n\n".join(parts["latex"]) + "\n")
     return "\n\n".join(parts[fmt])
 
 

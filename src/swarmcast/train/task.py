@@ -269,6 +269,7 @@ class PredictionTask(L.LightningModule):
         ax.set_title(f"{type(self.predictor).__name__}: prediction error against horizon step")
         ax.legend()
         fig.tight_layout()
+        from swarmcast.core.files import atomic_save_figure
         from swarmcast.core.tracking import logger_figure
 
         logger = self.logger
@@ -276,7 +277,7 @@ class PredictionTask(L.LightningModule):
         if experiment is not None and (hasattr(experiment, "log_figure") or hasattr(experiment, "config")):
             logger_figure(logger, fig, "plots/error_vs_horizon.png")
         elif logger is not None and getattr(logger, "log_dir", None):
-            fig.savefig(f"{logger.log_dir}/error_vs_horizon.png", dpi=120)
+            atomic_save_figure(fig, f"{logger.log_dir}/error_vs_horizon.png", dpi=120)
         plt.close(fig)
 
     def configure_optimizers(self) -> torch.optim.Optimizer | None:
