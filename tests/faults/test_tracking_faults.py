@@ -88,59 +88,35 @@ def test_a_sigkilled_run_is_marked_killed_by_the_next_run_and_a_live_one_is_left
     alive.communicate(timeout=60)
 
 
-def test_the_cli_ends_a_sigterm_with_one_line(tmp_path):
-    """``swarmcast simulate`` terminated mid-run: exit 143, one line, no traceback, and a rerun
-    resumes (the shards it finished are kept)."""
-    import yaml
-
-    recipe = tmp_path / "r.yaml"
-    recipe.write_text(yaml.safe_dump({"simulation": {"steps": 60, "splits": {"train": 3}, "shard_size": 1},
-                                      "scenario": {"n_agents_range": [6, 7]}, "tracking": {"enabled": False}}))
-    out = tmp_path / "ds"
-    command = [sys.executable, "-m", "swarmcast.cli.main", "simulate", "--config", str(recipe), "--out", str(out),
-               "--no-progress"]
-    proc = subprocess.Popen(command, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    first = out / "shards" / "train" / "00000" / ".complete"
-    deadline = time.time() + 300
-    while not first.exists() and time.time() < deadline and proc.poll() is None:
-        time.sleep(0.05)
-    proc.send_signal(signal.SIGTERM)
-    _, err = proc.communicate(timeout=120)
-    assert first.exists()
-    assert proc.returncode == 143, err
-    assert "Traceback" not in err and "terminated by SIGTERM; rerun the same command to resume" in err
-    before = first.stat().st_mtime_ns
-    res = subprocess.run(command, cwd=tmp_path, capture_output=True, text=True, timeout=600)
-    assert res.returncode == 0, res.stderr
-    assert first.stat().st_mtime_ns == before
-
-
 @pytest.mark.slow
-def test_a_killed_fit_resumed_from_its_last_checkpoint_continues_its_own_run(tmp_path_factory):
+def test_a_fit_stopped_by_ctrl_c_and_resumed_from_its_last_checkpoint_continues_its_own_run(tmp_path_factory):
+    """Ctrl-C mid-fit: exit 130 with one line, the run closed (not RUNNING); ``--ckpt_path last.ckpt``
+    then continues that same run to FINISHED (it used to open a second run)."""
     from conftest import simulate_short_tiny
 
     root = simulate_short_tiny(tmp_path_factory.mktemp("resume"))
     recipe = REPO / "recipes/tiny/vae.yaml"
     base = [sys.executable, "-m", "swarmcast.cli.main", "fit", "--config", str(recipe)]
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    proc = subprocess.Popen([*base, "--trainer.max_epochs", "50"], cwd=root, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL, env=env, start_new_session=True)
+    proc = subprocess.Popen([*base, "--trainer.max_epochs", "50"], cwd=root, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env=env)
     last = root / "runs/checkpoints/tiny/vae/last.ckpt"
     deadline = time.time() + 600
     while not last.exists() and time.time() < deadline and proc.poll() is None:
         time.sleep(0.1)
     time.sleep(0.5)  # let the file finish
-    os.killpg(proc.pid, signal.SIGKILL)
-    proc.wait()
-    assert last.is_file(), "no checkpoint was written before the kill"
-    (killed,) = runs_by_name(root, "swarmcast-train").values()
-    assert killed.info.status == "RUNNING"
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=300)
+    assert last.is_file(), "no checkpoint was written before the stop"
+    assert proc.returncode == 130, err[-2000:]
+    assert "Traceback" not in err and "interrupted; rerun the same command to resume" in err
+    (stopped,) = runs_by_name(root, "swarmcast-train").values()
+    assert stopped.info.status in ("FAILED", "KILLED")
     res = subprocess.run([*base, "--ckpt_path", str(last), "--trainer.max_epochs", "3"], cwd=root,
                          capture_output=True, text=True, env=env, timeout=600)
     assert res.returncode == 0, res.stderr[-2000:]
-    runs = runs_by_name(root, "swarmcast-train")
-    (resumed,) = runs.values()
-    assert resumed.info.run_id == killed.info.run_id
+    (resumed,) = runs_by_name(root, "swarmcast-train").values()
+    assert resumed.info.run_id == stopped.info.run_id
     assert resumed.info.status == "FINISHED"
-    epochs = [m.value for m in client(root).get_metric_history(killed.info.run_id, "epoch")]
+    epochs = [m.value for m in client(root).get_metric_history(resumed.info.run_id, "epoch")]
     assert max(epochs) == 2

@@ -36,6 +36,13 @@ def terminate_as_exception() -> Any:
     return signal.signal(signal.SIGTERM, _raise_terminated)
 
 
+def lightning_interrupted(trainer: Any) -> bool:
+    """Whether a Lightning ``SystemExit`` came from its Ctrl-C handling (which finalises the
+    loggers, then exits 1): the trainer then reports ``interrupted``. Callers turn that back into
+    :class:`KeyboardInterrupt`, so every command ends a Ctrl-C the same way."""
+    return bool(getattr(trainer, "interrupted", False))
+
+
 def was_interrupted(error: BaseException) -> bool:
     """Whether ``error`` is a user's or the system's stop (Ctrl-C, SIGTERM) rather than a failure."""
     return isinstance(error, KeyboardInterrupt | Terminated)

@@ -207,8 +207,15 @@ def run_simulate(cfg: SimulateConfig, show_progress: bool = True) -> SimulateRes
         strategy=cfg.trainer.strategy, logger=False, enable_checkpointing=False, enable_model_summary=False,
         use_distributed_sampler=False, enable_progress_bar=show_progress and is_verbose(),
     )
-    trainer.predict(SimulationModule(cfg, root, show_steps=show_progress), datamodule=ShardDataModule(cfg),
-                    return_predictions=False)
+    from swarmcast.core.signals import lightning_interrupted
+
+    try:
+        trainer.predict(SimulationModule(cfg, root, show_steps=show_progress), datamodule=ShardDataModule(cfg),
+                        return_predictions=False)
+    except SystemExit:
+        if lightning_interrupted(trainer):
+            raise KeyboardInterrupt from None
+        raise
     trainer.strategy.barrier()
     if not trainer.is_global_zero:
         return None

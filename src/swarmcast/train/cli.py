@@ -115,7 +115,22 @@ def run_name(recipe: str | None) -> str | None:
     return "/".join(parts[anchor + 1:]) if anchor is not None else Path(recipe).stem
 
 
-class SwarmcastCLI(LightningCLI):
+class _InterruptAware:
+    """Mixin for our LightningCLIs: Lightning ends a Ctrl-C with ``SystemExit(1)``; we raise
+    :class:`KeyboardInterrupt` instead, so the command ends it like every other (exit 130, one line)."""
+
+    def _run_subcommand(self, subcommand: str) -> None:
+        from swarmcast.core.signals import lightning_interrupted
+
+        try:
+            super()._run_subcommand(subcommand)  # type: ignore[misc]
+        except SystemExit:
+            if lightning_interrupted(getattr(self, "trainer", None)):
+                raise KeyboardInterrupt from None
+            raise
+
+
+class SwarmcastCLI(_InterruptAware, LightningCLI):
     """The Lightning CLI of swarmcast (see the module docstring)."""
 
     def __init__(self, args: list[str] | None = None, runs_dir: str = "runs", recipe: str | None = None) -> None:
@@ -236,7 +251,7 @@ def merged_config_args(argv: list[str], scratch: Path | None = None) -> tuple[li
     return out, task
 
 
-class ClosedLoopCLI(LightningCLI):
+class ClosedLoopCLI(_InterruptAware, LightningCLI):
     """``swarmcast test --config <eval recipe>``: :class:`ClosedLoopEval` over a ``ScenarioDataModule``
     (recipes marked ``__task__: closed_loop``)."""
 
