@@ -19,7 +19,11 @@ LIGHTNING_COMMANDS = ("fit", "validate", "test", "predict")
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog="swarmcast", description="Control-aware trajectory prediction for DMPC drone swarms.")
+        prog="swarmcast", description="Control-aware trajectory prediction for DMPC drone swarms.",
+        epilog="A recipe, dataset, plugin or checkpoint problem is one line on stderr (exit status 2); "
+        "--traceback (anywhere on the line, or SWARMCAST_TRACEBACK=1) shows the Python traceback instead.")
+    parser.add_argument("--traceback", action="store_true",
+                        help="show the Python traceback of an error instead of its one-line message")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sim = sub.add_parser("simulate", help="simulate DMPC swarms (the oracle) and write a dataset",
                          description="Simulate funnel scenarios with the DMPC oracle, write the dataset "
@@ -90,17 +94,20 @@ def _apply_common(args: argparse.Namespace) -> None:
     set_tracker(getattr(args, "tracker", None))
 
 
-def _simulate(args: argparse.Namespace) -> int:
+def user_errors() -> tuple[type[Exception], ...]:
+    """The errors that are the user's to fix (recipe, plugin, checkpoint, dataset): one line, exit 2."""
     from swarmcast.core.config import ConfigError
     from swarmcast.data.manifest import DatasetError
-    from swarmcast.data.simulate import load_simulate_config
 
-    try:
-        cfg = load_simulate_config(args.config, out=args.out, seed=args.seed, scenarios=args.scenarios,
-                                   steps=args.steps)
-    except ConfigError as err:
-        print(f"swarmcast simulate: config error: {err}", file=sys.stderr)
-        return 2
+    return ConfigError, DatasetError
+
+
+def _simulate(args: argparse.Namespace) -> int:
+    from swarmcast.data.simulate import check_output_dir, load_simulate_config
+
+    cfg = load_simulate_config(args.config, out=args.out, seed=args.seed, scenarios=args.scenarios,
+                               steps=args.steps)
+    check_output_dir(cfg.output_dir, "--out" if args.out is not None else f"{args.config}: output_dir")
     if args.devices is not None:
         cfg.trainer.devices = args.devices
     if args.strategy is not None:
@@ -116,11 +123,7 @@ def _simulate(args: argparse.Namespace) -> int:
         cfg.tracking.uri = args.tracking_uri
     from swarmcast.data.simulate_job import run_simulate
 
-    try:
-        result = run_simulate(cfg, show_progress=not args.no_progress)
-    except (ConfigError, DatasetError) as err:
-        print(f"swarmcast simulate: {err}", file=sys.stderr)
-        return 2
+    result = run_simulate(cfg, show_progress=not args.no_progress)
     if result is None:
         return 0
     if result.already_complete:
@@ -153,20 +156,15 @@ def format_simulate_summary(result) -> str:
 
 
 def _sweep(args: argparse.Namespace) -> int:
-    from swarmcast.core.config import ConfigError
     from swarmcast.experiments.sweeps import load_sweep, run_sweep
 
-    try:
-        cfg = load_sweep(args.config)
-    except ConfigError as err:
-        print(f"swarmcast sweep: config error: {err}", file=sys.stderr)
-        return 2
+    cfg = load_sweep(args.config)
     cfg.devices = args.devices or cfg.devices
     cfg.strategy = args.strategy or cfg.strategy
     cfg.runs_dir = args.runs or cfg.runs_dir
     try:
         results = run_sweep(cfg)
-    except (ConfigError, FileNotFoundError) as err:
+    except FileNotFoundError as err:
         print(f"swarmcast sweep: {err}", file=sys.stderr)
         return 2
     from swarmcast.experiments.tables import sweep_table
@@ -189,7 +187,6 @@ def _tables(args: argparse.Namespace) -> int:
 
 
 def _reproduce(args: argparse.Namespace) -> int:
-    from swarmcast.core.config import ConfigError
     from swarmcast.experiments.reproduce import SWEEP_ORDER, reproduce
 
     sweeps = tuple(s.strip() for s in args.sweeps.split(",")) if args.sweeps else SWEEP_ORDER
@@ -200,7 +197,7 @@ def _reproduce(args: argparse.Namespace) -> int:
     try:
         report, claim_holds = reproduce(args.preset, sweeps, args.runs, seeds=tuple(args.seeds),
                                         variant=args.variant)
-    except (ConfigError, FileNotFoundError) as err:
+    except FileNotFoundError as err:
         print(f"swarmcast reproduce: {err}", file=sys.stderr)
         return 2
     runs = os.path.abspath(args.runs)
@@ -233,28 +230,32 @@ def main(argv: Sequence[str] | None = None) -> int:
     # than with 1 on small CPUs; scale out with ranks instead. Set OMP_NUM_THREADS to override.
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     argv = list(sys.argv[1:] if argv is None else argv)
+    show_traceback = "--traceback" in argv or os.environ.get("SWARMCAST_TRACEBACK", "") not in ("", "0")
+    argv = [a for a in argv if a != "--traceback"]
+    command = argv[0] if argv and not argv[0].startswith("-") else "error"
+    try:
+        return _dispatch(argv)
+    except user_errors() as err:
+        if show_traceback:
+            raise
+        print(f"swarmcast {command}: {err}", file=sys.stderr)
+        return 2
+
+
+def _dispatch(argv: list[str]) -> int:
+    """Run one command; the user's errors propagate to :func:`main`, which prints them in one line."""
     if argv and argv[0] in LIGHTNING_COMMANDS:
-        from swarmcast.core.config import ConfigError
         from swarmcast.core.tracking import set_tracker
-        from swarmcast.data.manifest import DatasetError
         from swarmcast.train.cli import main as lightning_main
 
-        try:
-            if "--tracker" in argv[:-1]:  # ours, not Lightning's: choose the tracker, then drop it
-                at = argv.index("--tracker")
-                set_tracker(argv[at + 1])
-                argv = argv[:at] + argv[at + 2:]
-            return lightning_main(argv)
-        except (ConfigError, DatasetError) as err:  # recipe, plugin spec, checkpoint or dataset problems
-            print(f"swarmcast {argv[0]}: {err}", file=sys.stderr)
-            return 2
+        if "--tracker" in argv[:-1]:  # ours, not Lightning's: choose the tracker, then drop it
+            at = argv.index("--tracker")
+            set_tracker(argv[at + 1])
+            argv = argv[:at] + argv[at + 2:]
+        return lightning_main(argv)
     parser = build_parser()
     args = parser.parse_args(argv)
-    try:
-        _apply_common(args)
-    except ValueError as err:
-        print(f"swarmcast {args.command}: {err}", file=sys.stderr)
-        return 2
+    _apply_common(args)
     if args.command == "simulate":
         return _simulate(args)
     if args.command == "sweep":

@@ -35,7 +35,8 @@ class ConfigError(ValueError):
 
 
 def load_yaml(path: str | Path) -> dict[str, Any]:
-    """Read a YAML mapping, with a clear error for a missing file or malformed YAML."""
+    """Read a YAML mapping, with a clear error for a missing file or malformed YAML (one line naming
+    the file, line and column). An empty file (or one of comments only) is ``{}``."""
     p = Path(path)
     if not p.is_file():
         raise ConfigError(f"config file {str(p)!r} does not exist; pass --config with a recipe such as "
@@ -43,12 +44,27 @@ def load_yaml(path: str | Path) -> dict[str, Any]:
     try:
         data = yaml.safe_load(p.read_text())
     except yaml.YAMLError as err:
-        raise ConfigError(f"{p}: not valid YAML ({err}); fix the syntax at the position shown") from err
+        raise ConfigError(yaml_error_message(p, err)) from err
+    except (OSError, UnicodeDecodeError) as err:
+        raise ConfigError(f"{p}: cannot be read as a YAML text file ({type(err).__name__}: {err})") from err
     if data is None:
         return {}
     if not isinstance(data, dict):
         raise ConfigError(f"{p}: the top level must be a mapping of sections, got {type(data).__name__}")
     return data
+
+
+def yaml_error_message(path: Path, err: yaml.YAMLError) -> str:
+    """One line for a YAML syntax error: ``file, line L, column C: problem (context at line L0)``."""
+    mark = getattr(err, "problem_mark", None)
+    where = f"{path}, line {mark.line + 1}, column {mark.column + 1}" if mark is not None else str(path)
+    problem = getattr(err, "problem", None) or " ".join(str(err).split())
+    context, context_mark = getattr(err, "context", None), getattr(err, "context_mark", None)
+    if context and context_mark is not None:
+        problem += f" ({context} at line {context_mark.line + 1}, column {context_mark.column + 1})"
+    elif context:
+        problem += f" ({context})"
+    return f"{where}: not valid YAML: {problem}; fix the syntax there"
 
 
 def _type_name(tp: Any) -> str:
@@ -137,6 +153,11 @@ def from_mapping(cls: type[T], data: dict[str, Any] | None, where: str = "") -> 
         dotted = f"{where}.{key}" if where else key
         raise ConfigError(f"unknown key {dotted!r}{hint} Known keys of {where or cls.__name__}: "
                           f"{sorted(fields)}")
+    missing = [name for name, f in fields.items() if name not in data and f.default is dataclasses.MISSING
+               and f.default_factory is dataclasses.MISSING]
+    if missing:
+        dotted = ", ".join(repr(f"{where}.{m}" if where else m) for m in missing)
+        raise ConfigError(f"missing required key {dotted}: {where or cls.__name__} must set {missing}")
     kwargs = {}
     for name, value in data.items():
         kwargs[name] = _coerce(value, hints[name], f"{where}.{name}" if where else name)

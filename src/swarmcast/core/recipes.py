@@ -43,11 +43,18 @@ def deep_merge(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]
 
 
 def _bases(value: Any, path: Path) -> list[Path]:
-    if isinstance(value, str):
+    """The recipes ``__base__`` names (a path or a non-empty list of paths); a bad entry is named."""
+    if isinstance(value, str) and value:
         return [path.parent / value]
-    if isinstance(value, list) and value and all(isinstance(v, str) for v in value):
-        return [path.parent / v for v in value]
-    raise ConfigError(f"{path}: __base__ must be a path (relative to this recipe) or a list of paths, got {value!r}")
+    if not isinstance(value, list):
+        raise ConfigError(f"{path}: __base__ must be a path (relative to this recipe) or a list of paths, "
+                          f"got {value!r}")
+    if not value:
+        raise ConfigError(f"{path}: __base__ is an empty list; name at least one recipe or remove __base__")
+    for n, entry in enumerate(value):
+        if not isinstance(entry, str) or not entry:
+            raise ConfigError(f"{path}: __base__[{n}] must be a path (relative to this recipe), got {entry!r}")
+    return [path.parent / v for v in value]
 
 
 def _layers(path: Path, chain: list[Path]) -> tuple[list[dict[str, Any]], str | None]:
@@ -60,6 +67,10 @@ def _layers(path: Path, chain: list[Path]) -> tuple[list[dict[str, Any]], str | 
         where = f" (named as __base__ by {chain[-1]})" if chain else ""
         raise ConfigError(f"recipe {path} does not exist{where}")
     data = load_yaml(path)
+    if not data:
+        where = f" (named as __base__ by {chain[-1]})" if chain else ""
+        raise ConfigError(f"recipe {path} is empty{where}; write its sections (e.g. copy recipes/tiny/simulate.yaml "
+                          "or a training recipe such as recipes/tiny/vae.yaml) or point to another recipe")
     layers: list[dict[str, Any]] = []
     task = data.pop("__task__", None)
     base = data.pop("__base__", None)

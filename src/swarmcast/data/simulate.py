@@ -144,7 +144,10 @@ def load_simulate_config(
     ``scenarios`` sets the size of the first split (``train``); the other splits keep theirs.
     """
     data = load_recipe(path) if path is not None else {}
-    cfg = from_mapping(SimulateConfig, data)
+    try:
+        cfg = from_mapping(SimulateConfig, data)
+    except ConfigError as err:
+        raise ConfigError(f"{path}: {err}" if path is not None else str(err)) from err
     if out is not None:
         cfg.output_dir = out
     if seed is not None:
@@ -159,6 +162,32 @@ def load_simulate_config(
     except ValueError as err:
         raise ConfigError(f"{err} (from the command line)") from err
     return cfg
+
+
+def check_output_dir(path: str | Path, where: str = "output_dir") -> None:
+    """:class:`ConfigError` before any work if the dataset folder cannot be written: an existing
+    regular file (or a file on the way to it), or a folder (or its nearest existing parent) in which
+    a file cannot be created (read-only folder or file system)."""
+    import os
+    import tempfile
+
+    target = Path(path)
+    if target.exists() and not target.is_dir():
+        raise ConfigError(f"{where}: {target} is an existing file, not a folder; name a new folder or an "
+                          "existing dataset folder")
+    folder = target
+    while not folder.exists():
+        folder = folder.parent
+    if not folder.is_dir():
+        raise ConfigError(f"{where}: {target} cannot be created: {folder} is a file, not a folder; name "
+                          "another folder")
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".swarmcast-write-check-", dir=folder)
+    except OSError as err:
+        raise ConfigError(f"{where}: cannot write in {folder} ({err.strerror or err}); name a writable folder or "
+                          "make it writable") from err
+    os.close(fd)
+    os.unlink(probe)  # our own empty probe file
 
 
 def split_seeds(cfg: SimulateConfig) -> dict[str, list[int]]:
