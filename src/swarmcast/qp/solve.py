@@ -93,12 +93,28 @@ def solve(
 ) -> QPSolution:
     """Solve ``min ½xᵀQx + qᵀx s.t. Gx ≤ h, Ax = b`` for a batch; never raises on a bad sample.
 
-    Invalid arguments for the whole call (wrong shapes, unknown backend) raise ``ValueError``;
-    a bad *sample* (NaN, infeasible, non-convex) becomes its :class:`QPStatus`.
+    Invalid arguments for the whole call (wrong shapes, an integer dtype or two different dtypes, unknown
+    backend) raise ``ValueError`` naming the argument; a bad *sample* (NaN, infeasible, non-convex or
+    non-symmetric ``Q``) becomes its :class:`QPStatus` on every backend. A batch of size 0 returns an
+    empty :class:`QPSolution` (every field with batch dimension 0) without calling the backend.
     """
+    module = _backend_module(backend)
     Q, q, G, h, A, b = broadcast_dense(Q, q, G, h, A, b)
     _check_dense_shapes(Q, q, G, h, A, b)
-    return _backend_module(backend).solve_dense(Q, q, G, h, A, b, **options)
+    _check_dtypes(Q, q, G, h, A, b)
+    if q.shape[0] == 0:
+        return empty_solution(q, G, A)
+    return module.solve_dense(Q, q, G, h, A, b, **options)
+
+
+def empty_solution(q: torch.Tensor, G: torch.Tensor, A: torch.Tensor) -> QPSolution:
+    """The solution of a batch of 0 QPs: every field with batch dimension 0 (``x [0, n]`` …)."""
+    f64 = dict(dtype=torch.float64, device=q.device)
+    none = torch.zeros(0, dtype=torch.int64, device=q.device)
+    return QPSolution(x=q.new_zeros(0, q.shape[-1]), status=none, iterations=none.clone(),
+                      primal_residual=torch.zeros(0, **f64), dual_residual=torch.zeros(0, **f64),
+                      objective=torch.zeros(0, **f64), ineq_dual=q.new_zeros(0, G.shape[-2]),
+                      eq_dual=q.new_zeros(0, A.shape[-2]), message=[])
 
 
 def solve_soft(qp: SoftQP, backend: Backend = "piqp", **options: object) -> QPSolution:
@@ -117,3 +133,14 @@ def _check_dense_shapes(Q, q, G, h, A, b) -> None:
         if tuple(t.shape) != shape:
             raise ValueError(f"QP argument {name} has shape {tuple(t.shape)}, expected {shape} "
                              f"(batch {B}, {n} variables); see swarmcast.qp.solve's docstring")
+
+
+def _check_dtypes(Q, q, G, h, A, b) -> None:
+    """Every argument floating point and of ``q``'s dtype (``ValueError`` naming the first that is not)."""
+    for name, t in {"q": q, "Q": Q, "G": G, "h": h, "A": A, "b": b}.items():
+        if not t.is_floating_point():
+            raise ValueError(f"QP argument {name} has dtype {t.dtype}: QP data must be floating point (float64 "
+                             "recommended; convert with .double())")
+        if t.dtype != q.dtype:
+            raise ValueError(f"QP argument {name} has dtype {t.dtype} but q has {q.dtype}; give every argument "
+                             "the same floating dtype (e.g. .double() on all of them)")

@@ -38,6 +38,24 @@ _STATIC_KEYS = (keys.SCENARIO_SEED, keys.SCENARIO_N_AGENTS, keys.SCENARIO_GOAL, 
                 keys.OBSTACLE_AXES, keys.AGENT_MASK)
 
 
+def check_scenarios(scenarios: TensorDictBase) -> None:
+    """``ValueError`` unless ``scenarios`` is a ``[S]`` batch with S ≥ 1 and at least one drone in each."""
+    if scenarios.batch_dims != 1:
+        raise ValueError(f"scenarios must have batch size [S] (one scenario per row), got {list(scenarios.batch_size)}")
+    if scenarios.batch_size[0] == 0:
+        raise ValueError("scenarios is empty (S = 0): a SwarmEnv needs at least one scenario; pass "
+                         "sample_scenarios(seeds, config) with at least one seed")
+    if keys.AGENT_MASK not in scenarios.keys(include_nested=True):
+        raise ValueError(f"scenarios has no {keys.AGENT_MASK} entry; build them with sample_scenarios(seeds, config)")
+    mask = scenarios[keys.AGENT_MASK]
+    empty = torch.nonzero(~mask.reshape(mask.shape[0], -1).any(-1)).flatten().tolist()
+    if mask.shape[-1] == 0 or empty:
+        seeds = scenarios.get(keys.SCENARIO_SEED, None)
+        which = f"scenario {empty[0]}" + (f" (seed {int(seeds[empty[0]])})" if seeds is not None and empty else "")
+        raise ValueError(f"{which if empty else 'every scenario'} has no drones ({keys.AGENT_MASK} all false or "
+                         f"N = 0): a SwarmEnv needs at least one drone per scenario; check scenario.n_agents_range")
+
+
 class SwarmEnv(EnvBase):
     """Batched DMPC swarm environment over a fixed set of scenarios (see the module docstring).
 
@@ -58,6 +76,7 @@ class SwarmEnv(EnvBase):
         q_mig: float = 1.0,
         device: torch.device | str = "cpu",
     ) -> None:
+        check_scenarios(scenarios)
         super().__init__(device=device, batch_size=scenarios.batch_size)
         if max_steps <= 0:
             raise ValueError(f"max_steps must be > 0, got {max_steps}")

@@ -24,6 +24,10 @@ from swarmcast.qp.condensed.system import (
 from swarmcast.qp.solution import QPStatus
 from swarmcast.qp.structured import SoftQP
 
+#: Relative tolerance of the symmetry check on ``Q`` (as ``swarmcast.qp._common.PSD_TOL``, which the other
+#: backends use; not imported, so the condensed solver does not pull in scipy).
+SYMMETRY_TOL = 1e-9
+
 
 def _is_shared(t: Tensor) -> bool:
     """True when every sample of ``t [B, ...]`` is the same (expanded view or equal values)."""
@@ -98,6 +102,17 @@ def reduce_softqp(qp: SoftQP, rank_tol: float) -> tuple[ReducedSystem, Tensor, l
             where_rows(ok, c2, 1.0)
         A, b = where_rows(ok, A, eye_pn), where_rows(ok, b, 0.0)
     _flag(status, messages, bad, QPStatus.INVALID_INPUT, "NaN or inf in the QP data")
+
+    # Symmetry, as the other backends check it (relative to max |Q_ii|): the solver uses ½(Q + Qᵀ), so a
+    # non-symmetric Q would be solved as another problem.
+    asym = (Q - Q.mT).abs().flatten(1).amax(-1)
+    diag = Q.diagonal(dim1=-2, dim2=-1).abs().amax(-1).clamp_min(torch.finfo(_F64).tiny)
+    asymmetric = (asym > SYMMETRY_TOL * diag).expand(B)
+    if bool(asymmetric.any()):
+        for i in torch.nonzero(asymmetric & (status < 0)).flatten().tolist():
+            status[i] = int(QPStatus.INVALID_INPUT)
+            messages[i] = f"Q is not symmetric (max |Q - Qᵀ| {float(asym[i if asym.shape[0] > 1 else 0]):.3g})"
+        Q = where_rows(~asymmetric, Q.expand(B, n, n), eye_n)
 
     # Convexity: Q + tiny·I must factor and the slack curvatures must be ≥ 0.
     Q_shared = _is_shared(Q)
