@@ -60,9 +60,10 @@ class ScenarioDataModule(L.LightningDataModule):
         self.seeds: list[int] = []
 
     def setup(self, stage: str | None = None) -> None:
+        from swarmcast.data.datamodule import read_dataset_manifest
         from swarmcast.data.simulate import SimulateConfig
 
-        manifest = read_manifest(self.dataset)
+        manifest = read_dataset_manifest(self.dataset)
         if manifest.get("status") != "complete":
             raise DatasetError(f"{self.dataset} is not complete; finish it with swarmcast simulate first")
         seeds = manifest.get("seeds", {}).get(self.split)
@@ -102,13 +103,16 @@ class ClosedLoopEval(L.LightningModule):
         output_dir: where episodes and the summary go (resumable).
         steps: episode length (default the dataset's).
         tags: extra tags for the tracking run (sweep, cell, L, period, p_loss, …).
+        allow_untrained: fly a recipe's learned predictor even if no weights are loaded (random weights,
+            on purpose); otherwise that is an error naming the recipe.
     """
 
     def __init__(self, row: str, recipe: str | None = None, predictor: dict[str, Any] | None = None,
                  checkpoint: str | None = None, channels: list[dict[str, Any]] | None = None,
                  noise: float | None = None, fresh_age: int = 1, max_message_age: int = 8,
                  backend: Backend = "condensed", output_dir: str = "runs/eval/default",
-                 steps: int | None = None, tags: dict[str, str] | None = None) -> None:
+                 steps: int | None = None, tags: dict[str, str] | None = None,
+                 allow_untrained: bool = False) -> None:
         super().__init__()
         if (recipe is None) == (predictor is None):
             raise ConfigError(f"model: give exactly one of recipe (a trained row) or predictor (a class_path "
@@ -155,7 +159,8 @@ class ClosedLoopEval(L.LightningModule):
 
         if self.hparams.recipe is not None:
             self._check_dataset(self.hparams.recipe)
-            predictor, info = trained_predictor(self.hparams.recipe, self.hparams.checkpoint)
+            predictor, info = trained_predictor(self.hparams.recipe, self.hparams.checkpoint,
+                                                allow_untrained=self.hparams.allow_untrained)
         else:
             predictor = build_predictor(self.hparams.predictor)
             info = {"predictor": type(predictor).__name__, "checkpoint": "", "features": {}}
@@ -269,14 +274,10 @@ class ClosedLoopEval(L.LightningModule):
             stamp = self.out_dir / "cell.json"
             mine = {"cell_hash": self.cell_hash(), "row": self.row, "hparams": _jsonable(dict(self.hparams))}
             if stamp.is_file():
-                old = json.loads(stamp.read_text())
-                if old.get("cell_hash") != mine["cell_hash"]:
-                    # Another configuration's episodes: not resumable; moved aside, never deleted.
-                    import datetime as dt
-                    import shutil
-
-                    when = dt.datetime.now(dt.UTC).strftime("%Y%m%dT%H%M%S")
-                    shutil.move(str(self.out_dir / "episodes"), str(self.out_dir / f"episodes.bak-{when}"))
+                old = read_json_file(stamp, "the episodes beside it are simulated again")
+                if old is None or old.get("cell_hash") != mine["cell_hash"]:
+                    # Another (or an unknown) configuration's episodes: not resumable; moved aside, never deleted.
+                    set_aside(self.out_dir / "episodes", "bak")
                     (self.out_dir / "episodes").mkdir()
             stamp.write_text(json.dumps(mine, indent=1))
         self.trainer.strategy.barrier()
@@ -302,8 +303,31 @@ class ClosedLoopEval(L.LightningModule):
         if getattr(self, "_bar_context", None) is not None:
             self._bar.update(1)
 
+    def episode_done(self, seed: int) -> bool:
+        """Whether ``seed``'s episode file exists and loads; a damaged one (e.g. truncated by a kill) is
+        moved aside (``<seed>.pt.damaged-<time>``, never deleted), so the episode is simulated again."""
+        path = self._episode_path(seed)
+        if not path.is_file():
+            return False
+        try:
+            record = torch.load(path, map_location="cpu", weights_only=True)
+        except Exception as err:  # truncated or garbage: torch raises several kinds
+            moved = set_aside(path)
+            print(f"{path} is not a readable episode ({type(err).__name__}); moved aside to {moved.name}; "
+                  "simulating it again", flush=True)
+            return False
+        if not isinstance(record, dict) or "metrics" not in record:
+            moved = set_aside(path)
+            print(f"{path} is not an episode record; moved aside to {moved.name}; simulating it again", flush=True)
+            return False
+        return True
+
+    def episodes_done(self) -> bool:
+        """Whether every episode of the scenarios is on disk and readable (damaged files moved aside)."""
+        return all([self.episode_done(int(s)) for s in self._dm.seeds])
+
     def test_step(self, seeds: list[int], batch_idx: int) -> None:
-        todo = [int(s) for s in seeds if not self._episode_path(int(s)).is_file()]
+        todo = [int(s) for s in seeds if not self.episode_done(int(s))]
         if not todo and getattr(self, "_bar_context", None) is not None:
             self._bar.update(self._sim_config().simulation.steps)  # resumed: already simulated
         if todo:
@@ -382,7 +406,16 @@ class ClosedLoopEval(L.LightningModule):
         missing = [s for s in seeds if not self._episode_path(s).is_file()]
         if missing:
             raise RuntimeError(f"episodes {missing[:5]} of {self.out_dir} were not simulated; rerun to finish them")
-        return [torch.load(self._episode_path(s), weights_only=True) for s in seeds]
+        records = []
+        for seed in seeds:
+            path = self._episode_path(seed)
+            try:
+                records.append(torch.load(path, map_location="cpu", weights_only=True))
+            except Exception as err:  # truncated or garbage: torch raises several kinds
+                moved = set_aside(path)
+                raise DatasetError(f"episode file {path} is damaged ({type(err).__name__}); moved aside to "
+                                   f"{moved.name}: rerun the same command to simulate it again") from err
+        return records
 
     def figures(self, records: list[dict[str, Any]], cfg) -> list[tuple[Any, str]]:
         from tensordict import TensorDict
@@ -444,6 +477,38 @@ def summarise_records(records: list[dict[str, Any]]) -> dict[str, float]:
         values = metrics[k].double() / 1e5
         out[f"cost_std/{k}"] = float(values.std()) if len(records) > 1 else 0.0
     return out
+
+
+def set_aside(path: Path, tag: str = "damaged") -> Path:
+    """Rename ``path`` (a file or folder) to ``<name>.<tag>-<UTC time>`` beside it (never deleted); returns
+    the new path."""
+    import datetime as dt
+
+    when = dt.datetime.now(dt.UTC).strftime("%Y%m%dT%H%M%S")
+    target = path.with_name(f"{path.name}.{tag}-{when}")
+    n = 1
+    while target.exists():
+        target, n = path.with_name(f"{path.name}.{tag}-{when}-{n}"), n + 1
+    path.rename(target)
+    return target
+
+
+def read_json_file(path: Path, then: str) -> dict[str, Any] | None:
+    """The JSON mapping in ``path``, or None if it is missing or damaged (a damaged file is moved aside
+    with a one-line notice ending in ``then``, what happens instead)."""
+    if not path.is_file():
+        return None
+    try:
+        data = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        why = f"not valid JSON ({err})" if isinstance(err, json.JSONDecodeError) else "not text"
+    else:
+        if isinstance(data, dict):
+            return data
+        why = f"a JSON {type(data).__name__}, not a mapping"
+    moved = set_aside(path)
+    print(f"{path} is {why}; moved aside to {moved.name}; {then}", flush=True)
+    return None
 
 
 def _jsonable(value: Any) -> Any:

@@ -68,8 +68,10 @@ class SweepConfig:
 
 
 def load_sweep(path: str | Path) -> SweepConfig:
-    cfg = from_mapping(SweepConfig, load_recipe(path))
+    """The sweep recipe at ``path``; every problem is a :class:`ConfigError` naming the file."""
+    recipe = load_recipe(path)
     try:
+        cfg = from_mapping(SweepConfig, recipe)
         cfg.validate()
     except ValueError as err:
         raise ConfigError(f"{path}: {err}") from err
@@ -132,7 +134,7 @@ def run_sweep(cfg: SweepConfig, show_progress: bool = True) -> list[dict[str, An
 
     from swarmcast.core.output import is_verbose, quiet_libraries
     from swarmcast.core.tracking import lightning_logger, tracked_run, tracker_backend
-    from swarmcast.eval.task import ClosedLoopEval, ScenarioDataModule
+    from swarmcast.eval.task import ClosedLoopEval, ScenarioDataModule, read_json_file
 
     quiet_libraries()
     from swarmcast.core.tracking import set_tracker
@@ -147,9 +149,9 @@ def run_sweep(cfg: SweepConfig, show_progress: bool = True) -> list[dict[str, An
         args = cell_args(cfg, cell)
         try:
             module = ClosedLoopEval(**args)
-        except TypeError as err:
+            module.prepare(datamodule)
+        except (TypeError, ValueError) as err:  # ConfigError, CheckpointError, PluginError, DatasetError
             raise ConfigError(f"sweep {cfg.sweep}, cell {cell['label']!r}: {err}") from err
-        module.prepare(datamodule)
         # Content-addressed: the same cell in two sweeps (e.g. Table I's fused KKT row and the L = 24
         # cell) is simulated once.
         args["output_dir"] = str(Path(cfg.output_dir) / "cells" / module.cell_hash()[:16])
@@ -179,10 +181,11 @@ def run_sweep(cfg: SweepConfig, show_progress: bool = True) -> list[dict[str, An
             if backend == "mlflow":
                 tags["mlflow.parentRunId"] = parent_id
             summary_path = Path(args["output_dir"]) / "summary.json"
-            done = summary_path.is_file() and json.loads(summary_path.read_text()).get("tags", {}).get(
-                "cell_hash") == tags["cell_hash"]
+            summary = read_json_file(summary_path, "the cell is evaluated again (finished episodes are kept)")
+            done = (summary is not None and isinstance(summary.get("metrics"), dict)
+                    and (summary.get("tags") or {}).get("cell_hash") == tags["cell_hash"] and module.episodes_done())
             if done:
-                metrics = json.loads(summary_path.read_text())["metrics"]
+                metrics = summary["metrics"]
                 with tracked_run(cfg.runs_dir, cfg.experiment, f"{cfg.sweep}/{label}",
                                  {**tags, "resumed_from": str(summary_path)}, group=group, job_type=label) as child:
                     child.log_metrics(metrics)

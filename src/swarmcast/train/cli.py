@@ -146,9 +146,45 @@ class SwarmcastCLI(LightningCLI):
             trainer.callbacks.append(StageProgress(run_name(self.recipe) or ""))
         return trainer
 
+    def instantiate_classes(self) -> None:
+        """Build model, data and trainer; a constructor's ``ValueError`` (a rejected recipe value) is one
+        :class:`ConfigError` naming the recipe, and a learned predictor evaluated without weights is refused
+        before any data is read."""
+        from swarmcast.core.config import ConfigError
+        from swarmcast.data.manifest import DatasetError
+
+        try:
+            super().instantiate_classes()
+        except (ConfigError, DatasetError) as err:
+            if self.recipe and str(self.recipe) not in str(err):
+                raise type(err)(f"{self.recipe}: {err}") from err
+            raise
+        except ValueError as err:
+            raise ConfigError(f"{self.recipe or 'config'}: {' '.join(str(err).split())}") from err
+        self._refuse_untrained()
+
+    def _refuse_untrained(self) -> None:
+        """``swarmcast test|validate|predict`` of a predictor with trainable weights and no ``--ckpt_path``,
+        ``model.init_from`` or ``model.allow_untrained: true``: a :class:`CheckpointError` naming the recipe
+        and the checkpoint its ModelCheckpoint writes."""
+        if self.subcommand not in ("test", "validate", "predict"):
+            return
+        sub = self.config.get(self.subcommand, self.config)
+        model = self.model
+        if _get(sub, "ckpt_path") or model._has_weights or model.hparams.allow_untrained:
+            return
+        hint = _checkpoint_hint(_get(_get(sub, "trainer"), "callbacks"))
+        raise CheckpointError(
+            f"{self.recipe or 'config'}: {type(model.predictor).__name__} has trainable weights but none are "
+            f"loaded (no --ckpt_path, no model.init_from): `swarmcast {self.subcommand}` would evaluate random "
+            f"weights; pass --ckpt_path {hint or 'PATH/best.ckpt'} (train it first with swarmcast fit), set "
+            "model.init_from, or pass --model.allow_untrained true if random weights are what you want")
+
     def before_instantiate_classes(self) -> None:
-        # Resuming from a checkpoint continues the MLflow run it came from.
         sub = self.config.get(self.subcommand, self.config) if self.subcommand else self.config
+        if self.subcommand == "fit":
+            _refuse_unmonitored_checkpoint(sub, self.recipe or "config")
+        # Resuming from a checkpoint continues the MLflow run it came from.
         ckpt = _get(sub, "ckpt_path")
         logger = _get(_get(sub, "trainer"), "logger")
         if not ckpt or not Path(str(ckpt)).is_file() or "MLFlowLogger" not in str(_get(logger, "class_path") or ""):
@@ -162,6 +198,44 @@ class SwarmcastCLI(LightningCLI):
             if init_args is None:
                 logger["init_args"] = init_args = {}
             init_args["run_id"] = run_id
+
+
+def _checkpoint_callbacks(callbacks: Any) -> list[tuple[int, Any]]:
+    """``(index, init_args)`` of every ``ModelCheckpoint`` among ``trainer.callbacks`` (config form)."""
+    found = []
+    for n, callback in enumerate(callbacks or []):
+        if str(_get(callback, "class_path") or "").endswith("ModelCheckpoint"):
+            found.append((n, _get(callback, "init_args")))
+    return found
+
+
+def _checkpoint_hint(callbacks: Any) -> str | None:
+    """``<dirpath>/best.ckpt`` of the first ``ModelCheckpoint`` with a ``dirpath`` (where fit writes it)."""
+    for _, init_args in _checkpoint_callbacks(callbacks):
+        dirpath = _get(init_args, "dirpath")
+        if dirpath:
+            return str(Path(str(dirpath)) / f"{_get(init_args, 'filename') or 'best'}.ckpt")
+    return None
+
+
+def _refuse_unmonitored_checkpoint(sub: Any, recipe: str) -> None:
+    """A ``ModelCheckpoint`` monitoring a ``val/`` metric with no validation split (``data.val_fraction: 0``
+    or ``trainer.limit_val_batches: 0``) never writes its best checkpoint: refuse before training."""
+    data, trainer = _get(sub, "data"), _get(sub, "trainer")
+    val_fraction, limit = _get(data, "val_fraction"), _get(trainer, "limit_val_batches")
+    field = ("data.val_fraction" if val_fraction is not None and float(val_fraction) == 0 else
+             "trainer.limit_val_batches" if limit is not None and float(limit) == 0 else None)
+    if field is None:
+        return
+    for n, init_args in _checkpoint_callbacks(_get(trainer, "callbacks")):
+        monitor = str(_get(init_args, "monitor") or "")
+        if monitor.startswith("val/"):
+            from swarmcast.core.config import ConfigError
+
+            raise ConfigError(
+                f"{recipe}: {field} is 0, so no validation runs, but trainer.callbacks[{n}] (ModelCheckpoint) "
+                f"monitors {monitor!r}: it would never write its best checkpoint; set {field} > 0 (e.g. "
+                "data.val_fraction: 0.2) or monitor a training metric (monitor: train/loss)")
 
 
 def _get(node: Any, key: str) -> Any:
@@ -201,12 +275,28 @@ def merged_config_args(argv: list[str], scratch: Path | None = None) -> tuple[li
             out += ["--config", value]  # jsonargparse reports the missing file
             continue
         merged, found = resolve_recipe(path)
+        check_predictor_spec(merged, path)
         task = task or found
         folder = Path(tempfile.mkdtemp(prefix="swarmcast-config-", dir=scratch))
         target = folder / path.name
         target.write_text(yaml.safe_dump(merged, sort_keys=False))
         out += ["--config", str(target)]
     return out, task
+
+
+def check_predictor_spec(recipe: dict[str, Any], path: Path) -> None:
+    """Build the recipe's ``model.predictor`` once through the registry, so a mistyped ``class_path`` gets the
+    close name and a rejected ``init_args`` value names the recipe and field (:class:`PluginError`), as
+    ``swarmcast simulate`` does, instead of jsonargparse's usage text or a traceback. Specs in other
+    forms (jsonargparse extras) are left to jsonargparse."""
+    model = recipe.get("model")
+    spec = model.get("predictor") if isinstance(model, dict) else None
+    if not isinstance(spec, dict) or "class_path" not in spec or not set(spec) <= {"class_path", "init_args"}:
+        return
+    from swarmcast.core.registry import instantiate
+
+    preload_plugins()
+    instantiate(spec, "predictors", where=f"{path}: model.predictor")
 
 
 class ClosedLoopCLI(LightningCLI):

@@ -41,9 +41,9 @@ def load_checkpoint(path: str | Path, where: str = "checkpoint") -> dict[str, An
         raise CheckpointError(f"{where}: {path} holds objects other than weights ({first}); swarmcast loads "
                               "checkpoints weights-only and will not run code from a file") from err
     except (RuntimeError, EOFError, OSError, ValueError) as err:
-        raise CheckpointError(f"{where}: {path} is not a readable checkpoint ({type(err).__name__}: "
-                              f"{str(err).splitlines()[0] if str(err) else ''}); retrain it or point to another "
-                              "file") from err
+        first = str(err).strip().splitlines()[0].split(". ")[0] if str(err).strip() else ""
+        raise CheckpointError(f"{where}: {path} is not a readable checkpoint ({type(err).__name__}: {first}); it "
+                              "may be truncated: retrain it or point to another file") from err
     if not isinstance(ckpt, dict) or not isinstance(ckpt.get("state_dict"), dict):
         raise CheckpointError(f"{where}: {path} is not a Lightning checkpoint (no state_dict)")
     return ckpt
@@ -77,13 +77,16 @@ def build_predictor(spec: Any, where: str = "model.predictor") -> Any:
     return instantiate(spec, "predictors", where=where)
 
 
-def trained_predictor(recipe_path: str | Path, checkpoint: str | Path | None = None, closed_loop: bool = True):
+def trained_predictor(recipe_path: str | Path, checkpoint: str | Path | None = None, closed_loop: bool = True,
+                      allow_untrained: bool = False):
     """The predictor a training recipe builds, with the weights it trained; returns ``(predictor, info)``.
 
     Weights: ``checkpoint`` if given, else ``best.ckpt`` in the recipe's ModelCheckpoint folder if
     the recipe trains (``max_epochs > 0``), else the recipe's ``model.init_from`` (e.g. the fusion
     of a separately trained prior and observation), else none (parameter-free predictors). ``closed_loop``
     switches it to what the closed loop runs (:meth:`~swarmcast.core.contracts.Predictor.for_closed_loop`).
+    A predictor with trainable weights that loads none is a :class:`CheckpointError` unless
+    ``allow_untrained`` (a sweep cell's ``allow_untrained: true``) or the recipe's ``model.allow_untrained``.
     ``info`` = ``{"recipe", "checkpoint", "predictor", "features"}`` (features: the recipe's
     ``data.features`` mapping, so the closed loop builds the inputs the model was trained on).
     """
@@ -114,10 +117,12 @@ def trained_predictor(recipe_path: str | Path, checkpoint: str | Path | None = N
             load_weights(target, path, f"{recipe_path}: model.init_from")
             loaded.append(str(path))
     trainable = any(p.requires_grad for p in predictor.parameters())
-    if trainable and not loaded and not model.get("allow_untrained", False):
+    if trainable and not loaded and not (allow_untrained or model.get("allow_untrained", False)):
         raise CheckpointError(f"{recipe_path}: {type(predictor).__name__} has trainable weights but the recipe loads "
                               "none (max_epochs 0 and no model.init_from): it would fly with random weights; train it, "
-                              "point model.init_from to a checkpoint, or set model.allow_untrained: true")
+                              "point model.init_from (or the sweep cell's checkpoint) to a checkpoint, or set "
+                              "allow_untrained: true in the sweep cell (model.allow_untrained: true in the recipe) "
+                              "if random weights are intended")
     if closed_loop:
         predictor = predictor.for_closed_loop()
     features = ((recipe.get("data") or {}).get("features")) or {}
