@@ -52,3 +52,25 @@ def simulate_short_tiny(root, steps: int = 25, splits: dict | None = None):
     cfg.tracking.enabled = False
     run_simulate(cfg, show_progress=False)
     return Path(root)
+
+
+def scenario_dataset(root, test_seeds: tuple[int, ...] = (100000,), max_agents: int = 8):
+    """``root/datasets/scenarios``: a complete dataset manifest with no shards (no simulation: instant),
+    enough for closed-loop evaluation, which simulates its episodes from the test seeds and the config."""
+    import json
+    from pathlib import Path
+
+    from swarmcast.core.config import to_mapping
+    from swarmcast.data.manifest import FORMAT_NAME, FORMAT_VERSION
+    from swarmcast.data.simulate import SimulateConfig
+    from swarmcast.sim.scenario import ScenarioConfig
+
+    cfg = SimulateConfig()
+    cfg.scenario = ScenarioConfig(n_agents_range=(6, max_agents), max_agents=max_agents)
+    folder = Path(root) / "datasets" / "scenarios"
+    folder.mkdir(parents=True, exist_ok=True)
+    manifest = {"format": FORMAT_NAME, "format_version": FORMAT_VERSION, "status": "complete",
+                "config": to_mapping(cfg), "config_hash": cfg.dataset_hash(),
+                "seeds": {"train": [], "test": list(test_seeds)}, "shards": {"train": 0, "test": 0}}
+    (folder / "manifest.json").write_text(json.dumps(manifest))
+    return folder

@@ -95,11 +95,12 @@ def _apply_common(args: argparse.Namespace) -> None:
 
 
 def user_errors() -> tuple[type[Exception], ...]:
-    """The errors that are the user's to fix (recipe, plugin, checkpoint, dataset): one line, exit 2."""
+    """The errors that are the user's to fix (recipe, plugin, checkpoint, dataset): one line, exit 2.
+    ``DatasetError`` only if its module was imported (else none was raised; importing it costs torch)."""
     from swarmcast.core.config import ConfigError
-    from swarmcast.data.manifest import DatasetError
 
-    return ConfigError, DatasetError
+    manifest = sys.modules.get("swarmcast.data.manifest")
+    return (ConfigError,) if manifest is None else (ConfigError, manifest.DatasetError)
 
 
 def _simulate(args: argparse.Namespace) -> int:

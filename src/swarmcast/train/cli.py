@@ -166,24 +166,46 @@ class SwarmcastCLI(LightningCLI):
     def _refuse_untrained(self) -> None:
         """``swarmcast test|validate|predict`` of a predictor with trainable weights and no ``--ckpt_path``,
         ``model.init_from`` or ``model.allow_untrained: true``: a :class:`CheckpointError` naming the recipe
-        and the checkpoint its ModelCheckpoint writes."""
+        and the checkpoint its ModelCheckpoint writes (after building; :meth:`_refuse_untrained_spec` checks first)."""
         if self.subcommand not in ("test", "validate", "predict"):
             return
         sub = self.config.get(self.subcommand, self.config)
         model = self.model
         if _get(sub, "ckpt_path") or model._has_weights or model.hparams.allow_untrained:
             return
+        raise self._untrained_error(type(model.predictor).__name__, sub)
+
+    def _refuse_untrained_spec(self, sub: Any) -> None:
+        """The same refusal before anything is built (no logger, no data): the predictor of the parsed config
+        is built once through the registry to see whether it has trainable weights."""
+        model = _get(sub, "model")
+        if _get(sub, "ckpt_path") or _get(model, "init_from") or _get(model, "allow_untrained"):
+            return
+        spec = _get(model, "predictor")
+        spec = spec.as_dict() if hasattr(spec, "as_dict") else spec
+        if not isinstance(spec, dict) or not spec.get("class_path"):
+            return
+        from swarmcast.core.registry import instantiate
+
+        predictor = instantiate({"class_path": spec["class_path"], "init_args": dict(spec.get("init_args") or {})},
+                                "predictors", where=f"{self.recipe or 'config'}: model.predictor")
+        if any(p.requires_grad for p in predictor.parameters()):
+            raise self._untrained_error(type(predictor).__name__, sub)
+
+    def _untrained_error(self, predictor: str, sub: Any) -> CheckpointError:
         hint = _checkpoint_hint(_get(_get(sub, "trainer"), "callbacks"))
-        raise CheckpointError(
-            f"{self.recipe or 'config'}: {type(model.predictor).__name__} has trainable weights but none are "
-            f"loaded (no --ckpt_path, no model.init_from): `swarmcast {self.subcommand}` would evaluate random "
-            f"weights; pass --ckpt_path {hint or 'PATH/best.ckpt'} (train it first with swarmcast fit), set "
-            "model.init_from, or pass --model.allow_untrained true if random weights are what you want")
+        return CheckpointError(
+            f"{self.recipe or 'config'}: {predictor} has trainable weights but none are loaded (no --ckpt_path, no "
+            f"model.init_from): `swarmcast {self.subcommand}` would evaluate random weights; pass --ckpt_path "
+            f"{hint or 'PATH/best.ckpt'} (train it first with swarmcast fit), set model.init_from, or pass "
+            "--model.allow_untrained true if random weights are what you want")
 
     def before_instantiate_classes(self) -> None:
         sub = self.config.get(self.subcommand, self.config) if self.subcommand else self.config
         if self.subcommand == "fit":
             _refuse_unmonitored_checkpoint(sub, self.recipe or "config")
+        elif self.subcommand in ("test", "validate", "predict"):
+            self._refuse_untrained_spec(sub)
         # Resuming from a checkpoint continues the MLflow run it came from.
         ckpt = _get(sub, "ckpt_path")
         logger = _get(_get(sub, "trainer"), "logger")
