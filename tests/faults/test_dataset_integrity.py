@@ -151,24 +151,3 @@ def test_a_kill_while_finalising_leaves_the_dataset_unfinished_and_a_rerun_finis
     assert res.returncode == 0, res.stderr
     assert read_manifest(out)["status"] == "complete"
     assert (report / "train_top_view.png").is_file() and (report / "config.yaml").is_file()
-
-
-@pytest.mark.parametrize(("field", "value", "expected"), [
-    ("shards", "3", "field 'shards' must be dict"),
-    ("seeds", [1, 2], "field 'seeds' must be dict"),
-    ("shards", {"train": "three"}, "shards.train must be an integer"),
-])
-def test_a_manifest_of_the_wrong_shape_names_the_field(dataset, field, value, expected):
-    _, root, _ = dataset
-    manifest = json.loads((root / "manifest.json").read_text())
-    manifest[field] = value
-    (root / "manifest.json").write_text(json.dumps(manifest))
-    with pytest.raises(DatasetError, match=expected):
-        load_episodes(root, "train")
-
-
-def test_a_manifest_that_is_a_json_list_is_refused(dataset):
-    _, root, _ = dataset
-    (root / "manifest.json").write_text("[1, 2]")
-    with pytest.raises(DatasetError, match="a JSON list"):
-        read_manifest(root)

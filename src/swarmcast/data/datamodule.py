@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from pathlib import Path
 from typing import Any
 
 import lightning as L
@@ -40,52 +39,11 @@ from swarmcast.data.features import (
     sample_index,
     sample_nbytes,
 )
-from swarmcast.data.manifest import MANIFEST, DatasetError, read_manifest
+from swarmcast.data.manifest import DatasetError, read_manifest
 from swarmcast.data.shards import load_episodes
 
 # What the KKT loss reads besides the features: j's state, pinned reference and start position.
 KKT_EPISODE_KEYS = (keys.AGENT_VEL, keys.AGENT_REFERENCE, keys.AGENT_POS)
-
-
-#: Top-level manifest fields the loaders index, and the JSON type each must have.
-MANIFEST_FIELDS: dict[str, tuple[type, str]] = {
-    "status": (str, "a string"), "config": (dict, "a mapping"), "config_hash": (str, "a string"),
-    "shards": (dict, "a mapping of split to shard count"), "seeds": (dict, "a mapping of split to seeds"),
-}
-
-
-def read_dataset_manifest(root: str | Path) -> dict[str, Any]:
-    """:func:`~swarmcast.data.manifest.read_manifest`, first checking the shape the loaders rely on: valid
-    JSON of another shape (a list; ``shards`` a string …) is a :class:`DatasetError` naming the file and
-    the field, not a crash deep inside a loader."""
-    import json
-
-    path = Path(root) / MANIFEST
-    try:
-        data = json.loads(path.read_text()) if path.is_file() else None
-    except (json.JSONDecodeError, UnicodeDecodeError):
-        data = None  # read_manifest names the corruption
-    if data is not None:
-        _check_manifest_shape(data, path)
-    return read_manifest(root)
-
-
-def _check_manifest_shape(data: Any, path: Path) -> None:
-    fix = "point data.dataset to a folder written by `swarmcast simulate` (or simulate it again into a new folder)"
-    if not isinstance(data, dict):
-        raise DatasetError(f"{path} holds a JSON {type(data).__name__}, not a swarmcast dataset manifest (a "
-                           f"mapping); {fix}")
-    for name, (kind, text) in MANIFEST_FIELDS.items():
-        if name in data and not isinstance(data[name], kind):
-            raise DatasetError(f"{path}: field {name!r} must be {text}, got {type(data[name]).__name__} "
-                               f"{str(data[name])[:60]!r}; the manifest is damaged: {fix}")
-    for name in ("shards", "seeds"):
-        for split, value in (data.get(name) or {}).items():
-            ok = isinstance(value, int) and not isinstance(value, bool) if name == "shards" else isinstance(value, list)
-            if not ok:
-                raise DatasetError(f"{path}: field {name}.{split} must be "
-                                   f"{'an integer' if name == 'shards' else 'a list of seeds'}, got "
-                                   f"{str(value)[:60]!r}; the manifest is damaged: {fix}")
 
 
 class PredictionSamples(Dataset):
@@ -323,7 +281,7 @@ class PredictionDataModule(L.LightningDataModule):
         """Load, check, split and (if it fits) pre-build; idempotent across stages."""
         if self._sets:
             return
-        manifest = read_dataset_manifest(self.dataset)
+        manifest = read_manifest(self.dataset)
         self.manifest = manifest
         train_eps = self._load("train")
         if train_eps.batch_size[0] == 0:

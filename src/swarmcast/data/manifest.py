@@ -55,9 +55,11 @@ def read_manifest(root: str | Path) -> dict[str, Any]:
     except json.JSONDecodeError as err:
         raise DatasetError(f"{path} is corrupt ({err}); move the folder aside and rerun `swarmcast simulate`") from err
     if not isinstance(data, dict) or data.get("format") != FORMAT_NAME:
-        got = f"format={data.get('format')!r}" if isinstance(data, dict) else f"a JSON {type(data).__name__}"
-        raise DatasetError(f"{path} is not a swarmcast dataset manifest ({got}); point to a folder written by "
-                           "`swarmcast simulate`")
+        if not isinstance(data, dict):
+            raise DatasetError(f"{path} holds a JSON {type(data).__name__}, not a swarmcast dataset manifest (a "
+                               "mapping); point to a folder written by `swarmcast simulate`")
+        raise DatasetError(f"{path} is not a swarmcast dataset manifest (format={data.get('format')!r}); point "
+                           "to a folder written by `swarmcast simulate`")
     _check_shape(path, data)
     if int(data.get("format_version", -1)) > FORMAT_VERSION:
         raise DatasetError(f"{path} has format_version {data['format_version']}, newer than this swarmcast "
@@ -65,26 +67,29 @@ def read_manifest(root: str | Path) -> dict[str, Any]:
     return data
 
 
-_FIELD_TYPES: dict[str, tuple[type, ...]] = {
-    "format_version": (int,), "status": (str,), "config_hash": (str,), "config": (dict,),
-    "seeds": (dict,), "shard_size": (int,), "shards": (dict,),
+#: Top-level manifest fields the loaders index, and the JSON type each must have.
+MANIFEST_FIELDS: dict[str, tuple[type, str]] = {
+    "format_version": (int, "an integer"), "status": (str, "a string"), "config": (dict, "a mapping"),
+    "config_hash": (str, "a string"), "shard_size": (int, "an integer"),
+    "shards": (dict, "a mapping of split to shard count"), "seeds": (dict, "a mapping of split to seeds"),
 }
 
 
 def _check_shape(path: Path, data: dict[str, Any]) -> None:
     """A manifest of our format whose fields have the wrong types (hand-edited, or written by a
-    tool that only looks like ours) is refused with the field named."""
-    for field, types in _FIELD_TYPES.items():
-        if field in data and not isinstance(data[field], types):
-            raise DatasetError(f"{path}: field {field!r} must be {' or '.join(t.__name__ for t in types)}, got "
-                               f"{type(data[field]).__name__}; the manifest was edited or damaged — rerun "
-                               "`swarmcast simulate` into a new folder")
-    for field in ("shards", "seeds"):
-        for split, value in (data.get(field) or {}).items():
-            ok = isinstance(value, int) if field == "shards" else isinstance(value, list)
+    tool that only looks like ours) is refused with the field named, not a crash in a loader."""
+    fix = "point to a folder written by `swarmcast simulate` (or simulate it again into a new folder)"
+    for name, (kind, text) in MANIFEST_FIELDS.items():
+        if name in data and not isinstance(data[name], kind):
+            raise DatasetError(f"{path}: field {name!r} must be {text}, got {type(data[name]).__name__} "
+                               f"{str(data[name])[:60]!r}; the manifest is damaged: {fix}")
+    for name in ("shards", "seeds"):
+        for split, value in (data.get(name) or {}).items():
+            ok = isinstance(value, int) and not isinstance(value, bool) if name == "shards" else isinstance(value, list)
             if not ok:
-                raise DatasetError(f"{path}: {field}.{split} must be {'an integer' if field == 'shards' else 'a list'}"
-                                   f", got {type(value).__name__}; rerun `swarmcast simulate` into a new folder")
+                raise DatasetError(f"{path}: field {name}.{split} must be "
+                                   f"{'an integer' if name == 'shards' else 'a list of seeds'}, got "
+                                   f"{str(value)[:60]!r}; the manifest is damaged: {fix}")
 
 
 def write_manifest(root: str | Path, manifest: dict[str, Any]) -> None:

@@ -60,10 +60,10 @@ class ScenarioDataModule(L.LightningDataModule):
         self.seeds: list[int] = []
 
     def setup(self, stage: str | None = None) -> None:
-        from swarmcast.data.datamodule import read_dataset_manifest
+        from swarmcast.data.manifest import read_manifest
         from swarmcast.data.simulate import SimulateConfig
 
-        manifest = read_dataset_manifest(self.dataset)
+        manifest = read_manifest(self.dataset)
         if manifest.get("status") != "complete":
             raise DatasetError(f"{self.dataset} is not complete; finish it with swarmcast simulate first")
         seeds = manifest.get("seeds", {}).get(self.split)
