@@ -112,11 +112,17 @@ def test_a_fit_stopped_by_ctrl_c_and_resumed_from_its_last_checkpoint_continues_
     assert "Traceback" not in err and "interrupted; rerun the same command to resume" in err
     (stopped,) = runs_by_name(root, "swarmcast-train").values()
     assert stopped.info.status in ("FAILED", "KILLED")
-    res = subprocess.run([*base, "--ckpt_path", str(last), "--trainer.max_epochs", "3"], cwd=root,
+    from swarmcast.train.weights import load_checkpoint
+
+    # How far the fit got before the signal depends on the machine: resume to three epochs past both
+    # the checkpoint and the last epoch the stopped run logged, so the new epochs are unambiguous.
+    logged = [m.value for m in client(root).get_metric_history(stopped.info.run_id, "epoch")]
+    until = max(int(load_checkpoint(last)["epoch"]), int(max(logged, default=0))) + 3
+    res = subprocess.run([*base, "--ckpt_path", str(last), "--trainer.max_epochs", str(until)], cwd=root,
                          capture_output=True, text=True, env=env, timeout=600)
     assert res.returncode == 0, res.stderr[-2000:]
     (resumed,) = runs_by_name(root, "swarmcast-train").values()
     assert resumed.info.run_id == stopped.info.run_id
     assert resumed.info.status == "FINISHED"
     epochs = [m.value for m in client(root).get_metric_history(resumed.info.run_id, "epoch")]
-    assert max(epochs) == 2
+    assert max(epochs) == until - 1

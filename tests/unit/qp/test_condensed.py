@@ -216,6 +216,10 @@ def _fd_check(qp: SoftQP, names: list[str], probes: int = 4, eps: float = 1e-6, 
                 b = i // per_sample
                 data = {k: t[b : b + 1].clone() for k, t in base.items()}
                 data[name].view(-1)[i - b * per_sample] += step
+                if name == "Q":  # Q must stay symmetric: perturb its mirror entry too
+                    r, c = divmod(i - b * per_sample, data[name].shape[-1])
+                    if r != c:
+                        data[name][0, c, r] += step
                 copies.append(data)
                 samples.append(b)
     batch = SoftQP(**{k: torch.cat([c[k] for c in copies]) for k in FIELDS})
@@ -228,6 +232,13 @@ def _fd_check(qp: SoftQP, names: list[str], probes: int = 4, eps: float = 1e-6, 
         fd = fd_all[start : start + len(pick)]
         start += len(pick)
         an = leaves[name].grad.reshape(-1)[pick]
+        if name == "Q":  # a symmetric step moves Q_rc and Q_cr: the derivative is their gradients' sum
+            grad = leaves[name].grad
+            n = grad.shape[-1]
+            for k, i in enumerate(pick.tolist()):
+                b, (r, c) = i // (n * n), divmod(i % (n * n), n)
+                if r != c:
+                    an[k] = an[k] + grad[b, c, r]
         rel = float((fd - an).abs().max() / fd.abs().max())
         assert rel <= 1e-4, f"{name}: relative error {rel:.2e}"
 
@@ -298,16 +309,24 @@ def test_dense_gradients_match_finite_differences() -> None:
     leaves = [t.clone().requires_grad_(True) for t in dense]
     (solve_dense(*leaves).x * v).sum().backward()
     m_h = qp.n_hard
+    nq = dense[0].shape[-1]
     # (argument, flat index): a hard row entry, a soft row's slack coefficient, h, q, Q, A, b.
     cases = [(2, 3), (2, (m_h + 1) * (6 + 5) + 6 + 1), (3, 1), (1, 2), (0, 8), (4, 3), (5, 1)]
     for arg, i in cases:
         def loss(step: float, arg: int = arg, i: int = i) -> float:
             data = [t.clone() for t in dense]
             data[arg].view(-1)[i] += step
+            if arg == 0:  # Q stays symmetric: its mirror entry moves too
+                r, c = divmod(i % (nq * nq), nq)
+                if r != c:
+                    data[0][i // (nq * nq), c, r] += step
             return float((solve_dense(*data).x * v).sum())
 
         fd = (loss(1e-6) - loss(-1e-6)) / 2e-6
         an = float(leaves[arg].grad.reshape(-1)[i])
+        r, c = divmod(i % (nq * nq), nq)
+        if arg == 0 and r != c:  # the mirror entry's gradient
+            an += float(leaves[0].grad[i // (nq * nq), c, r])
         assert abs(fd - an) <= 1e-4 * max(1.0, abs(fd)), (arg, i, fd, an)
 
 
