@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 
 import pytest
+import yaml
 
 REPO = Path(__file__).resolve().parents[2]
 OPEN_RUN = textwrap.dedent("""
@@ -126,3 +127,38 @@ def test_a_fit_stopped_by_ctrl_c_and_resumed_from_its_last_checkpoint_continues_
     assert resumed.info.status == "FINISHED"
     epochs = [m.value for m in client(root).get_metric_history(resumed.info.run_id, "epoch")]
     assert max(epochs) == until - 1
+
+
+@pytest.mark.slow
+def test_two_fits_a_sweep_and_tables_started_together_on_a_fresh_store_all_land(tmp_path_factory):
+    """The real commands at once on one new ``runs/``: two ``fit``s, a ``sweep`` and a ``tables`` reading
+    while the sweep runs. Every process succeeds and every run is in the store, FINISHED."""
+    from conftest import simulate_short_tiny
+
+    root = simulate_short_tiny(tmp_path_factory.mktemp("together"))
+    assert not (root / "runs" / "mlflow.db").exists()
+    sweep = {"sweep": "together", "preset": "mine", "dataset": "datasets/tiny", "scenarios_per_batch": 1,
+             "output_dir": "runs/eval/mine", "defaults": {"steps": 10},
+             "cells": [{"label": "oracle", "reference": True, "predictor": {"class_path": "Oracle"}},
+                       {"label": "cv", "predictor": {"class_path": "ConstantVelocity"}}]}
+    (root / "together.yaml").write_text(yaml.safe_dump(sweep))
+    cli = [sys.executable, "-m", "swarmcast.cli.main"]
+    short = ["--trainer.max_epochs", "1", "--trainer.limit_train_batches", "2", "--trainer.limit_val_batches", "1"]
+    commands = {"fit vae": [*cli, "fit", "--config", str(REPO / "recipes/tiny/vae.yaml"), *short],
+                "fit eg": [*cli, "fit", "--config", str(REPO / "recipes/tiny/eg.yaml"), *short],
+                "sweep": [*cli, "sweep", "--config", "together.yaml"],
+                "tables": [*cli, "tables", "--sweep", "together"]}
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    procs = {name: subprocess.Popen(cmd, cwd=root, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+             for name, cmd in commands.items()}
+    outputs = {name: p.communicate(timeout=600) for name, p in procs.items()}
+    failed = {name: outputs[name][1][-1500:] for name, p in procs.items() if p.returncode != 0}
+    assert not failed, failed
+    store = client(root)
+    runs = [r for e in store.search_experiments() for r in store.search_runs([e.experiment_id])]
+    assert {r.info.status for r in runs} == {"FINISHED"}, [(r.info.run_name, r.info.status) for r in runs]
+    names = sorted(r.info.run_name for r in runs)
+    assert sum(name in ("tiny/vae", "tiny/eg") for name in names) == 2, names
+    assert {"together/oracle", "together/cv"} <= set(names), names
+    table = subprocess.run([*cli, "tables", "--sweep", "together"], cwd=root, capture_output=True, text=True, env=env)
+    assert "| cv | 1 |" in table.stdout, table.stdout + table.stderr
