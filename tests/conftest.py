@@ -74,3 +74,19 @@ def scenario_dataset(root, test_seeds: tuple[int, ...] = (100000,), max_agents: 
                 "seeds": {"train": [], "test": list(test_seeds)}, "shards": {"train": 0, "test": 0}}
     (folder / "manifest.json").write_text(json.dumps(manifest))
     return folder
+
+
+def run_cli(capsys, cwd, *args: object) -> tuple[int, str]:
+    """``swarmcast ARGS`` in this process from ``cwd``: ``(exit status, stderr)``."""
+    from pathlib import Path
+
+    from swarmcast.cli.main import main
+
+    before = Path.cwd()
+    os.chdir(cwd)
+    try:
+        capsys.readouterr()
+        rc = main([str(a) for a in args])
+    finally:
+        os.chdir(before)
+    return rc, capsys.readouterr().err

@@ -16,22 +16,12 @@ from pathlib import Path
 import pytest
 import yaml
 
+from conftest import run_cli
+
 REPO = Path(__file__).resolve().parents[2]
 COMMANDS = ("simulate", "fit", "sweep")
 
 
-def run_cli(capsys, cwd: Path, *args: object) -> tuple[int, str]:
-    """``swarmcast ARGS`` in process from ``cwd``: ``(exit status, stderr)``."""
-    from swarmcast.cli.main import main
-
-    before = Path.cwd()
-    os.chdir(cwd)
-    try:
-        capsys.readouterr()
-        rc = main([str(a) for a in args])
-    finally:
-        os.chdir(before)
-    return rc, capsys.readouterr().err
 
 
 def one_line(err: str) -> str:

@@ -5,7 +5,6 @@ ModelCheckpoint monitors a val/ metric without a validation split is refused bef
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import pytest
@@ -23,16 +22,10 @@ def scenarios(tmp_path_factory) -> Path:
 
 
 def run_cli(capsys, cwd: Path, *args: object) -> tuple[int, str]:
-    from swarmcast.cli.main import main
+    """The in-process CLI (conftest), which must never print a traceback here."""
+    from conftest import run_cli as run
 
-    before = Path.cwd()
-    os.chdir(cwd)
-    try:
-        capsys.readouterr()
-        rc = main([str(a) for a in args])
-    finally:
-        os.chdir(before)
-    err = capsys.readouterr().err
+    rc, err = run(capsys, cwd, *args)
     assert "Traceback" not in err
     return rc, err
 
