@@ -1,10 +1,17 @@
 """Shared fixtures: small deterministic oracle episodes (real env, real QPs), computed once."""
 
 import os
+import signal
 
 import pytest
 
 os.environ.setdefault("MPLBACKEND", "Agg")
+# The fault tests stop child processes with SIGINT. A shell that starts the suite in the background
+# (`make test &`, many CI runners) ignores SIGINT, and an ignored signal is inherited through exec, so
+# the children would never see their Ctrl-C. A handler (unlike SIG_IGN) is reset to the default at
+# exec, so the children get Python's usual KeyboardInterrupt.
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 @pytest.fixture(scope="session")

@@ -12,6 +12,8 @@ from pathlib import Path
 import pytest
 import yaml
 
+from swarmcast.core.files import atomic_write_text
+
 REPO = Path(__file__).resolve().parents[2]
 OPEN_RUN = textwrap.dedent("""
     import sys, time
@@ -39,8 +41,12 @@ def runs_by_name(root: Path, experiment: str = "faults") -> dict[str, object]:
 
 
 def start(root: Path, name: str, seconds: float) -> subprocess.Popen:
+    # Written once, atomically: rewriting it for every process let an interpreter that was just
+    # starting read the file truncated by the next start, run an empty script and exit 0 (a lost run
+    # in CI that was never opened).
     script = root / "open_run.py"
-    script.write_text(OPEN_RUN)
+    if not script.is_file():
+        atomic_write_text(script, OPEN_RUN)
     return subprocess.Popen([sys.executable, str(script), name, str(seconds)], cwd=root, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
 
@@ -57,6 +63,7 @@ def test_first_runs_of_concurrent_processes_on_a_fresh_store_all_land(tmp_path):
     procs = [start(tmp_path, f"run{i}", 0) for i in range(4)]
     outputs = [p.communicate(timeout=300) for p in procs]
     assert [p.returncode for p in procs] == [0, 0, 0, 0], [err[-500:] for _, err in outputs]
+    assert all(out.startswith("open ") for out, _ in outputs), outputs  # each one ran and opened its run
     runs = runs_by_name(tmp_path)
     assert sorted(runs) == ["run0", "run1", "run2", "run3"]
     assert {r.info.status for r in runs.values()} == {"FINISHED"}

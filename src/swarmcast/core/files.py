@@ -70,6 +70,29 @@ def atomic_torch_save(obj: Any, path: str | Path) -> Path:
     return Path(path)
 
 
+def set_aside(path: str | Path, tag: str = "damaged") -> Path:
+    """Rename ``path`` (a file or folder) to ``<name>.<tag>-<UTC time>`` beside it, never deleting
+    anything (a second one in the same second gets ``-1``, ``-2``, ...); returns the new path.
+
+    >>> import tempfile
+    >>> folder = Path(tempfile.mkdtemp()) / "checkpoints"
+    >>> folder.mkdir()
+    >>> moved = set_aside(folder, "bak")
+    >>> moved.name.startswith("checkpoints.bak-"), folder.exists(), moved.is_dir()
+    (True, False, True)
+    """
+    import datetime as dt
+
+    path = Path(path)
+    when = dt.datetime.now(dt.UTC).strftime("%Y%m%dT%H%M%S")
+    target = path.with_name(f"{path.name}.{tag}-{when}")
+    n = 1
+    while target.exists():
+        target, n = path.with_name(f"{path.name}.{tag}-{when}-{n}"), n + 1
+    path.rename(target)
+    return target
+
+
 def folder_digest(folder: str | Path, exclude: tuple[str, ...] = ()) -> str:
     """sha256 over every file below ``folder`` (relative name and bytes, in sorted order), except the
     names in ``exclude``: two folders have the same digest iff they hold the same files.

@@ -51,6 +51,17 @@ def git_sha() -> str:
         return "unknown"
 
 
+def git_commit() -> str:
+    """The checked-out commit with a ``-dirty`` suffix when the work tree has changes
+    (``git describe --always --dirty``), ``"unknown"`` outside a git checkout."""
+    try:
+        out = subprocess.run(["git", "describe", "--always", "--dirty", "--abbrev=7", "--exclude=*"],
+                             capture_output=True, text=True, timeout=5, cwd=Path(__file__).resolve().parent)
+        return out.stdout.strip() or "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
 def flatten(mapping: dict[str, Any], prefix: str = "") -> dict[str, Any]:
     """``{"a": {"b": 1}} -> {"a.b": 1}`` for run parameters."""
     out: dict[str, Any] = {}

@@ -14,10 +14,11 @@ Example:
 from __future__ import annotations
 
 import json
-import os
 import platform
 from pathlib import Path
 from typing import Any
+
+from swarmcast.core.files import atomic_write_text
 
 FORMAT_NAME = "swarmcast-dataset"
 FORMAT_VERSION = 1
@@ -94,7 +95,4 @@ def _check_shape(path: Path, data: dict[str, Any]) -> None:
 
 def write_manifest(root: str | Path, manifest: dict[str, Any]) -> None:
     """Atomically (re)write ``root/manifest.json``."""
-    path = Path(root) / MANIFEST
-    tmp = path.with_suffix(f".tmp{os.getpid()}")
-    tmp.write_text(json.dumps(manifest, indent=2, sort_keys=True, default=str))
-    os.replace(tmp, path)
+    atomic_write_text(Path(root) / MANIFEST, json.dumps(manifest, indent=2, sort_keys=True, default=str))

@@ -35,6 +35,7 @@ from torch.utils.data import DataLoader
 
 from swarmcast.core import keys
 from swarmcast.core.config import ConfigError, config_hash, from_mapping, to_mapping
+from swarmcast.core.files import atomic_torch_save, atomic_write_text, set_aside
 from swarmcast.data.manifest import DatasetError, read_manifest
 from swarmcast.qp.solve import Backend
 
@@ -279,7 +280,7 @@ class ClosedLoopEval(L.LightningModule):
                     # Another (or an unknown) configuration's episodes: not resumable; moved aside, never deleted.
                     set_aside(self.out_dir / "episodes", "bak")
                     (self.out_dir / "episodes").mkdir()
-            stamp.write_text(json.dumps(mine, indent=1))
+            atomic_write_text(stamp, json.dumps(mine, indent=1))
         self.trainer.strategy.barrier()
 
     def _episode_path(self, seed: int) -> Path:
@@ -332,9 +333,7 @@ class ClosedLoopEval(L.LightningModule):
             self._bar.update(self._sim_config().simulation.steps)  # resumed: already simulated
         if todo:
             for seed, record in zip(todo, self.run_episodes(todo), strict=True):
-                tmp = self._episode_path(seed).with_suffix(".tmp")
-                torch.save(record, tmp)
-                tmp.replace(self._episode_path(seed))
+                atomic_torch_save(record, self._episode_path(seed))
 
     def run_episodes(self, seeds: list[int]) -> list[dict[str, Any]]:
         """Simulate ``seeds`` as one env batch with the predictor under test; one record per episode."""
@@ -385,7 +384,8 @@ class ClosedLoopEval(L.LightningModule):
         cfg = self._sim_config()
         summary_tags = {"row": self.row, "cell_hash": self.cell_hash(), "predictor": self._info.get("predictor", ""),
                         "dataset_hash": self._dm.dataset_hash, **(self.hparams.tags or {})}
-        (self.out_dir / "summary.json").write_text(json.dumps({"tags": summary_tags, "metrics": summary}, indent=1))
+        atomic_write_text(self.out_dir / "summary.json",
+                          json.dumps({"tags": summary_tags, "metrics": summary}, indent=1))
         self.summary = summary
         print(format_summary(self.row, summary, self.out_dir))
         logger = self.trainer.logger
@@ -479,18 +479,6 @@ def summarise_records(records: list[dict[str, Any]]) -> dict[str, float]:
     return out
 
 
-def set_aside(path: Path, tag: str = "damaged") -> Path:
-    """Rename ``path`` (a file or folder) to ``<name>.<tag>-<UTC time>`` beside it (never deleted); returns
-    the new path."""
-    import datetime as dt
-
-    when = dt.datetime.now(dt.UTC).strftime("%Y%m%dT%H%M%S")
-    target = path.with_name(f"{path.name}.{tag}-{when}")
-    n = 1
-    while target.exists():
-        target, n = path.with_name(f"{path.name}.{tag}-{when}-{n}"), n + 1
-    path.rename(target)
-    return target
 
 
 def read_json_file(path: Path, then: str) -> dict[str, Any] | None:

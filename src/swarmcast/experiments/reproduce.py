@@ -25,7 +25,6 @@ Example:
 from __future__ import annotations
 
 import dataclasses
-import datetime as dt
 import json
 import shutil
 import time
@@ -35,7 +34,7 @@ from typing import Any, Literal
 import yaml
 
 from swarmcast.core.config import ConfigError, config_hash
-from swarmcast.core.files import atomic_write_text
+from swarmcast.core.files import atomic_write_text, set_aside
 from swarmcast.core.fingerprint import code_fingerprint
 
 Preset = Literal["tiny", "small", "paper"]
@@ -128,10 +127,7 @@ class Plan:
 
 
 def _write_yaml(path: Path, data: dict[str, Any]) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".yaml.tmp")
-    tmp.write_text(yaml.safe_dump(data, sort_keys=False))
-    tmp.replace(path)
+    atomic_write_text(path, yaml.safe_dump(data, sort_keys=False))
 
 
 def training_recipes(preset: str, table1_only: bool = False) -> list[Path]:
@@ -157,10 +153,7 @@ def _stamp(recipe: Path) -> str:
 
 def backup(folder: Path) -> Path:
     """Move ``folder`` aside to ``<folder>.bak-<UTC time>`` (never delete what a user trained)."""
-    stamp = dt.datetime.now(dt.UTC).strftime("%Y%m%dT%H%M%S")
-    target = folder.with_name(f"{folder.name}.bak-{stamp}")
-    shutil.move(str(folder), str(target))
-    return target
+    return set_aside(folder, "bak")
 
 
 def train_row(recipe: Path, log: list[str]) -> None:

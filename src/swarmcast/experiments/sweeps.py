@@ -102,6 +102,7 @@ def _cell_tags(args: dict[str, Any], module: Any, dataset_hash: str, seed: int) 
     """Run tags of one cell: the row, the predictor and its message size, the training loss, each
     channel by its own ``class_path`` and ``init_args`` (``channel.<arg>``), noise, seed, provenance."""
     from swarmcast.core.contracts import message_codec
+    from swarmcast.core.fingerprint import code_fingerprint
     from swarmcast.core.recipes import load_recipe
     from swarmcast.core.tracking import git_sha
 
@@ -117,7 +118,8 @@ def _cell_tags(args: dict[str, Any], module: Any, dataset_hash: str, seed: int) 
             "latent_dim": str(codec.latent_dim) if codec is not None else "", "loss": trained_with,
             "noise": str(module.sigma(module._sim_config())),
             "channel": "+".join(_describe(spec) for spec in channels),
-            "seed": str(seed), "dataset_hash": dataset_hash, "git_sha": git_sha(), "job": "closed_loop_eval"}
+            "seed": str(seed), "dataset_hash": dataset_hash, "git_sha": git_sha(), "code": code_fingerprint(),
+            "job": "closed_loop_eval"}
     for spec in channels:
         for name, value in (spec.get("init_args") or {}).items():
             tags.setdefault(f"channel.{name}", str(value))
@@ -217,18 +219,19 @@ def write_record(cfg: SweepConfig, results: list[dict[str, Any]], tags: dict[str
     """The sweep's record, written atomically once every cell is done (tables read only these, so an
     unfinished or killed sweep never reaches a table), and its line in ``<runs_dir>/sweeps.jsonl``."""
     import datetime as dt
-    import os
 
     folder = Path(cfg.output_dir) / cfg.sweep
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / ("record.json" if cfg.train_seed == 0 else f"record-seed{cfg.train_seed}.json")
+    from swarmcast.core.fingerprint import code_fingerprint
+    from swarmcast.core.tracking import git_commit
+
+    tags = {**tags, "commit": git_commit(), "code": code_fingerprint()}
     record = {"sweep": cfg.sweep, "preset": cfg.preset, "train_seed": cfg.train_seed,
               "finished": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"), "tags": tags,
               "cells": [{"label": r["label"], "reference": r["tags"].get("reference") == "true",
                          "tags": r["tags"], "metrics": r["metrics"]} for r in results]}
-    tmp = path.with_suffix(f".tmp{os.getpid()}")
-    tmp.write_text(json.dumps(record, indent=1, default=str))
-    os.replace(tmp, path)
+    atomic_write_text(path, json.dumps(record, indent=1, default=str))
     runs = Path(cfg.runs_dir)
     runs.mkdir(parents=True, exist_ok=True)
     line = json.dumps({"sweep": cfg.sweep, "preset": cfg.preset, "train_seed": cfg.train_seed,

@@ -4,9 +4,10 @@ as a table of its own (``--sweep NAME``).
 
 Cells come from the sweep records (``<output_dir>/<sweep>/record*.json``, indexed in
 ``<runs_dir>/sweeps.jsonl``): the latest finished run per (preset, sweep, training seed), whichever
-tracker logged it. With several training seeds, cells show ``mean ± std`` over seeds and the
-``seeds`` column says how many. The reference (oracle) of a sweep is its cell marked
-``reference: true``, else Table I's.
+tracker logged it; the output starts with one ``Read for <sweep>:`` line per training seed naming
+the record file, when it finished, the commit and the code fingerprint that wrote it. With several
+training seeds, cells show ``mean ± std`` over seeds and the ``seeds`` column says how many. The
+reference (oracle) of a sweep is its cell marked ``reference: true``, else Table I's.
 
 Example:
     >>> from swarmcast.experiments.tables import format_value
@@ -26,6 +27,7 @@ from swarmcast.experiments.paper import COSTS, SAFETY, SWEEPS, TABLE_II, paper_r
 
 Format = Literal["markdown", "latex"]
 REGIMES: dict[tuple[str, str], list[str]] = {}  # (preset, sweep) -> the regimes its runs were simulated in
+READ: dict[tuple[str, str], list[dict[str, str]]] = {}  # (preset, sweep) -> the records its cells came from
 REFERENCE = "_reference"  # 1.0 in the metrics of a sweep's reference cell (``reference: true``: the oracle)
 
 
@@ -50,7 +52,9 @@ def load_records(runs_dir: str | Path) -> list[dict[str, Any]]:
     for line in index.read_text().splitlines():
         try:
             entry = json.loads(line)
-            records.append(json.loads(Path(entry["record"]).read_text()))
+            record = json.loads(Path(entry["record"]).read_text())
+            record["_path"] = str(entry["record"])
+            records.append(record)
         except (ValueError, KeyError, OSError):
             continue
     return records
@@ -63,6 +67,7 @@ def collect(runs_dir: str | Path, preset: str | None, sweep: str) -> dict[str, l
     for record in load_records(runs_dir):
         if record.get("sweep") == sweep and (preset is None or record.get("preset") == preset):
             latest[int(record.get("train_seed", 0))] = record  # later lines supersede earlier ones
+    READ[(preset or "", sweep)] = [read_entry(seed, latest[seed]) for seed in sorted(latest)]
     REGIMES[(preset or "", sweep)] = sorted({r.get("tags", {}).get("regime", "") for r in latest.values()} - {""})
     cells: dict[str, list[dict[str, float]]] = {}
     for seed in sorted(latest):
@@ -71,6 +76,32 @@ def collect(runs_dir: str | Path, preset: str | None, sweep: str) -> dict[str, l
             metrics[REFERENCE] = 1.0 if cell.get("reference") else 0.0
             cells.setdefault(cell["label"], []).append(metrics)
     return cells
+
+
+def read_entry(seed: int, record: dict[str, Any]) -> dict[str, str]:
+    """Which run a table's cells came from: the record file, when it finished, the commit (with
+    ``-dirty`` if the work tree had changes) and the code fingerprint of the code that wrote it."""
+    tags = record.get("tags") or {}
+    return {"seed": str(seed), "record": str(record.get("_path", "?")),
+            "finished": str(record.get("finished", "?")),
+            "commit": str(tags.get("commit") or tags.get("git_sha") or "unknown"),
+            "code": str(tags.get("code", "unknown"))}
+
+
+def read_lines(preset: str | None, sweeps: list[str]) -> list[str]:
+    """One ``Read for <sweep>:`` line per training seed of every sweep tabulated.
+
+    >>> READ[("demo", "table1")] = [{"seed": "0", "record": "t1/record.json", "finished": "2026-01-01",
+    ...                              "commit": "abc1234", "code": "0123abcd"}]
+    >>> read_lines("demo", ["table1"])[0]
+    'Read for table1: seed 0 t1/record.json (finished 2026-01-01, commit abc1234, code 0123abcd)'
+    """
+    lines = []
+    for sweep in sweeps:
+        for entry in READ.get((preset or "", sweep), []):
+            lines.append(f"Read for {sweep}: seed {entry['seed']} {entry['record']} (finished {entry['finished']}, "
+                         f"commit {entry['commit']}, code {entry['code']})")
+    return lines
 
 
 def custom_table(sweep: str, cells: dict[str, list[dict[str, float]]], fmt: Format = "markdown") -> str:
@@ -99,7 +130,9 @@ def sweep_table(runs_dir: str | Path, sweep: str, preset: str | None = None, fmt
         return f"no finished run of sweep {sweep!r} in {runs_dir}/sweeps.jsonl; run `swarmcast sweep` first"
     if sweep in SWEEPS and preset is not None:
         return build_tables(runs_dir, preset, fmt=fmt, only=(sweep,))
-    return custom_table(sweep, cells, fmt)
+    read = read_lines(preset, [sweep])
+    table = custom_table(sweep, cells, fmt)
+    return "\n".join([*(read if fmt == "markdown" else [f"% {line}" for line in read]), "", table])
 
 
 def _table(header: list[str], rows: list[list[str]], fmt: Format, caption: str) -> str:
@@ -232,6 +265,9 @@ def build_tables(runs_dir: str | Path, preset: str, out_dir: str | Path | None =
     if not parts["markdown"]:
         return (f"no finished sweep for preset {preset!r} in {runs_dir}/sweeps.jsonl; run `swarmcast reproduce "
                 f"--preset {preset}` (or `swarmcast sweep --config recipes/{preset}/sweeps/table1.yaml`) first")
+    read = read_lines(preset, [sweep for sweep, cells in found.items() if cells])
+    parts["markdown"].insert(0, "\n".join(read))
+    parts["latex"].insert(0, "\n".join(f"% {line}" for line in read))
     regimes = sorted({r for sweep in found for r in REGIMES.get((preset, sweep), [])})
     if regimes:
         line = f"Preset {preset}; regime: {'; '.join(regimes)}"
