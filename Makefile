@@ -10,7 +10,7 @@ PYTEST_WORKERS ?= -n 2 --dist loadfile
 # One intra-op thread: the batched QP solvers are 2-5x slower with two threads on a 2-core machine.
 export OMP_NUM_THREADS ?= 1
 
-.PHONY: venv demo test bench lint clean
+.PHONY: venv demo test bench bench-gpu lint clean
 
 $(VENV)/.installed: pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -36,6 +36,12 @@ test: venv
 bench: venv
 	$(PY) -m pytest tests/benchmarks -m bench -q -s --benchmark-columns=min,mean,median,rounds $(PYTEST_ARGS); \
 	rc=$$?; if [ $$rc -eq 5 ]; then echo "pytest: no benchmarks collected"; exit 0; fi; exit $$rc
+
+# The GPU check: QP forward/backward at batch 1400, a 50-scenario closed-loop step and a KKT training
+# step on CUDA with the CPU numbers of the same run beside them (under 5 minutes). Needs a CUDA build of
+# torch: make bench-gpu TORCH_SPEC="torch==2.13.0 --index-url https://download.pytorch.org/whl/cu128"
+bench-gpu: venv
+	$(VENV)/bin/swarmcast bench --device cuda --size full --out bench-gpu.json
 
 lint: venv
 	$(VENV)/bin/ruff check src tests

@@ -36,24 +36,9 @@ GRAD_FIELDS = ("q", "h", "g", "F", "b")
 
 def dmpc_batch(batch: int, seed: int = 0) -> SoftQP:
     """``batch`` DMPC QPs from the builder, diversified like a swarm mid-flight."""
-    from swarmcast.dmpc.problem import DMPCConfig, DMPCMatrices, build_dmpc_qp, example_inputs
+    from swarmcast.dmpc.problem import DMPCConfig, DMPCMatrices, build_dmpc_qp, midflight_inputs
 
-    inputs = example_inputs(batch=batch, seed=seed)
-    gen = torch.Generator().manual_seed(1000 + seed)
-
-    def uniform(lo: float, hi: float, *shape: int) -> torch.Tensor:
-        return lo + (hi - lo) * torch.rand(*shape, generator=gen, dtype=F64)
-
-    vel, acc = uniform(-1.4, 1.4, batch, 3), uniform(-0.8, 0.8, batch, 3)
-    times = 0.2 * torch.arange(16, dtype=F64)[None, :, None]
-    direction = torch.nn.functional.normalize(torch.randn(batch, 3, generator=gen, dtype=F64), dim=-1)
-    inputs = dataclasses.replace(
-        inputs, vel=vel, reference=torch.stack([inputs.pos, vel, acc], dim=1),
-        own_plan=inputs.pos[:, None, :] + vel[:, None, :] * times,
-        neighbour_valid=torch.rand(inputs.neighbour_valid.shape, generator=gen) > 0.25,
-        goal=inputs.pos + direction * uniform(1.0, 18.0, batch, 1),
-    )
-    qp, _ = build_dmpc_qp(inputs, DMPCMatrices.from_config(DMPCConfig()))
+    qp, _ = build_dmpc_qp(midflight_inputs(batch, seed), DMPCMatrices.from_config(DMPCConfig()))
     return qp
 
 

@@ -71,6 +71,15 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--check", action="store_true",
                      help="exit 1 unless Table I's message rows fly with 0 collisions within 10%% of the oracle")
     _common(rep)
+    bench = sub.add_parser("bench", help="time the QP solve, a closed-loop step and a KKT training step on the "
+                           "CPU (and a GPU beside it)",
+                           description="One table of the hot paths: condensed QP forward and forward+backward, a "
+                           "closed-loop env step, one KKT training step; CPU always, CUDA beside it with "
+                           "--device cuda (the same run).")
+    bench.add_argument("--device", choices=["cpu", "cuda"], default="cpu", help="also time on this device")
+    bench.add_argument("--size", choices=["tiny", "full"], default="full",
+                       help="full: 1400 QPs and 50 scenarios (under 5 minutes); tiny: a CI smoke run")
+    bench.add_argument("--out", help="also write the numbers to this JSON file")
     plugins = sub.add_parser("plugins", help="list registered plugins (predictors, controllers, channels)")
     plugins_sub = plugins.add_subparsers(dest="plugins_command", metavar="ACTION")
     lst = plugins_sub.add_parser("list", help="name, kind, distribution, version and load status")
@@ -125,7 +134,7 @@ def _simulate(args: argparse.Namespace) -> int:
         cfg.tracking.uri = args.tracking_uri
     from swarmcast.data.simulate_job import run_simulate
 
-    result = run_simulate(cfg, show_progress=not args.no_progress)
+    result = run_simulate(cfg, show_progress=not args.no_progress, source=args.config)
     if result is None:
         return 0
     if result.already_complete:
@@ -284,6 +293,11 @@ def _dispatch(argv: list[str]) -> int:
         return _tables(args)
     if args.command == "reproduce":
         return _reproduce(args)
+    if args.command == "bench":
+        from swarmcast.experiments.bench import run_bench
+
+        run_bench(args.device, args.size, args.out)
+        return 0
     if args.command == "plugins":
         if args.plugins_command != "list":
             parser.parse_args(["plugins", "--help"])

@@ -197,6 +197,38 @@ def split_seeds(cfg: SimulateConfig) -> dict[str, list[int]]:
             for j, (name, count) in enumerate(cfg.simulation.splits.items())}
 
 
+def check_scenarios(cfg: SimulateConfig, source: str | Path | None = None) -> None:
+    """Place every scenario of every split before any simulation: :class:`ConfigError` naming the
+    first seed whose drones do not fit (spacing, start box, obstacles), the dart budget and the
+    volume bound of the start box, instead of a failure hours into a run. Drawing the starts and
+    obstacles is cheap (about 40 ms per 150-drone scenario, 1 ms per paper scenario).
+
+    >>> cfg = SimulateConfig()
+    >>> cfg.scenario = dataclasses.replace(cfg.scenario, n_agents_range=(200, 200), max_agents=200)
+    >>> check_scenarios(cfg, "crowded.yaml")  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    swarmcast.core.config.ConfigError: crowded.yaml: scenario: train scenario 0 (seed 0) cannot be placed: ...
+    """
+    from swarmcast.sim.scenario import sample_one
+
+    where = f"{source}: scenario" if source is not None else "scenario"
+    try:
+        cfg.scenario.validate()
+    except ValueError as err:
+        raise ConfigError(f"{where}: {err}") from err
+    sc = cfg.scenario
+    for split, seeds in split_seeds(cfg).items():
+        for i, seed in enumerate(seeds):
+            try:
+                sample_one(seed, sc)
+            except ValueError as err:
+                raise ConfigError(
+                    f"{where}: {split} scenario {i} (seed {seed}) cannot be placed: {err}. The start box holds at "
+                    f"most {sc.packing_bound()} drones {sc.min_spacing} m apart (a volume bound; random dart "
+                    f"throwing fills about a third of it) and max_dart_tries={sc.max_dart_tries} candidates "
+                    "were drawn") from err
+
+
 def shard_jobs(cfg: SimulateConfig) -> list[dict[str, Any]]:
     """Every shard of every split: ``{"split", "index", "seeds"}`` in a fixed order."""
     size = cfg.simulation.shard_size

@@ -31,7 +31,7 @@ from swarmcast.data.manifest import (
     write_manifest,
 )
 from swarmcast.data.shards import damaged_shards, load_episodes, move_aside, shard_complete
-from swarmcast.data.simulate import SimulateConfig, shard_jobs, split_seeds
+from swarmcast.data.simulate import SimulateConfig, check_scenarios, shard_jobs, split_seeds
 
 
 @dataclasses.dataclass
@@ -184,8 +184,10 @@ def _log_run(cfg, root, manifest, per_split, all_metrics, all_episodes) -> tuple
     return run_id, report_dir
 
 
-def run_simulate(cfg: SimulateConfig, show_progress: bool = True) -> SimulateResult | None:
-    """Run (or resume) the job. Returns the result on rank 0, ``None`` on other ranks."""
+def run_simulate(cfg: SimulateConfig, show_progress: bool = True,
+                 source: str | Path | None = None) -> SimulateResult | None:
+    """Run (or resume) the job. Returns the result on rank 0, ``None`` on other ranks. ``source``
+    (the recipe file) is named in the error of a scenario that cannot be placed."""
     import lightning as L
 
     from swarmcast.core.tracking import check_tracking_uri, tracker_backend
@@ -193,6 +195,7 @@ def run_simulate(cfg: SimulateConfig, show_progress: bool = True) -> SimulateRes
     if cfg.tracking.enabled:  # an unusable tracker fails before any simulation
         tracker_backend()
         check_tracking_uri(cfg.tracking.uri)
+    check_scenarios(cfg, source)  # a swarm that cannot be placed fails before anything is written
     root, manifest, complete = prepare_dataset_dir(cfg)
     if complete:
         metrics = {}

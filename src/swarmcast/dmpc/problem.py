@@ -371,3 +371,32 @@ def example_inputs(batch: int = 2, seed: int = 0, n_neighbours: int = 4, n_obsta
         obstacle_center=centres.expand(batch, -1, -1).clone(), obstacle_axes=axes.expand(batch, -1, -1).clone(),
         goal=torch.tensor([18.0, 0.0, 0.0], dtype=dt).expand(batch, 3).clone(),
     )
+
+
+def midflight_inputs(batch: int, seed: int = 0) -> DMPCInputs:
+    """``batch`` inputs diversified like a swarm mid-flight (benchmarks, ``swarmcast bench``): speeds
+    up to 1.4 m/s, pinned accelerations up to 0.8 m/s², goals 1-18 m away in any direction and about
+    a quarter of the neighbour slots empty. Deterministic in ``seed``.
+
+    >>> inputs = midflight_inputs(8)
+    >>> tuple(inputs.pos.shape), tuple(inputs.neighbour_plans.shape), bool(inputs.neighbour_valid.all())
+    ((8, 3), (8, 4, 16, 3), False)
+    """
+    import dataclasses
+
+    inputs = example_inputs(batch=batch, seed=seed)
+    gen = torch.Generator().manual_seed(1000 + seed)
+    f64 = torch.float64
+
+    def uniform(lo: float, hi: float, *shape: int) -> torch.Tensor:
+        return lo + (hi - lo) * torch.rand(*shape, generator=gen, dtype=f64)
+
+    vel, acc = uniform(-1.4, 1.4, batch, 3), uniform(-0.8, 0.8, batch, 3)
+    times = 0.2 * torch.arange(16, dtype=f64)[None, :, None]
+    direction = torch.nn.functional.normalize(torch.randn(batch, 3, generator=gen, dtype=f64), dim=-1)
+    return dataclasses.replace(
+        inputs, vel=vel, reference=torch.stack([inputs.pos, vel, acc], dim=1),
+        own_plan=inputs.pos[:, None, :] + vel[:, None, :] * times,
+        neighbour_valid=torch.rand(inputs.neighbour_valid.shape, generator=gen) > 0.25,
+        goal=inputs.pos + direction * uniform(1.0, 18.0, batch, 1),
+    )

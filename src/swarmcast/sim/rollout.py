@@ -101,14 +101,15 @@ def build_rollout(
     solver_options: dict[str, Any] | None = None,
     channel_defaults: dict[str, Any] | None = None,
     probes: Sequence[TensorDictModuleBase] = (),
+    device: torch.device | str = "cpu",
 ) -> tuple[EnvBase, TensorDictSequential]:
     """``(env, policy)`` for ``scenarios``: sensing + channels as transforms, the controller from its
     spec, the given ``predictor`` first and ``probes`` last in the policy. ``dmpc`` (the problem's
     :class:`~swarmcast.dmpc.problem.DMPCConfig`) gives the reward weight, the channels' default
-    ``n_neighbours`` and the controller's problem."""
+    ``n_neighbours`` and the controller's problem; ``device`` is the env's (and its scenarios')."""
     defaults = {"n_neighbours": dmpc.n_neighbours, **(channel_defaults or {})}
     env = make_env(scenarios, build_transforms(sigma, sensing, channels, defaults), max_steps=steps, model=model,
-                   q_mig=dmpc.q_mig)
+                   q_mig=dmpc.q_mig, device=device)
     policy = make_policy(predictor, build_controller(controller, dmpc, model, backend, solver_options), *probes)
     return env, policy
 
