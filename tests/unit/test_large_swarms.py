@@ -83,3 +83,12 @@ def test_the_oracle_flies_a_short_150_drone_episode_without_collision(one_thread
     assert float(metrics["min_distance"].min()) > cfg.dmpc.r_min * 0.5
     moved = (episodes[keys.AGENT_POS][:, -1] - episodes[keys.AGENT_POS][:, 0]).norm(dim=-1)
     assert torch.isfinite(moved).all() and float(moved[episodes[keys.AGENT_MASK]].mean()) > 0.1
+
+
+@pytest.mark.parametrize("recipe", ["recipes/large/simulate.yaml", "recipes/large/variants/k12/simulate.yaml"])
+def test_the_large_recipes_place_every_scenario(recipe):
+    from swarmcast.data.simulate import check_scenarios
+
+    cfg = load_simulate_config(REPO / recipe)
+    check_scenarios(cfg, recipe)  # raises, naming the seed, if a scenario cannot be placed
+    assert cfg.scenario.max_agents == 150 and cfg.dmpc.n_neighbours == (12 if "k12" in recipe else 4)

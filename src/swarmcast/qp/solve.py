@@ -11,6 +11,10 @@ Shapes (qpth convention; an argument without the batch dim is shared across the 
 ``Q [B,n,n] | [n,n]``, ``q [B,n] | [n]``, ``G [B,m,n] | [m,n]``, ``h [B,m] | [m]``,
 ``A [B,p,n] | [p,n] | None``, ``b [B,p] | [p] | None``.
 
+A batch that runs out of memory (CUDA's ``OutOfMemoryError``, the CPU allocator's "can't allocate
+memory") is solved in halves, recursively, and the halves' solutions concatenated: the same
+answers as one call, in more calls. A batch of one that does not fit raises the original error.
+
 Example:
     >>> import torch
     >>> from swarmcast.qp import solve
@@ -23,7 +27,10 @@ Example:
 
 from __future__ import annotations
 
+import dataclasses
 import importlib
+import logging
+from collections.abc import Callable
 from typing import Literal, get_args
 
 import torch
@@ -31,6 +38,7 @@ import torch
 from swarmcast.qp.solution import QPSolution
 from swarmcast.qp.structured import SoftQP
 
+_log = logging.getLogger(__name__)
 Backend = Literal["piqp", "clarabel", "qpth", "condensed"]
 BACKENDS: tuple[str, ...] = get_args(Backend)
 _MODULES = {
@@ -104,7 +112,7 @@ def solve(
     _check_dtypes(Q, q, G, h, A, b)
     if q.shape[0] == 0:
         return empty_solution(q, G, A)
-    return module.solve_dense(Q, q, G, h, A, b, **options)
+    return split_when_out_of_memory(lambda *t: module.solve_dense(*t, **options), Q, q, G, h, A, b)
 
 
 def empty_solution(q: torch.Tensor, G: torch.Tensor, A: torch.Tensor) -> QPSolution:
@@ -120,9 +128,54 @@ def empty_solution(q: torch.Tensor, G: torch.Tensor, A: torch.Tensor) -> QPSolut
 def solve_soft(qp: SoftQP, backend: Backend = "piqp", **options: object) -> QPSolution:
     """Solve a structured :class:`SoftQP`; ``x`` is ``z = [w; s]`` as in :meth:`SoftQP.to_dense`."""
     module = _backend_module(backend)
+    fields = [f.name for f in dataclasses.fields(SoftQP)]
     if hasattr(module, "solve_structured"):
-        return module.solve_structured(qp, **options)
-    return module.solve_dense(*qp.to_dense(), **options)
+        return split_when_out_of_memory(
+            lambda *t: module.solve_structured(SoftQP(**dict(zip(fields, t, strict=True))), **options),
+            *(getattr(qp, name) for name in fields))
+    return split_when_out_of_memory(lambda *t: module.solve_dense(*t, **options), *qp.to_dense())
+
+
+def is_out_of_memory(error: BaseException) -> bool:
+    """Whether ``error`` is an allocation failure (CUDA or the CPU allocator).
+
+    >>> is_out_of_memory(torch.OutOfMemoryError("CUDA out of memory")), is_out_of_memory(RuntimeError("shape"))
+    (True, False)
+    """
+    return isinstance(error, torch.OutOfMemoryError) or (
+        isinstance(error, RuntimeError) and ("can't allocate memory" in str(error) or "out of memory" in str(error)))
+
+
+def split_when_out_of_memory(call: Callable[..., QPSolution], *batched: torch.Tensor | None) -> QPSolution:
+    """``call(*batched)``; if it runs out of memory, the same on each half of the batch (recursively),
+    concatenated. Every tensor of ``batched`` has the batch first (``None`` passes through)."""
+    try:
+        return call(*batched)
+    except RuntimeError as error:
+        size = next(t.shape[0] for t in batched if t is not None)
+        if not is_out_of_memory(error) or size < 2:
+            raise
+    if torch.cuda.is_available():
+        torch.cuda.empty_cache()
+    half = size // 2
+    _log.info("a batch of %d QPs ran out of memory; solving it as %d + %d", size, half, size - half)
+    first = split_when_out_of_memory(call, *(None if t is None else t[:half] for t in batched))
+    second = split_when_out_of_memory(call, *(None if t is None else t[half:] for t in batched))
+    return concatenate_solutions(first, second)
+
+
+def concatenate_solutions(first: QPSolution, second: QPSolution) -> QPSolution:
+    """Two solutions of consecutive parts of one batch as the solution of the whole batch."""
+    joined = {}
+    for field in dataclasses.fields(QPSolution):
+        a, b = getattr(first, field.name), getattr(second, field.name)
+        if isinstance(a, torch.Tensor):
+            joined[field.name] = torch.cat([a, b])
+        elif isinstance(a, list):
+            joined[field.name] = a + b
+        else:
+            joined[field.name] = a
+    return QPSolution(**joined)
 
 
 def _check_dense_shapes(Q, q, G, h, A, b) -> None:
