@@ -21,7 +21,7 @@ from lightning.pytorch.cli import LightningCLI, SaveConfigCallback
 from swarmcast.core.tracking import logger_spec, logger_text, tag_logger
 from swarmcast.data.datamodule import PredictionDataModule
 from swarmcast.train.task import PredictionTask
-from swarmcast.train.weights import RUN_ID_TAG, CheckpointError, load_checkpoint
+from swarmcast.train.weights import RUN_ID_TAG, TRAINED_IN_TAG, CheckpointError, load_checkpoint
 
 
 def default_logger(runs_dir: str = "runs", experiment: str = "swarmcast-train", run_name: str | None = None) -> dict:
@@ -240,11 +240,19 @@ class SwarmcastCLI(_InterruptAware, LightningCLI):
             run_id = load_checkpoint(str(ckpt), "--ckpt_path").get(RUN_ID_TAG)
         except CheckpointError:
             return  # Lightning reports the unusable file itself, when it loads it
-        if run_id:
-            if init_args is None:
-                logger["init_args"] = init_args = {}
-            init_args["run_id"] = run_id
-            _reopen_run(_get(init_args, "tracking_uri"), run_id)
+        if not run_id:
+            return
+        if init_args is None:
+            logger["init_args"] = init_args = {}
+        if self.subcommand != "fit":
+            # test/validate/predict open a run of their own, linked to the training run: continuing
+            # the fit's run would reopen a killed fit as FINISHED, and MLflow refuses the test's
+            # parameters wherever they differ from the fit's (e.g. data.max_samples).
+            tags = dict(_get(init_args, "tags") or {})
+            init_args["tags"] = {**tags, TRAINED_IN_TAG: run_id}
+            return
+        init_args["run_id"] = run_id
+        _reopen_run(_get(init_args, "tracking_uri"), run_id)
 
 
 def _reopen_run(uri: str | None, run_id: str) -> None:

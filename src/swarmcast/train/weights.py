@@ -21,6 +21,7 @@ from swarmcast.core.config import ConfigError
 
 PREDICTOR_TAG = "swarmcast_predictor"  # the predictor class a checkpoint holds
 RUN_ID_TAG = "swarmcast_mlflow_run_id"  # resuming continues the same MLflow run
+TRAINED_IN_TAG = "swarmcast.trained_in"  # a test/validate/predict run: the MLflow run that trained its checkpoint
 
 
 class CheckpointError(ConfigError):
