@@ -11,8 +11,11 @@ import time
 import pytest
 import torch
 
+from swarmcast.dmpc.problem import midflight_dense_qps
 from swarmcast.qp import QPStatus, solve
-from swarmcast.qp.families import FAMILIES
+from swarmcast.qp.families import FAMILIES as QP_FAMILIES
+
+FAMILIES = {"dmpc": midflight_dense_qps, **QP_FAMILIES}
 
 RESULTS: dict[str, dict[str, float]] = {}
 

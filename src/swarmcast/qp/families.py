@@ -1,6 +1,7 @@
 """Dense (qpth-style) QP families of different shapes for checking and timing the generic solve path
-(``solve(Q, q, G, h, A, b, backend=...)``): the DMPC QP in its dense form, a bound-heavy family and
-random feasible problems built the way qpth's own tests build theirs.
+(``solve(Q, q, G, h, A, b, backend=...)``): a bound-heavy family and random feasible problems built
+the way qpth's own tests build theirs. The third family of the benchmarks, the DMPC QP in its dense
+form, is :func:`swarmcast.dmpc.problem.midflight_dense_qps` (it needs the DMPC builder, a layer above).
 
 Every family returns ``(Q, q, G, h, A, b)`` float64 with batch first: ``Q [B,n,n]`` symmetric
 positive definite, ``q [B,n]``, ``G [B,m,n]``, ``h [B,m]``, ``A [B,p,n]``, ``b [B,p]``; every sample is
@@ -9,7 +10,6 @@ feasible by construction. Deterministic in ``seed``.
 ========== ==== ===== ==== ==================================================================
 family       n    m    p   shape
 ========== ==== ===== ==== ==================================================================
-dmpc        184   356   27  54 plan variables, 130 slacks (soft rows), 96 hard rows, dense ``Q``
 bounds       60   140    0  box bounds on every variable (120 rows) plus 20 dense rows
 qpth         50    40   10  ``Q = LLᵀ + 10⁻³I``, dense ``G``, ``A``; ``h = Gz₀ + s₀``, ``b = Az₀``
 ========== ==== ===== ==== ==================================================================
@@ -29,14 +29,6 @@ import torch
 
 F64 = torch.float64
 Dense = tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]
-
-
-def dmpc(batch: int, seed: int = 0) -> Dense:
-    """The DMPC QP of ``batch`` drones mid-flight, dense (slacks as variables, their bounds as rows)."""
-    from swarmcast.dmpc.problem import DMPCConfig, DMPCMatrices, build_dmpc_qp, midflight_inputs
-
-    qp, _ = build_dmpc_qp(midflight_inputs(batch, seed), DMPCMatrices.from_config(DMPCConfig()))
-    return tuple(t.to(F64) for t in qp.to_dense())  # type: ignore[return-value]
 
 
 def bounds(batch: int, seed: int = 0, n: int = 60, general: int = 20) -> Dense:
@@ -73,4 +65,4 @@ def qpth(batch: int, seed: int = 0, n: int = 50, m: int = 40, p: int = 10) -> De
     return Q, q, G, h, A, b
 
 
-FAMILIES: dict[str, Callable[..., Dense]] = {"dmpc": dmpc, "bounds": bounds, "qpth": qpth}
+FAMILIES: dict[str, Callable[..., Dense]] = {"bounds": bounds, "qpth": qpth}

@@ -5,8 +5,11 @@ SOLVED with the same solution within 1e-6."""
 import pytest
 import torch
 
+from swarmcast.dmpc.problem import midflight_dense_qps
 from swarmcast.qp import QPStatus, solve
-from swarmcast.qp.families import FAMILIES
+from swarmcast.qp.families import FAMILIES as QP_FAMILIES
+
+FAMILIES = {"dmpc": midflight_dense_qps, **QP_FAMILIES}
 
 TIGHT = {"tol": 1e-11}
 
