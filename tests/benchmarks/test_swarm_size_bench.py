@@ -31,27 +31,13 @@ def report():
 def test_env_step_cost_per_drone(benchmark, n_drones):
     import torch
 
-    from swarmcast.core.registry import instantiate
     from swarmcast.data.simulate import load_simulate_config, split_seeds
-    from swarmcast.sim.rollout import build_rollout
-    from swarmcast.sim.scenario import sample_scenarios
+    from swarmcast.experiments.bench import oracle_step
 
     torch.set_num_threads(1)
     cfg = load_simulate_config(LARGE)
     cfg.scenario = dataclasses.replace(cfg.scenario, n_agents_range=(n_drones, n_drones), max_agents=n_drones)
-    scenarios = sample_scenarios(split_seeds(cfg)["test"][:1], cfg.scenario)
-    predictor = instantiate(cfg.predictor, "predictors", role="oracle", where="predictor")
-    env, policy = build_rollout(scenarios, 1000, predictor, model=cfg.model, dmpc=cfg.dmpc, sigma=cfg.sensing.sigma,
-                                sensing=cfg.sensing.component(), channels=[cfg.channel], controller=cfg.controller,
-                                backend=cfg.simulation.backend, solver_options=cfg.simulation.solver_options)
-    state = {"td": env.reset()}
-
-    def one_step():
-        td = policy(state["td"])
-        _, state["td"] = env.step_and_maybe_reset(td)
-
-    for _ in range(3):  # leave the hover start: real mid-flight QPs
-        one_step()
+    one_step = oracle_step(cfg, split_seeds(cfg)["test"][:1])
     benchmark.pedantic(one_step, rounds=5, iterations=1)
     RESULTS[n_drones] = benchmark.stats.stats.mean / n_drones
     benchmark.extra_info["ms_per_drone_step"] = RESULTS[n_drones] * 1e3

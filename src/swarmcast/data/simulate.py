@@ -239,19 +239,28 @@ def shard_jobs(cfg: SimulateConfig) -> list[dict[str, Any]]:
     return jobs
 
 
+def oracle_rollout(cfg: SimulateConfig, scenarios: TensorDict, steps: int,
+                   device: Any = "cpu") -> tuple[Any, Any]:
+    """``(env, policy)`` of the job's oracle, controller, sensing and channel over ``scenarios``."""
+    from swarmcast.core.registry import instantiate
+    from swarmcast.sim.rollout import build_rollout
+
+    predictor = instantiate(cfg.predictor, "predictors", role="oracle", where="predictor")
+    env, policy = build_rollout(
+        scenarios, steps, predictor, model=cfg.model, dmpc=cfg.dmpc, sigma=cfg.sensing.sigma,
+        sensing=cfg.sensing.component(), channels=[cfg.channel], controller=cfg.controller,
+        backend=cfg.simulation.backend, solver_options=cfg.simulation.solver_options, device=device)
+    return env, policy.to(device)
+
+
 def simulate_shard(
     cfg: SimulateConfig, seeds: list[int], on_step: Callable[[int], None] | None = None
 ) -> TensorDict:
     """Simulate the scenarios ``seeds`` as one batch; returns episodes ``[len(seeds)]`` (dataset layout)."""
-    from swarmcast.core.registry import instantiate
     from swarmcast.sim.metrics import MetricsConfig
-    from swarmcast.sim.rollout import build_rollout, run_episodes, to_episodes
+    from swarmcast.sim.rollout import run_episodes, to_episodes
 
     scenarios = sample_scenarios(seeds, cfg.scenario)
-    predictor = instantiate(cfg.predictor, "predictors", role="oracle", where="predictor")
-    env, policy = build_rollout(
-        scenarios, cfg.simulation.steps, predictor, model=cfg.model, dmpc=cfg.dmpc, sigma=cfg.sensing.sigma,
-        sensing=cfg.sensing.component(), channels=[cfg.channel], controller=cfg.controller,
-        backend=cfg.simulation.backend, solver_options=cfg.simulation.solver_options)
+    env, policy = oracle_rollout(cfg, scenarios, cfg.simulation.steps)
     rollout = run_episodes(env, policy, cfg.simulation.steps, on_step=on_step)
     return to_episodes(rollout, scenarios, MetricsConfig.from_dmpc(cfg.dmpc))

@@ -92,21 +92,14 @@ def qp_cases(size: BenchSize, device: torch.device) -> dict[str, Callable[[], ob
             f"QP forward + backward, batch {size.qp_batch}": forward_backward}
 
 
-def closed_loop_case(size: BenchSize, device: torch.device) -> Callable[[], object]:
-    """One closed-loop env step of ``size.scenarios`` paper-funnel scenarios with the DMPC oracle."""
-    from swarmcast.core.registry import instantiate
-    from swarmcast.data.simulate import SimulateConfig, split_seeds
-    from swarmcast.sim.rollout import build_rollout
+def oracle_step(cfg: Any, seeds: list[int], device: torch.device | str = "cpu") -> Callable[[], None]:
+    """One closed-loop env step (sensing, channel, oracle, QP build, batched solve, dynamics) of the
+    scenarios ``seeds`` of a :class:`~swarmcast.data.simulate.SimulateConfig`, started mid-flight
+    (three steps already flown); each call advances the swarm by one step."""
+    from swarmcast.data.simulate import oracle_rollout
     from swarmcast.sim.scenario import sample_scenarios
 
-    cfg = SimulateConfig()
-    cfg.simulation.splits = {"test": size.scenarios}
-    scenarios = sample_scenarios(split_seeds(cfg)["test"], cfg.scenario)
-    predictor = instantiate(cfg.predictor, "predictors", role="oracle", where="predictor")
-    env, policy = build_rollout(scenarios, 10_000, predictor, model=cfg.model, dmpc=cfg.dmpc, sigma=cfg.sensing.sigma,
-                                sensing=cfg.sensing.component(), channels=[cfg.channel], controller=cfg.controller,
-                                backend="condensed", device=device)
-    policy = policy.to(device)
+    env, policy = oracle_rollout(cfg, sample_scenarios(seeds, cfg.scenario), 10_000, device)
     state = {"td": env.reset()}
 
     def step() -> None:
@@ -115,6 +108,15 @@ def closed_loop_case(size: BenchSize, device: torch.device) -> Callable[[], obje
     for _ in range(3):  # leave the hover start: mid-flight QPs
         step()
     return step
+
+
+def closed_loop_case(size: BenchSize, device: torch.device) -> Callable[[], object]:
+    """One closed-loop env step of ``size.scenarios`` paper-funnel scenarios with the DMPC oracle."""
+    from swarmcast.data.simulate import SimulateConfig, split_seeds
+
+    cfg = SimulateConfig()
+    cfg.simulation.splits = {"test": size.scenarios}
+    return oracle_step(cfg, split_seeds(cfg)["test"], device)
 
 
 def kkt_case(size: BenchSize, device: torch.device) -> Callable[[], object]:
