@@ -55,9 +55,13 @@ def test_swarmcast_test_without_weights_names_the_recipe_and_checkpoint(capsys, 
     assert "--ckpt_path runs/checkpoints/tiny/vae/best.ckpt" in err and "--model.allow_untrained true" in err
 
 
-def test_a_sweep_cell_without_weights_is_refused_unless_allowed(capsys, tmp_path: Path, scenarios: Path):
+def test_a_sweep_cell_without_weights_is_refused_unless_allowed(capsys, tmp_path: Path, scenarios: Path,
+                                                               monkeypatch):
     from swarmcast.eval.task import ClosedLoopEval, ScenarioDataModule
     from swarmcast.train.weights import CheckpointError
+
+    # The recipe's relative `datasets/tiny` must not resolve to a dataset `make demo` left in the repo.
+    monkeypatch.chdir(tmp_path)
 
     untrained = recipe(tmp_path, "vae0.yaml", "vae.yaml", trainer={"max_epochs": 0})
     sweep = tmp_path / "sweep.yaml"
