@@ -27,11 +27,12 @@ def report():
     print("\ngeneric dense path, ms per QP (one thread), and the error against Clarabel (tol 1e-11):")
     for family, row in RESULTS.items():
         print(f"  {family:7s} condensed@140 {row['condensed_140']:7.3f}  condensed@1400 {row['condensed_1400']:7.3f}"
-              f"  piqp@140 {row['piqp_140']:7.3f}  piqp / condensed@140 x{row['piqp_140'] / row['condensed_140']:5.2f}"
+              f"  piqp@140 {row['piqp_140']:7.3f}  piqp / condensed x{row['piqp_140'] / row['condensed_140']:5.2f}"
+              f" (@1400 x{row['piqp_140'] / row['condensed_1400']:5.2f})"
               f"  max error {row['error']:.1e}")
 
 
-def per_qp_ms(fn, batch: int, rounds: int = 3) -> float:
+def per_qp_ms(fn, batch: int, rounds: int = 5) -> float:
     fn()
     best = min(_timed(fn) for _ in range(rounds))
     return 1e3 * best / batch
@@ -50,7 +51,7 @@ def test_generic_path_beside_piqp(benchmark, family):
     small, large = make(140, seed=1), make(1400, seed=1)
     row = {"condensed_140": per_qp_ms(lambda: solve(*small, backend="condensed"), 140),
            "condensed_1400": per_qp_ms(lambda: solve(*large, backend="condensed"), 1400),
-           "piqp_140": per_qp_ms(lambda: solve(*small, backend="piqp"), 140, rounds=1)}
+           "piqp_140": per_qp_ms(lambda: solve(*small, backend="piqp"), 140)}
     check = make(20, seed=2)
     ours, reference = solve(*check, backend="condensed"), solve(*check, backend="clarabel", tol=1e-11)
     sure = reference.status == int(QPStatus.SOLVED)

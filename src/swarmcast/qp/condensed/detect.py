@@ -92,10 +92,18 @@ class DenseStructure:
 
 
 def _take(M: Tensor, rows: Tensor, cols: Tensor) -> Tensor:
-    """``M[:, rows][:, :, cols]`` that stays a stride-0 view when ``M`` is shared across the batch."""
+    """``M[:, rows][:, :, cols]`` that stays a stride-0 view when ``M`` is shared across the batch (and
+    is ``M`` itself when ``rows`` and ``cols`` take everything: the index sets here are increasing)."""
+    if _takes_all(rows, M.shape[-2]) and _takes_all(cols, M.shape[-1]):
+        return M
     if M.shape[0] > 1 and M.stride(0) == 0:
         return M[:1][:, rows][:, :, cols].expand(M.shape[0], len(rows), len(cols))
     return M[:, rows][:, :, cols]
+
+
+def _takes_all(index: Tensor, size: int) -> bool:
+    """True when the increasing index set ``index`` is ``0, 1, …, size - 1``."""
+    return index.numel() == size and (size == 0 or int(index[-1]) == size - 1)
 
 
 def detect_structure(
@@ -119,9 +127,9 @@ def detect_structure(
     single = (row_count == 1).tolist()
     claimed: set[int] = set()
     found: list[tuple[int, int, int]] = []  # (soft row, slack column, bound row)
-    for j in range(nz):
-        if bool(q_coupled[j]) or bool(in_A[j]):
-            continue
+    # A slack column sits in exactly two rows, both negative; only those columns are examined one by one.
+    candidates = (nzG.sum(0) == 2) & ~(nzG & ~negG).any(0) & ~q_coupled & ~in_A
+    for j in torch.nonzero(candidates).flatten().tolist():
         rows = torch.nonzero(nzG[:, j]).flatten().tolist()
         if len(rows) != 2 or not all(bool(negG[i, j]) for i in rows):
             continue

@@ -16,6 +16,7 @@ from swarmcast.qp.condensed.system import (
     ReducedSystem,
     RowBlock,
     Tensor,
+    UnitSplitRows,
     batched_mv,
     batched_rmv,
     cholesky_upper,
@@ -73,6 +74,14 @@ def _flag(status: Tensor, messages: list[str], mask: Tensor, code: QPStatus, why
     status[new] = int(code)
     for i in torch.nonzero(new).flatten().tolist():
         messages[i] = why
+
+
+def _hard_rows(GN: Tensor, shared: bool, p: int) -> RowBlock:
+    """The hard rows' block: per-sample rows without equalities keep their unit rows (box bounds) apart,
+    as a diagonal term of the Newton matrix (with equalities a bound row is dense in ``y = Nᵀw``)."""
+    if shared or p:
+        return RowBlock(GN, shared=shared)
+    return UnitSplitRows.from_rows(GN)
 
 
 def reduce_softqp(qp: SoftQP, rank_tol: float) -> tuple[ReducedSystem, Tensor, list[str]]:
@@ -142,12 +151,17 @@ def reduce_softqp(qp: SoftQP, rank_tol: float) -> tuple[ReducedSystem, Tensor, l
     else:
         w_p = q.new_zeros(B, n)
 
-    QN = N.mT @ (Qs[:1] if Q_shared else Qs) @ N  # [1|B, k, k]
-    qN = batched_rmv(N.expand(B, *N.shape[-2:]), q + batched_mv(Qs, w_p))
+    if p == 0:  # N = I and w_p = 0
+        QN, qN = (Qs[:1] if Q_shared else Qs), q.expand(B, n)
+    else:
+        QN = N.mT @ (Qs[:1] if Q_shared else Qs) @ N  # [1|B, k, k]
+        qN = batched_rmv(N.expand(B, *N.shape[-2:]), q + batched_mv(Qs, w_p))
     G_shared = _is_shared(G) and A_shared
     F_shared = _is_shared(F) and A_shared
 
     def times_null(M: Tensor, shared: bool) -> Tensor:
+        if p == 0:  # N = I: the reduced rows are the rows themselves
+            return M[:1] if shared else M
         if shared:
             return M[:1] @ N
         if N.shape[0] == 1:  # one GEMM over all rows of the batch instead of B small ones
@@ -165,7 +179,7 @@ def reduce_softqp(qp: SoftQP, rank_tol: float) -> tuple[ReducedSystem, Tensor, l
     nu_s = nu_s1.expand(B, -1)
     sys = ReducedSystem(
         QN=QN, N=N, Y=Y, R=R,
-        hard=RowBlock(GN / nu_h[..., None], shared=G_shared),
+        hard=_hard_rows(GN / nu_h[..., None], G_shared, p),
         soft=RowBlock(FN / nu_s1[..., None], shared=F_shared),
         nu_h=nu_h, nu_s=nu_s,
         qN=qN,

@@ -109,6 +109,85 @@ class RowBlock:
         return H
 
 
+
+class UnitSplitRows(RowBlock):
+    """Rows of which some are *unit rows* ``coef · y_col`` (box bounds), the rest a dense :class:`RowBlock`.
+
+    A unit row's Gram product ``coef² d eᵢeᵢᵀ`` is one entry of the diagonal, so a bound-heavy QP pays
+    for its dense rows only (``O(k² m_dense)`` instead of ``O(k² m)`` per Newton matrix). Shapes:
+    ``dense`` over the rows ``dense_rows [md]``; ``unit_rows [mu]`` act on the columns ``unit_cols [mu]``
+    with coefficients ``coef [B|1, mu]``; ``m = md + mu`` rows in their original order.
+
+    Example:
+        >>> import torch
+        >>> M = torch.tensor([[[2.0, 0.0], [1.0, 1.0], [0.0, -1.0]]], dtype=torch.float64)
+        >>> rows = UnitSplitRows.from_rows(M)
+        >>> y = torch.tensor([[1.0, 3.0]], dtype=torch.float64)
+        >>> rows.mv(y).tolist(), rows.n_unit
+        ([[2.0, 4.0, -3.0]], 2)
+        >>> bool(torch.allclose(rows.gram(torch.ones(1, 3, dtype=torch.float64)), M.mT @ M))
+        True
+    """
+
+    def __init__(self, dense: RowBlock, dense_rows: Tensor, unit_rows: Tensor, unit_cols: Tensor,
+                 coef: Tensor) -> None:
+        self.dense, self.dense_rows, self.unit_rows, self.unit_cols, self.coef = (
+            dense, dense_rows, unit_rows, unit_cols, coef)
+        self.shared, self.outer, self.M, self.Mt = False, None, None, None  # type: ignore[assignment]
+        self.m, self.k = dense.m + int(unit_rows.numel()), dense.k
+
+    @property
+    def n_unit(self) -> int:
+        return int(self.unit_rows.numel())
+
+    @staticmethod
+    def unit_pattern(M: Tensor) -> tuple[Tensor, Tensor]:
+        """``(is_unit [m], column [m])``: rows with exactly one nonzero entry over the whole batch."""
+        nz = (M != 0).any(0)
+        return nz.sum(-1) == 1, nz.to(torch.int8).argmax(-1)
+
+    @staticmethod
+    def from_rows(M: Tensor) -> RowBlock:
+        """The rows ``M [B, m, k]`` split into unit rows and a dense block (a plain block without units)."""
+        is_unit, col = UnitSplitRows.unit_pattern(M)
+        if not bool(is_unit.any()):
+            return RowBlock(M, shared=False)
+        unit_rows = torch.nonzero(is_unit).flatten()
+        dense_rows = torch.nonzero(~is_unit).flatten()
+        unit_cols = col[unit_rows]
+        coef = M[:, unit_rows, unit_cols]
+        return UnitSplitRows(RowBlock(M[:, dense_rows], shared=False), dense_rows, unit_rows, unit_cols, coef)
+
+    def mv(self, y: Tensor) -> Tensor:
+        out = y.new_empty(y.shape[0], self.m)
+        out[:, self.dense_rows] = self.dense.mv(y)
+        out[:, self.unit_rows] = y[:, self.unit_cols] * self.coef
+        return out
+
+    def rmv(self, u: Tensor) -> Tensor:
+        out = self.dense.rmv(u[:, self.dense_rows])
+        return out.index_add_(1, self.unit_cols, u[:, self.unit_rows] * self.coef)
+
+    def subset(self, rows: Tensor) -> RowBlock:
+        coef = self.coef if self.coef.shape[0] == 1 else self.coef[rows]
+        return UnitSplitRows(self.dense.subset(rows), self.dense_rows, self.unit_rows, self.unit_cols, coef)
+
+    def gram(self, d: Tensor) -> Tensor:
+        return self.add_gram_(d.new_zeros(d.shape[0], self.k, self.k), d)
+
+    def add_gram_(self, H: Tensor, d: Tensor) -> Tensor:
+        """``H += Mᵀ diag(d) M`` in place (``H [B, k, k]``, ``d [B, m]``); returns ``H``."""
+        dense = self.dense
+        if dense.m:
+            assert dense.Mt is not None
+            dd = d[:, self.dense_rows]
+            for i in range(0, d.shape[0], _GRAM_CHUNK):
+                j = i + _GRAM_CHUNK
+                H[i:j].baddbmm_(dense.Mt[i:j] * dd[i:j, None, :], dense.M[i:j])
+        H.diagonal(dim1=-2, dim2=-1).index_add_(1, self.unit_cols, d[:, self.unit_rows] * self.coef**2)
+        return H
+
+
 def batched_mv(M: Tensor, x: Tensor) -> Tensor:
     """``[B, m]`` ``M x`` for ``M [B, m, n]`` (possibly an expanded view) and ``x [B, n]``."""
     if M.shape[-2] == 0:
@@ -181,11 +260,17 @@ class ReducedSystem:
         D1, D2 = D[:, mh : mh + ms], D[:, mh + ms :]
         Kinv = (self.c2s + D1 + D2).clamp_min_(1e-300).reciprocal_()
         D1K = D1 * Kinv
-        Hs = self.soft.gram(D1K * (self.c2s + D2))
-        H = Hs + self.QN
+        # Without soft rows there is no H_s to keep (F'ᵀdλ₁ = 0).
+        Hs = self.soft.gram(D1K * (self.c2s + D2)) if ms else None
+        k = self.QN.shape[-1]
+        H = Hs + self.QN if Hs is not None else self.QN.expand(B, k, k).clone()
         if self.hard.shared:
             # Shared hard rows: add their Gram in place and recompute G'ᵀdλ with one GEMM when needed.
             H.view(B, -1).addmm_(D[:, :mh], self.hard.outer)
+            Hh = None
+        elif isinstance(self.hard, UnitSplitRows):
+            # Mostly bounds: G'ᵀdλ costs less than H_h dy (only the dense rows), so H_h is not kept.
+            self.hard.add_gram_(H, D[:, :mh])
             Hh = None
         else:
             Hh = self.hard.gram(D[:, :mh])
@@ -265,7 +350,8 @@ class Factor:
     """A factorised reduced matrix: upper Cholesky ``U [B,k,k]`` of ``H(D)``, ``info [B]`` (0 = ok),
     the row weights ``D [B,m]``, the soft-slack terms ``1/K = 1/(c₂ + D₁ + D₂)`` and ``D₁/K`` ``[B,ms]``,
     and the hard and soft parts ``Hh``, ``Hs [B,k,k]`` of ``H`` (to update ``G'ᵀλ``, ``F'ᵀλ`` cheaply;
-    ``Hh`` is ``None`` for shared hard rows, whose products are one GEMM anyway)."""
+    ``Hh`` is ``None`` for shared hard rows, whose products are one GEMM anyway, and for mostly-bound rows;
+    ``Hs`` is ``None`` without soft rows)."""
 
     U: Tensor
     info: Tensor
@@ -273,7 +359,7 @@ class Factor:
     D1K: Tensor
     Kinv: Tensor
     Hh: Tensor | None
-    Hs: Tensor
+    Hs: Tensor | None
 
 
 @dataclasses.dataclass
@@ -293,7 +379,7 @@ class Step:
         """``G'ᵀdλ_h + F'ᵀdλ₁`` without reading the per-sample rows again: ``dλ₁ = D_s F'dy + u₁``, so
         ``F'ᵀdλ₁ = H_s dy + F'ᵀu₁`` (and likewise for batched hard rows; shared ones take ``G'ᵀdλ_h``)."""
         dy = self.dy.unsqueeze(1)
-        out = torch.bmm(dy, fac.Hs).squeeze(1).add_(self.f_u)
+        out = self.f_u.clone() if fac.Hs is None else torch.bmm(dy, fac.Hs).squeeze(1).add_(self.f_u)
         if fac.Hh is None:
             return out.add_(sys.hard.rmv(dL_h))
         return out.add_(torch.bmm(dy, fac.Hh).squeeze(1)).add_(self.g_v)
