@@ -57,6 +57,6 @@ def test_closed_loop_steps_per_second_10_scenarios(benchmark, name):
 
     for _ in range(3):  # leave the hover start
         one_step()
-    benchmark.pedantic(one_step, rounds=5, iterations=1)
+    benchmark.pedantic(one_step, rounds=10, iterations=1)
     RESULTS[name] = benchmark.stats.stats.mean
     benchmark.extra_info["steps_per_second"] = 1 / benchmark.stats.stats.mean

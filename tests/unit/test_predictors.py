@@ -241,6 +241,46 @@ def test_evolved_weights_differ_across_time_steps():
         assert (w[-1] - w[0]).abs().max().item() > 1e-2
 
 
+def test_node_zero_readout_equals_the_full_graph_propagation():
+    """The last layer propagates only node 0's row; the readout must equal that of every node's
+    embeddings computed by the layers as written (Z_t = ReLU(Â_t Z_{t-1} W_t)), gradients included."""
+    torch.manual_seed(3)
+    net = EGCNOInteraction(hidden=16, out_dim=8)
+    x = torch.randn(6, H, 5, 6, requires_grad=True)
+    mask = torch.rand(6, H, 5) > 0.3
+    mask[:, :, 0] = True
+    adj = (torch.rand(6, H, 5, 5) > 0.5).float()
+    ours = net(x, mask, adj)
+    a_hat = normalized_adjacency(adj, mask)
+    z = torch.where(mask[..., None], x, torch.zeros(()))
+    for layer in net.layers:
+        z = torch.relu(torch.einsum("ntab,ntbi,tio->ntao", a_hat, z, layer.evolve(H)))
+    assert z.shape[2] == 5  # every node propagated through both layers
+    e = z[:, :, 0]
+    w = mask[:, :, 0].float()[..., None]
+    reference = torch.relu(net.fc(torch.cat([e[:, -1], (e * w).sum(1) / w.sum(1)], dim=-1)))
+    torch.testing.assert_close(ours, reference, rtol=1e-5, atol=1e-6)
+    g_ours, = torch.autograd.grad(ours.square().sum(), x)
+    g_ref, = torch.autograd.grad(reference.square().sum(), x)
+    torch.testing.assert_close(g_ours, g_ref, rtol=1e-5, atol=1e-6)
+
+
+def test_evolved_weights_are_reused_only_while_the_parameters_stay_the_same():
+    torch.manual_seed(4)
+    layer = EGCNOInteraction(hidden=8, out_dim=4).layers[1]
+    with torch.no_grad():
+        first = layer.evolved(H)
+        assert layer.evolved(H) is first  # cached
+        torch.testing.assert_close(first, layer.evolve(H))
+        layer.w0.add_(0.5)  # an optimiser step or load_state_dict changes a parameter in place
+        moved = layer.evolved(H)
+        assert moved is not first
+        torch.testing.assert_close(moved, layer.evolve(H))
+        assert not torch.allclose(moved, first)
+    with_grad = layer.evolved(H)  # training: recomputed every call, in the autograd graph
+    assert with_grad.requires_grad and with_grad is not layer.evolved(H)
+
+
 def test_normalized_adjacency_closed_form_and_masking():
     adj = torch.tensor([[0.0, 1, 1], [1, 0, 0], [1, 0, 0]])
     mask = torch.tensor([True, True, False])
