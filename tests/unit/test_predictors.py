@@ -346,6 +346,19 @@ def test_masked_swarm_members_do_not_influence_lia():
     )
 
 
+def test_lia_prediction_of_a_sample_does_not_depend_on_its_batch():
+    """Only real swarm members go through LIA's LSTM, packed across the batch: each sample's
+    prediction must equal the one it gets alone (a packing error would mix samples' members)."""
+    model = build("LIA").eval()
+    td = make_td((6,), seed=11)
+    mask = td.get(keys.SWARM_MASK)
+    assert len({int(m) for m in mask.sum(-1)}) > 1  # samples with different member counts
+    together = run(model, td).get(keys.PRED_MEAN)
+    for b in range(6):
+        alone = run(model, td[b : b + 1]).get(keys.PRED_MEAN)
+        torch.testing.assert_close(alone[0], together[b], rtol=1e-5, atol=1e-6)
+
+
 # --- VAE ------------------------------------------------------------------------------------------
 
 

@@ -108,8 +108,13 @@ class LIA(Predictor):
         rel_pos = swarm[:, 1:] - hist[:, 1:, None]  # relative to j at every history step
         rel_vel = (swarm[:, 1:] - swarm[:, :-1]) * to_vel - v_target[:, :, None]
         seq = torch.cat([rel_pos, rel_vel], dim=-1).permute(0, 2, 1, 3).reshape(n * n_others, steps, 6)
-        _, (h_o, _) = self.other_lstm(seq)
-        others = h_o[-1].reshape(n, n_others, self.hidden)
+        # Only the real UAVs go through the LSTM (padded slots are excluded from the max below anyway).
+        real = torch.nonzero(mask.reshape(-1)).flatten()
+        others = seq.new_zeros(n * n_others, self.hidden)
+        if real.numel():
+            _, (h_o, _) = self.other_lstm(seq[real])
+            others = others.index_put((real,), h_o[-1])
+        others = others.reshape(n, n_others, self.hidden)
 
         objects = [others, self.obstacle_fc(flat(tensordict, keys.OBSTACLE_PARAMS, batch_shape))]
         masks = [mask, torch.ones(objects[1].shape[:2], dtype=torch.bool, device=mask.device)]
