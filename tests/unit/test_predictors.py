@@ -265,22 +265,6 @@ def test_node_zero_readout_equals_the_full_graph_propagation():
     torch.testing.assert_close(g_ours, g_ref, rtol=1e-5, atol=1e-6)
 
 
-def test_evolved_weights_are_reused_only_while_the_parameters_stay_the_same():
-    torch.manual_seed(4)
-    layer = EGCNOInteraction(hidden=8, out_dim=4).layers[1]
-    with torch.no_grad():
-        first = layer.evolved(H)
-        assert layer.evolved(H) is first  # cached
-        torch.testing.assert_close(first, layer.evolve(H))
-        layer.w0.add_(0.5)  # an optimiser step or load_state_dict changes a parameter in place
-        moved = layer.evolved(H)
-        assert moved is not first
-        torch.testing.assert_close(moved, layer.evolve(H))
-        assert not torch.allclose(moved, first)
-    with_grad = layer.evolved(H)  # training: recomputed every call, in the autograd graph
-    assert with_grad.requires_grad and with_grad is not layer.evolved(H)
-
-
 def test_normalized_adjacency_closed_form_and_masking():
     adj = torch.tensor([[0.0, 1, 1], [1, 0, 0], [1, 0, 0]])
     mask = torch.tensor([True, True, False])
@@ -357,6 +341,17 @@ def test_lia_prediction_of_a_sample_does_not_depend_on_its_batch():
     for b in range(6):
         alone = run(model, td[b : b + 1]).get(keys.PRED_MEAN)
         torch.testing.assert_close(alone[0], together[b], rtol=1e-5, atol=1e-6)
+
+
+def test_lia_without_any_swarm_member_predicts_and_trains():
+    model = build("LIA")
+    td = make_td((4,), seed=12)
+    td.set(keys.SWARM_MASK, torch.zeros_like(td.get(keys.SWARM_MASK)))
+    mean = run(model, td).get(keys.PRED_MEAN)
+    assert torch.isfinite(mean).all()
+    mean.square().sum().backward()
+    assert model.decoder.mean_head.weight.grad is not None
+    assert all(p.grad is None for p in model.other_lstm.parameters())  # nothing to encode
 
 
 # --- VAE ------------------------------------------------------------------------------------------

@@ -74,18 +74,6 @@ class EGCNOLayer(nn.Module):
         self.w0 = nn.Parameter(torch.empty(d_in, d_out))
         nn.init.xavier_uniform_(self.w0)  # glorot, as IBM's and PyG-Temporal's EGCN-O
         self.cell = nn.LSTMCell(d_in, d_in)
-        self._evolved: tuple[tuple, torch.Tensor] | None = None
-
-    def evolved(self, steps: int) -> torch.Tensor:
-        """:meth:`evolve`, computed once while the parameters do not change and no gradient is taken
-        (the closed loop calls the layer every step with the same weights)."""
-        params = tuple(self.parameters())
-        if torch.is_grad_enabled() and any(p.requires_grad for p in params):
-            return self.evolve(steps)
-        key = (steps, *((p.data_ptr(), p._version, p.device, p.dtype) for p in params))
-        if self._evolved is None or self._evolved[0] != key:
-            self._evolved = (key, self.evolve(steps))
-        return self._evolved[1]
 
     def evolve(self, steps: int) -> torch.Tensor:
         """``[steps, d_in, d_out]`` weights ``W_1..W_T``, ``W_t = LSTM^t(W_0)``.
@@ -105,7 +93,7 @@ class EGCNOLayer(nn.Module):
         self, a_hat: torch.Tensor, x: torch.Tensor, weights: torch.Tensor | None = None
     ) -> torch.Tensor:
         if weights is None:
-            weights = self.evolved(x.shape[-3])
+            weights = self.evolve(x.shape[-3])
         # No bias: a masked node's row of Â is zero, so its output stays exactly ReLU(0) = 0.
         return F.relu(torch.einsum("ntab,ntbi,tio->ntao", a_hat, x, weights))
 
@@ -141,8 +129,8 @@ class EGCNOInteraction(nn.Module):
         last = len(self.layers) - 1
         for n, layer in enumerate(self.layers):
             # The readout needs node 0 only, and row 0 of ReLU(Â X W) is ReLU(Â[0] X W): the last
-            # layer propagates that one row (N times less work, the same numbers).
-            z = layer(a_hat[..., :1, :] if n == last else a_hat, z, layer.evolved(steps))
+            # layer propagates that one row (N times less work; equal up to rounding).
+            z = layer(a_hat[..., :1, :] if n == last else a_hat, z, layer.evolve(steps))
         e = z[:, :, 0]  # [B, T, hidden]: node 0 = target j
         if self.readout == "last":
             return F.relu(self.fc(e[:, -1]))

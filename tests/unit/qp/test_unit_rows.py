@@ -26,7 +26,7 @@ def mixed_rows(batch: int = 5, k: int = 7, seed: int = 0) -> torch.Tensor:
 
 def test_split_rows_act_as_the_dense_rows():
     M = mixed_rows()
-    split, plain = UnitSplitRows.from_rows(M), RowBlock(M, shared=False)
+    split, plain = UnitSplitRows.from_rows(M, min_fraction=0.0), RowBlock(M, shared=False)
     assert isinstance(split, UnitSplitRows) and split.n_unit == 4 and split.m == 9
     gen = torch.Generator().manual_seed(1)
     y, u = torch.randn(5, 7, generator=gen, dtype=F64), torch.randn(5, 9, generator=gen, dtype=F64)
@@ -101,3 +101,24 @@ def test_gradient_through_the_bounds_matches_finite_differences(one_thread):
         e[0, row] = eps
         fd = (loss(h + e) - loss(h - e)) / (2 * eps)
         assert abs(fd - float(h_var.grad[0, row])) <= 1e-5 * (1.0 + abs(fd)), (row, fd, h_var.grad[0, row])
+
+
+@pytest.mark.parametrize("batch", [1, 3])
+def test_a_column_major_q_without_soft_rows_or_equalities_is_solved(one_thread, batch):
+    """Without slacks the Newton matrix starts as a copy of Q itself: a column-major Q (a transposed
+    view, a Fortran-order array) must give the same answer as a row-major one."""
+    Q, q, G, h, A, b = bounds(batch=batch, seed=6)
+    column_major = Q.mT.contiguous().mT
+    assert not column_major.is_contiguous()
+    ours = solve(column_major, q, G, h, A, b, backend="condensed")
+    reference = solve(Q.contiguous(), q, G, h, A, b, backend="condensed")
+    assert (ours.status == int(QPStatus.SOLVED)).all()
+    torch.testing.assert_close(ours.x, reference.x, rtol=0, atol=1e-10)
+
+
+def test_a_few_bound_rows_among_many_dense_rows_stay_one_dense_block():
+    M = torch.randn(2, 10, 6, dtype=F64)
+    M[:, 0] = 0.0
+    M[:, 0, 2] = 1.0  # one unit row of ten
+    assert type(UnitSplitRows.from_rows(M)) is RowBlock
+    assert isinstance(UnitSplitRows.from_rows(M, min_fraction=0.1), UnitSplitRows)

@@ -93,7 +93,7 @@ class DenseStructure:
 
 def _take(M: Tensor, rows: Tensor, cols: Tensor) -> Tensor:
     """``M[:, rows][:, :, cols]`` that stays a stride-0 view when ``M`` is shared across the batch (and
-    is ``M`` itself when ``rows`` and ``cols`` take everything: the index sets here are increasing)."""
+    is ``M`` itself when ``rows`` and ``cols`` take everything in order)."""
     if _takes_all(rows, M.shape[-2]) and _takes_all(cols, M.shape[-1]):
         return M
     if M.shape[0] > 1 and M.stride(0) == 0:
@@ -102,8 +102,8 @@ def _take(M: Tensor, rows: Tensor, cols: Tensor) -> Tensor:
 
 
 def _takes_all(index: Tensor, size: int) -> bool:
-    """True when the increasing index set ``index`` is ``0, 1, …, size - 1``."""
-    return index.numel() == size and (size == 0 or int(index[-1]) == size - 1)
+    """True when ``index`` is ``0, 1, …, size - 1``."""
+    return index.numel() == size and bool(torch.equal(index, torch.arange(size, device=index.device)))
 
 
 def detect_structure(

@@ -147,10 +147,11 @@ class UnitSplitRows(RowBlock):
         return nz.sum(-1) == 1, nz.to(torch.int8).argmax(-1)
 
     @staticmethod
-    def from_rows(M: Tensor) -> RowBlock:
-        """The rows ``M [B, m, k]`` split into unit rows and a dense block (a plain block without units)."""
+    def from_rows(M: Tensor, min_fraction: float = 0.5) -> RowBlock:
+        """The rows ``M [B, m, k]`` split into unit rows and a dense block when at least ``min_fraction``
+        of them are unit rows (a plain block otherwise: a few bounds do not pay for the split)."""
         is_unit, col = UnitSplitRows.unit_pattern(M)
-        if not bool(is_unit.any()):
+        if not bool(is_unit.any()) or int(is_unit.sum()) < min_fraction * M.shape[-2]:
             return RowBlock(M, shared=False)
         unit_rows = torch.nonzero(is_unit).flatten()
         dense_rows = torch.nonzero(~is_unit).flatten()
@@ -263,7 +264,9 @@ class ReducedSystem:
         # Without soft rows there is no H_s to keep (F'ᵀdλ₁ = 0).
         Hs = self.soft.gram(D1K * (self.c2s + D2)) if ms else None
         k = self.QN.shape[-1]
-        H = Hs + self.QN if Hs is not None else self.QN.expand(B, k, k).clone()
+        # A fresh row-major H: the in-place Gram updates below view it flat, and QN may be the
+        # caller's (possibly column-major) Q itself.
+        H = Hs + self.QN if Hs is not None else self.QN.expand(B, k, k).clone(memory_format=torch.contiguous_format)
         if self.hard.shared:
             # Shared hard rows: add their Gram in place and recompute G'ᵀdλ with one GEMM when needed.
             H.view(B, -1).addmm_(D[:, :mh], self.hard.outer)
