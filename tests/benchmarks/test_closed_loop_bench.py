@@ -1,8 +1,9 @@
 """Closed-loop throughput: env steps per second for 10 scenarios with DMPC and the VAE + EG
 predictor (through ``ClosedLoopPredictor``), against the DMPC oracle in the same run.
 
-Run with ``make bench``. The predictor's weights are the untrained defaults (speed does not depend
-on them); the QPs are real mid-flight DMPC QPs (condensed backend).
+Run with ``make bench``; each number is the fastest of 10 steps. The predictor's weights are the
+untrained defaults (speed does not depend on them); the QPs are real mid-flight DMPC QPs (condensed
+backend).
 """
 
 import pytest
@@ -58,5 +59,6 @@ def test_closed_loop_steps_per_second_10_scenarios(benchmark, name):
     for _ in range(3):  # leave the hover start
         one_step()
     benchmark.pedantic(one_step, rounds=10, iterations=1)
-    RESULTS[name] = benchmark.stats.stats.mean
-    benchmark.extra_info["steps_per_second"] = 1 / benchmark.stats.stats.mean
+    # The fastest round: other jobs on the machine only ever add time.
+    RESULTS[name] = benchmark.stats.stats.min
+    benchmark.extra_info["steps_per_second"] = 1 / benchmark.stats.stats.min
