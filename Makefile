@@ -27,10 +27,11 @@ demo: venv
 	@echo "tiny preset (2 training scenarios): the sensing-only rows (CV, LIA, Y-Net, EG) collide at this size; the claim checked is that the message rows fly like the oracle. All rows apart: swarmcast reproduce --preset small"
 	$(VENV)/bin/swarmcast reproduce --preset tiny --sweeps table1 --check
 
-# The suite and every docstring example under src/. pytest exits 5 when it collects no test: that is
-# not a failure of the suite itself.
+# The suite, every docstring example of framework/ and plugins/ included (tests/unit/test_docstring_examples.py);
+# bare `pytest` collects the same tests (pyproject.toml keeps tests/benchmarks out of the default run).
+# pytest exits 5 when it collects no test: that is not a failure of the suite itself.
 test: venv
-	$(PY) -m pytest -q $(PYTEST_WORKERS) --doctest-modules src tests --ignore=tests/benchmarks $(PYTEST_ARGS); rc=$$?; \
+	$(PY) -m pytest -q $(PYTEST_WORKERS) $(PYTEST_ARGS); rc=$$?; \
 	if [ $$rc -eq 5 ]; then echo "pytest: no tests collected"; exit 0; fi; exit $$rc
 
 bench: venv
@@ -44,7 +45,7 @@ bench-gpu: venv
 	$(VENV)/bin/swarmcast bench --device cuda --size full --out bench-gpu.json
 
 lint: venv
-	$(VENV)/bin/ruff check src tests
+	$(VENV)/bin/ruff check framework plugins tests
 
 clean:
 	rm -rf runs datasets .pytest_cache .benchmarks

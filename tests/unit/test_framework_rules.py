@@ -12,8 +12,11 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[2]
-FRAMEWORK = REPO / "src" / "swarmcast"
-SOURCES = sorted((REPO / "src").rglob("*.py"))
+#: Import name -> folder, as pyproject.toml's [tool.setuptools] package-dir maps them.
+PACKAGE_DIRS = {"swarmcast": REPO / "framework", "swarmcast_plugins": REPO / "plugins"}
+FRAMEWORK = PACKAGE_DIRS["swarmcast"]
+PLUGINS = PACKAGE_DIRS["swarmcast_plugins"]
+SOURCES = sorted(path for folder in PACKAGE_DIRS.values() for path in folder.rglob("*.py"))
 # The paper's published numbers are keyed by the paper's own row labels ("LIA", "VAE", "DMPC"),
 # which happen to equal some plugin names: that module is data, not code that picks a plugin.
 PAPER_DATA = FRAMEWORK / "experiments" / "paper.py"
@@ -29,9 +32,13 @@ def first_party_plugin_names() -> set[str]:
 
 
 def _module_name(path: Path) -> str:
-    rel = path.relative_to(REPO / "src").with_suffix("")
-    parts = rel.parts[:-1] if rel.name == "__init__" else rel.parts
-    return ".".join(parts)
+    """The import name of a source file (``framework/qp/solve.py`` -> ``swarmcast.qp.solve``)."""
+    for package, folder in PACKAGE_DIRS.items():
+        if folder in path.parents:
+            rel = path.relative_to(folder).with_suffix("")
+            parts = (package, *(rel.parts[:-1] if rel.name == "__init__" else rel.parts))
+            return ".".join(parts)
+    raise ValueError(f"{path} is in neither package folder")
 
 
 def _imports(tree: ast.AST) -> list[tuple[int, str]]:
@@ -63,7 +70,7 @@ def test_the_rules_see_the_framework_and_its_plugins():
     assert {"DMPC", "Oracle", "EvolveGCN", "VAE", "BayesFusion", "Ideal", "Lossy"} <= first_party_plugin_names()
 
 
-@pytest.mark.parametrize("path", FRAMEWORK_FILES, ids=lambda p: str(p.relative_to(REPO / "src")))
+@pytest.mark.parametrize("path", FRAMEWORK_FILES, ids=lambda p: str(p.relative_to(REPO)))
 def test_the_framework_never_imports_a_plugin(path: Path):
     bad = [(line, name) for line, name in _imports(ast.parse(path.read_text()))
            if name == "swarmcast_plugins" or name.startswith("swarmcast_plugins.")]
@@ -71,7 +78,7 @@ def test_the_framework_never_imports_a_plugin(path: Path):
 
 
 @pytest.mark.parametrize("path", [p for p in FRAMEWORK_FILES if p != PAPER_DATA],
-                         ids=lambda p: str(p.relative_to(REPO / "src")))
+                         ids=lambda p: str(p.relative_to(REPO)))
 def test_the_framework_never_names_a_first_party_plugin(path: Path):
     names = first_party_plugin_names()
     tree = ast.parse(path.read_text())
@@ -99,7 +106,7 @@ def test_the_rule_catches_a_plugin_name(tmp_path: Path):
     assert strings == ["class_path", "Oracle"]
 
 
-@pytest.mark.parametrize("path", FRAMEWORK_FILES, ids=lambda p: str(p.relative_to(REPO / "src")))
+@pytest.mark.parametrize("path", FRAMEWORK_FILES, ids=lambda p: str(p.relative_to(REPO)))
 def test_imports_point_down_the_layers(path: Path):
     mine = _module_name(path).split(".")
     if len(mine) < 2 or mine[1] not in LAYERS:
@@ -113,7 +120,7 @@ def test_imports_point_down_the_layers(path: Path):
     assert not up, f"{path.relative_to(REPO)} (floor {floor}, {mine[1]}) imports from above: {up}"
 
 
-@pytest.mark.parametrize("path", SOURCES, ids=lambda p: str(p.relative_to(REPO / "src")))
+@pytest.mark.parametrize("path", SOURCES, ids=lambda p: str(p.relative_to(REPO)))
 def test_no_module_over_600_lines(path: Path):
     lines = len(path.read_text().splitlines())
     assert lines <= 600, f"{path.relative_to(REPO)} has {lines} lines; split it by concern"

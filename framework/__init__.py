@@ -26,8 +26,9 @@ from typing import Any
 
 __version__ = "0.1.0"
 
-_EXPORTS = {
-    "keys": ("swarmcast.core", "keys"),
+#: Exported name -> (module, attribute); attribute None exports the module itself.
+_EXPORTS: dict[str, tuple[str, str | None]] = {
+    "keys": ("swarmcast.core.keys", None),
     "Predictor": ("swarmcast.core.contracts", "Predictor"),
     "MessagePredictor": ("swarmcast.core.contracts", "MessagePredictor"),
     "FusedPredictor": ("swarmcast.core.contracts", "FusedPredictor"),
@@ -60,7 +61,8 @@ def __getattr__(name: str) -> Any:
     if name not in _EXPORTS:
         raise AttributeError(f"module 'swarmcast' has no attribute {name!r}")
     module, attr = _EXPORTS[name]
-    value = getattr(importlib.import_module(module), attr)
+    imported = importlib.import_module(module)
+    value = imported if attr is None else getattr(imported, attr)
     globals()[name] = value
     return value
 
