@@ -195,106 +195,155 @@ def build_features(
     History times before 0 repeat step 0 (left padding, zero velocity).
     """
     check_episodes(episodes, config)
-    index = index.to(torch.int64)
-    B, H, P, Kg = index.shape[0], config.history, config.horizon, config.graph_nodes
-    pm = episodes.get(keys.AGENT_POS_MEASURED).to(torch.float32)
-    plan = episodes.get(keys.AGENT_PLAN).to(torch.float32)
-    nbr = episodes.get(keys.AGENT_NEIGHBOURS)
+    at = _SampleRows.of(episodes, index.to(torch.int64), config)
+    target_hist = at.to_frame(_take(at.pos, (at.base[:, None] + at.hist_t) * at.N + at.j[:, None]))
+    swarm, swarm_mask = _swarm_history(episodes, at, config)
+    graph = _graph_features(episodes, at, config)
+    target_plan = _take(at.plan, at.row(at.j))  # [B,P,3] world
+    prev_mean, prev_valid = _previous_prediction(episodes, at, config, target_hist)
+    out = TensorDict({
+        keys.SAMPLE_INDEX: at.index,
+        keys.FRAME_ORIGIN: at.origin,
+        keys.TARGET_POS_HIST: target_hist,
+        keys.SWARM_POS_HIST: swarm,
+        keys.SWARM_MASK: swarm_mask,
+        **graph,
+        keys.OBSTACLE_PARAMS: _obstacles(episodes, at),
+        keys.PREV_PRED_MEAN: prev_mean,
+        keys.PREV_PRED_VALID: prev_valid,
+        keys.MSG_ORIGIN: at.origin.clone(),
+        keys.SENDER_PLAN: at.to_frame(target_plan),
+        keys.TARGET_PLAN: target_plan,
+    }, batch_size=[at.B])
+    if config.include_goal:
+        out.set(keys.CONTEXT_GOAL, at.to_frame(episodes.get(keys.SCENARIO_GOAL).to(torch.float32)[at.s]))
+    if generator is not None and REPLAY_PREV_MEAN not in episodes.keys(include_nested=True):
+        add_prev_pred_noise(out, config, generator)
+    return out
+
+
+@dataclasses.dataclass(frozen=True)
+class _SampleRows:
+    """The samples' indices into the flattened ``[S*T*N, ...]`` episode tensors, and the target frame.
+
+    ``s, k, i, j [B]`` unbind the sample index; ``base = s*T`` is the row offset of ``(s, 0)``;
+    ``hist_t [B,H+1]`` the history times (left padding by clamping at 0); ``origin [B,3]`` = p̂_j(k).
+    ``pos``/``plan``/``nbr`` are the measured positions, plans and neighbour lists, flattened.
+    """
+
+    index: torch.Tensor
+    s: torch.Tensor
+    k: torch.Tensor
+    i: torch.Tensor
+    j: torch.Tensor
+    base: torch.Tensor
+    hist_t: torch.Tensor
+    origin: torch.Tensor
+    pos: torch.Tensor
+    plan: torch.Tensor
+    nbr: torch.Tensor
+    B: int
+    T: int
+    N: int
+
+    @classmethod
+    def of(cls, episodes: TensorDictBase, index: torch.Tensor, config: FeatureConfig) -> _SampleRows:
+        nbr = episodes.get(keys.AGENT_NEIGHBOURS)
+        T, N = nbr.shape[1:3]
+        pos = _flat(episodes.get(keys.AGENT_POS_MEASURED).to(torch.float32))
+        s, k, i, j = index.unbind(-1)
+        base = s * T
+        hist_t = (k[:, None] - config.history + torch.arange(config.history + 1)).clamp_min(0)
+        origin = _take(pos, (base + k) * N + j)
+        return cls(index, s, k, i, j, base, hist_t, origin, pos,
+                   _flat(episodes.get(keys.AGENT_PLAN).to(torch.float32)), _flat(nbr), index.shape[0], T, N)
+
+    def row(self, agent: torch.Tensor, step: torch.Tensor | None = None) -> torch.Tensor:
+        """Flat row of ``agent [B]`` at ``step [B]`` (default: the sample's own step k)."""
+        return (self.base + (self.k if step is None else step)) * self.N + agent
+
+    def to_frame(self, p: torch.Tensor) -> torch.Tensor:
+        """World ``[B,...,3]`` -> the target frame (origin p̂_j(k), scaled by 1/S_P)."""
+        return (p - self.origin.view(self.B, *([1] * (p.dim() - 2)), 3)).mul_(1.0 / S_P)
+
+
+def _swarm_history(episodes: TensorDictBase, at: _SampleRows, config: FeatureConfig
+                   ) -> tuple[torch.Tensor, torch.Tensor]:
+    """``SWARM_POS_HIST [B,H+1,max_swarm,3]`` and ``SWARM_MASK [B,max_swarm]``: real slots first in id
+    order (padded slots may sit anywhere in N), j removed, padded slots zeroed."""
     agent_mask = episodes.get(keys.AGENT_MASK)
-    T, N = nbr.shape[1:3]
-    pm_f, plan_f, nbr_f = _flat(pm), _flat(plan), _flat(nbr)
-    s, k, i, j = index.unbind(-1)
-    base = s * T  # row offset of (s, 0)
-    origin = _take(pm_f, (base + k) * N + j)  # [B,3]
-
-    def rel(p: torch.Tensor) -> torch.Tensor:  # world [B,...,3] -> target frame
-        return (p - origin.view(B, *([1] * (p.dim() - 2)), 3)).mul_(1.0 / S_P)
-
-    hist_t = (k[:, None] - H + torch.arange(H + 1)).clamp_min(0)  # [B,H+1], left padding by clamping
-    target_hist = rel(_take(pm_f, (base[:, None] + hist_t) * N + j[:, None]))
-
-    # Swarm slots: real ones first in id order (padded slots may sit anywhere in N), j removed.
+    B, N, H = at.B, at.N, config.history
     order = torch.sort((~agent_mask).to(torch.int8), dim=1, stable=True).indices  # [S,N]
-    order_b = order[s]  # [B,N]
-    not_j = order_b != j[:, None]
+    order_b = order[at.s]  # [B,N]
+    not_j = order_b != at.j[:, None]
     pick = torch.sort((~not_j).to(torch.int8), dim=1, stable=True).indices[:, : N - 1]
     others = torch.gather(order_b, 1, pick)  # [B,N-1]
-    swarm_mask = agent_mask[s[:, None], others]
-    swarm = rel(_take(pm_f, (base[:, None, None] + hist_t[:, :, None]) * N + others[:, None, :]))
+    swarm_mask = agent_mask[at.s[:, None], others]
+    swarm = at.to_frame(_take(at.pos, (at.base[:, None, None] + at.hist_t[:, :, None]) * N + others[:, None, :]))
     swarm.mul_(swarm_mask[:, None, :, None])  # [B,H+1,N-1,3]; zero the padded slots (stored far away)
     pad = config.max_swarm - (N - 1)
     if pad:
         swarm = torch.cat([swarm, swarm.new_zeros(B, H + 1, pad, 3)], dim=2)
         swarm_mask = torch.cat([swarm_mask, swarm_mask.new_zeros(B, pad)], dim=1)
+    return swarm, swarm_mask
 
-    # Graph per history step k−H+1 … k: node ids from the stored comm neighbours at that step.
-    node = graph_node_ids(episodes, index, config)  # [B,H,5]
+
+def _graph_features(episodes: TensorDictBase, at: _SampleRows, config: FeatureConfig) -> dict:
+    """The graph per history step k−H+1 … k: ``GRAPH_POS``/``GRAPH_VEL [B,H,5,3]``, ``GRAPH_MASK [B,H,5]``
+    and ``GRAPH_ADJ [B,H,5,5]``, node ids from the stored comm neighbours at that step."""
+    node = graph_node_ids(episodes, at.index, config)  # [B,H,5]
     node_ok = node >= 0
     safe = node.clamp_min(0)
-    t_now, t_prev = hist_t[:, 1:, None], hist_t[:, :-1, None]  # [B,H,1]
-    row_now = (base[:, None, None] + t_now) * N + safe
-    p_now = _take(pm_f, row_now)
+    t_now, t_prev = at.hist_t[:, 1:, None], at.hist_t[:, :-1, None]  # [B,H,1]
+    row_now = (at.base[:, None, None] + t_now) * at.N + safe
+    p_now = _take(at.pos, row_now)
     # Id-tracked velocity: each node's own previous position, whatever slot it held then.
-    p_prev = _take(pm_f, (base[:, None, None] + t_prev) * N + safe)
+    p_prev = _take(at.pos, (at.base[:, None, None] + t_prev) * at.N + safe)
     graph_vel = (p_now - p_prev).mul_(node_ok[..., None] / (config.dt * S_V))
-    graph_pos = rel(p_now).mul_(node_ok[..., None])
-    node_nbrs = _take(nbr_f, row_now)[..., : config.n_neighbours]  # [B,H,5,K] comm neighbours of each node
+    graph_pos = at.to_frame(p_now).mul_(node_ok[..., None])
+    node_nbrs = _take(at.nbr, row_now)[..., : config.n_neighbours]  # [B,H,5,K] comm neighbours of each node
     link = (node_nbrs[..., None, :, :] == node[..., :, None, None]).any(-1)  # [B,H,a,b]: b's list has a
+    Kg = config.graph_nodes
     pair_ok = node_ok[..., :, None] & node_ok[..., None, :] & ~torch.eye(Kg, dtype=torch.bool)
     adj = ((link | link.transpose(-1, -2)) & pair_ok).to(torch.float32)
+    return {keys.GRAPH_POS: graph_pos, keys.GRAPH_VEL: graph_vel, keys.GRAPH_MASK: node_ok, keys.GRAPH_ADJ: adj}
 
-    # Obstacles in a fixed order: larger centre y first (the y > 0 obstacle of the funnel).
+
+def _obstacles(episodes: TensorDictBase, at: _SampleRows) -> torch.Tensor:
+    """``OBSTACLE_PARAMS [B,M,6]`` (centre in the target frame, semi-axes / S_P) in a fixed order: larger
+    centre y first (the y > 0 obstacle of the funnel)."""
     centre = episodes.get(keys.OBSTACLE_CENTER).to(torch.float32)
     axes = episodes.get(keys.OBSTACLE_AXES).to(torch.float32)
     o_order = torch.sort(-centre[..., 1], dim=1, stable=True).indices  # [S,M]
-    centre = torch.gather(centre, 1, o_order[..., None].expand_as(centre))[s]
-    axes = torch.gather(axes, 1, o_order[..., None].expand_as(axes))[s]
-    obstacles = torch.cat([rel(centre), axes / S_P], dim=-1)
+    centre = torch.gather(centre, 1, o_order[..., None].expand_as(centre))[at.s]
+    axes = torch.gather(axes, 1, o_order[..., None].expand_as(axes))[at.s]
+    return torch.cat([at.to_frame(centre), axes / S_P], dim=-1)
 
-    target_plan = _take(plan_f, (base + k) * N + j)  # [B,P,3] world
 
-    # Invalid (cold start): the constant-velocity extrapolation the query module falls back to.
+def _previous_prediction(episodes: TensorDictBase, at: _SampleRows, config: FeatureConfig,
+                         target_hist: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``PREV_PRED_MEAN [B,P,3]`` (target frame) and ``PREV_PRED_VALID [B]``: the closed loop's stored
+    previous prediction (replay), else j's previous plan shifted to k where j was i's neighbour at k−1,
+    else (cold start) the constant-velocity extrapolation the query module falls back to."""
+    P = config.horizon
     cv = constant_velocity_offsets(target_hist, P)
     if REPLAY_PREV_MEAN in episodes.keys(include_nested=True):
         # The predictor's own previous prediction, as the closed loop fed it (slot of j among i's neighbours).
-        K = nbr.shape[-1]
-        now = _take(nbr_f, (base + k) * N + i)  # [B,K]
-        match = now == j[:, None]
+        K = episodes.get(keys.AGENT_NEIGHBOURS).shape[-1]
+        now = _take(at.nbr, at.row(at.i))  # [B,K]
+        match = now == at.j[:, None]
         slot = match.to(torch.int8).argmax(-1)
-        rows = ((base + k) * N + i) * K + slot
+        rows = at.row(at.i) * K + slot
         replay_mean = episodes.get(REPLAY_PREV_MEAN).to(torch.float32).reshape(-1, P, 3)
         replay_valid = episodes.get(REPLAY_PREV_VALID).reshape(-1)
         prev_valid = match.any(-1) & torch.index_select(replay_valid, 0, rows)
         prev = torch.index_select(replay_mean, 0, rows)
     else:
         # Previous plan U_j^{k-1} shifted to k; i held a prediction of j only if j was its neighbour.
-        km1 = (k - 1).clamp_min(0)
-        prev = shift_plan(_take(plan_f, (base + km1) * N + j), 1)
-        prev_valid = (k > 0) & (_take(nbr_f, (base + km1) * N + i) == j[:, None]).any(-1)
-    prev_mean = torch.where(prev_valid[:, None, None], rel(prev), cv)
-
-    out = TensorDict({
-        keys.SAMPLE_INDEX: index,
-        keys.FRAME_ORIGIN: origin,
-        keys.TARGET_POS_HIST: target_hist,
-        keys.SWARM_POS_HIST: swarm,
-        keys.SWARM_MASK: swarm_mask,
-        keys.GRAPH_POS: graph_pos,
-        keys.GRAPH_VEL: graph_vel,
-        keys.GRAPH_MASK: node_ok,
-        keys.GRAPH_ADJ: adj,
-        keys.OBSTACLE_PARAMS: obstacles,
-        keys.PREV_PRED_MEAN: prev_mean,
-        keys.PREV_PRED_VALID: prev_valid,
-        keys.MSG_ORIGIN: origin.clone(),
-        keys.SENDER_PLAN: rel(target_plan),
-        keys.TARGET_PLAN: target_plan,
-    }, batch_size=[B])
-    if config.include_goal:
-        out.set(keys.CONTEXT_GOAL, rel(episodes.get(keys.SCENARIO_GOAL).to(torch.float32)[s]))
-    if generator is not None and REPLAY_PREV_MEAN not in episodes.keys(include_nested=True):
-        add_prev_pred_noise(out, config, generator)
-    return out
+        km1 = (at.k - 1).clamp_min(0)
+        prev = shift_plan(_take(at.plan, at.row(at.j, km1)), 1)
+        prev_valid = (at.k > 0) & (_take(at.nbr, at.row(at.i, km1)) == at.j[:, None]).any(-1)
+    return torch.where(prev_valid[:, None, None], at.to_frame(prev), cv), prev_valid
 
 
 def add_prev_pred_noise(

@@ -142,3 +142,48 @@ def test_citations_stay_inside_the_repository(path: Path):
         assert outside not in text, f"{path.relative_to(REPO)} cites {outside}, outside the repository"
     for cited in re.findall(r"docs/[A-Za-z0-9_-]+\.md", text):
         assert (REPO / cited).is_file(), f"{path.relative_to(REPO)} cites {cited}, which does not exist"
+
+
+def _functions_over(tree: ast.AST, limit: int) -> list[tuple[str, int]]:
+    return [(node.name, node.end_lineno - node.lineno + 1) for node in ast.walk(tree)
+            if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef) and node.end_lineno - node.lineno + 1 > limit]
+
+
+@pytest.mark.parametrize("path", SOURCES, ids=lambda p: str(p.relative_to(REPO)))
+def test_no_function_over_100_lines(path: Path):
+    long = _functions_over(ast.parse(path.read_text()), 100)
+    assert not long, f"{path.relative_to(REPO)}: {long} (name, lines); split each into its phases"
+
+
+def test_the_function_length_rule_counts_lines():
+    body = "\n".join(f"    x{n} = {n}" for n in range(100))
+    assert _functions_over(ast.parse(f"def long():\n{body}\n"), 100) == [("long", 101)]
+    assert _functions_over(ast.parse(f"def short():\n{body}\n"), 101) == []
+
+
+PLUGIN_FILES = [p for p in SOURCES if PLUGINS in p.parents]
+
+
+def _imports_of_train(tree: ast.AST) -> list[tuple[int, str]]:
+    return [(line, name) for line, name in _imports(tree) if name == "swarmcast.train" or name.startswith("swarmcast.train.")]
+
+
+@pytest.mark.parametrize("path", PLUGIN_FILES, ids=lambda p: str(p.relative_to(REPO)))
+def test_plugins_never_import_train(path: Path):
+    bad = _imports_of_train(ast.parse(path.read_text()))
+    assert not bad, f"{path.relative_to(REPO)} imports the training task at {bad}: losses live in swarmcast.nn"
+
+
+def test_the_plugin_rule_catches_a_train_import():
+    assert _imports_of_train(ast.parse("def f():\n    from swarmcast.train.task import PredictionTask\n")) == [
+        (2, "swarmcast.train.task"), (2, "swarmcast.train.task.PredictionTask")]
+
+
+def test_pyproject_lists_every_package_folder():
+    """setuptools installs only the listed packages: a folder missing there works in an editable install
+    and is absent from a wheel."""
+    listed = set(tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])
+    folders = {_module_name(init) for folder in PACKAGE_DIRS.values() for init in folder.rglob("__init__.py")}
+    assert listed == folders, f"pyproject.toml packages differ from the folders: {sorted(listed ^ folders)}"
+    mapping = tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["setuptools"]["package-dir"]
+    assert mapping == {name: folder.name for name, folder in PACKAGE_DIRS.items()}
