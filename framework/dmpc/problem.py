@@ -194,35 +194,56 @@ def _predicted_positions(mats: DMPCMatrices, pos_c: torch.Tensor, vel: torch.Ten
 def build_dmpc_qp(inputs: DMPCInputs, mats: DMPCMatrices) -> tuple[SoftQP, BuildInfo]:
     """Build all ``B`` DMPC QPs at once. Returns the centred ``SoftQP`` and :class:`BuildInfo`.
 
-    Soft rows are ordered ``[saf (K,P) | coh (K,P) | obs (M[,P])]`` and so are the slacks.
+    Soft rows are ordered ``[saf (K,P) | coh (K,P) | obs (M[,P])]`` and so are the slacks. Every
+    position is centred on the drone's own measured position (float64).
     """
-    c = mats.config
     B, P = inputs.pos.shape[0], mats.layout.horizon
-    dt, dev = torch.float64, inputs.pos.device
+    dt = torch.float64
     origin = inputs.pos.to(dt)
     zero_pos = torch.zeros_like(origin)
     vel = inputs.vel.to(dt)
-
     # Own linearisation p̄_i(τ), τ = 1..P, and the free response S_τ A0 x̂_i.
     own_plan_c = inputs.own_plan.to(dt) - origin[:, None, :]
     p_bar = _predicted_positions(mats, zero_pos, vel, own_plan_c)  # [B,P,3]
     free = (torch.cat([zero_pos, vel], -1) @ mats.A0.T).unflatten(-1, (P, 3))  # [B,P,3]
-    Phi_t = mats.Phi.unflatten(0, (P, 3))  # [P,3,54]
+    q, constant, resid = _migration_cost(inputs, mats, origin, free)
+    F_nb, g_nb = _neighbour_rows(inputs, mats, origin, p_bar, free)
+    F_obs, g_obs, k_coll = _obstacle_rows(inputs, mats, origin, p_bar, free)
+    slack_linear, slack_quadratic = _slack_weights(mats.config, B, F_nb.shape[1] // 2, F_obs.shape[1], origin)
+    qp = SoftQP(
+        Q=mats.Q.expand(B, -1, -1), q=q, G=mats.G_dyn.expand(B, -1, -1), h=mats.h_dyn.expand(B, -1),
+        F=torch.cat([F_nb, F_obs], dim=1), g=torch.cat([g_nb, g_obs], dim=1),
+        slack_linear=slack_linear, slack_quadratic=slack_quadratic,
+        A=mats.Aeq.expand(B, -1, -1), b=_equality_rhs(inputs, mats, origin),
+    )
+    return qp, BuildInfo(origin=origin, constant=constant, k_coll=k_coll, migration_offset=resid)
 
-    # --- cost -------------------------------------------------------------------------------
-    goal_c = inputs.goal.to(dt) - origin  # [B,3]
+
+def _migration_cost(inputs: DMPCInputs, mats: DMPCMatrices, origin: torch.Tensor, free: torch.Tensor
+                    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The migration term's linear cost ``q [B,54]``, its dropped constant ``[B]`` and the residual
+    ``free − reference [B,3P]`` (reference: the goal itself, or the v_des ramp towards it)."""
+    c = mats.config
+    B, P = origin.shape[0], mats.layout.horizon
+    goal_c = inputs.goal.to(origin.dtype) - origin  # [B,3]
     if c.migration == "literal":
         ref = goal_c[:, None, :].expand(B, P, 3)
     else:
         dist = goal_c.norm(dim=-1, keepdim=True).clamp_min(1e-9)
-        tau = torch.arange(1, P + 1, dtype=dt, device=dev)[None, :, None]
+        tau = torch.arange(1, P + 1, dtype=origin.dtype, device=origin.device)[None, :, None]
         ref = torch.minimum(c.v_des * tau * mats.layout.dt, dist[:, None]) * (goal_c / dist)[:, None, :]
     resid = (free - ref).flatten(-2)  # [B,3P]
-    q = 2 * c.q_mig * resid @ mats.Phi
-    constant = c.q_mig * (resid**2).sum(-1)
+    return 2 * c.q_mig * resid @ mats.Phi, c.q_mig * (resid**2).sum(-1), resid
 
-    # --- neighbour rows (safety ε, cohesion δ) -------------------------------------------------
-    K = c.n_neighbours
+
+def _neighbour_rows(inputs: DMPCInputs, mats: DMPCMatrices, origin: torch.Tensor, p_bar: torch.Tensor,
+                    free: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Linearised safety (ε) then cohesion (δ) rows against the K neighbours: ``F [B,2KP,54]``,
+    ``g [B,2KP]``; empty slots are 0 on w with h = 1 (trivially satisfied, shapes fixed)."""
+    c = mats.config
+    dt, dev = origin.dtype, origin.device
+    P = mats.layout.horizon
+    Phi_t = mats.Phi.unflatten(0, (P, 3))  # [P,3,54]
     nb_pos_c = inputs.neighbour_pos.to(dt) - origin[:, None, :]
     nb_plan_c = inputs.neighbour_plans.to(dt) - origin[:, None, None, :]
     if c.neighbour_positions == "model":
@@ -245,58 +266,64 @@ def build_dmpc_qp(inputs: DMPCInputs, mats: DMPCMatrices) -> tuple[SoftQP, Build
     g_saf = -c.r_min + (n_saf * offset).sum(-1)
     F_coh = torch.einsum("bkpa,pan->bkpn", m_coh, Phi_t)
     g_coh = c.r_coh - (m_coh * offset).sum(-1)
-    # Empty slots: 0 on w, -1 on the slack, h = 1 (trivially satisfied, keeps shapes fixed).
     F_saf = torch.where(valid[..., None], F_saf, 0.0)
     F_coh = torch.where(valid[..., None], F_coh, 0.0)
     g_saf = torch.where(valid, g_saf, 1.0)
     g_coh = torch.where(valid, g_coh, 1.0)
+    return (torch.cat([F_saf.flatten(1, 2), F_coh.flatten(1, 2)], dim=1),
+            torch.cat([g_saf.flatten(1, 2), g_coh.flatten(1, 2)], dim=1))
 
-    # --- obstacle rows ζ ---------------------------------------------------------------------
-    centre_c = inputs.obstacle_center.to(dt) - origin[:, None, :]  # [B,M,3]
-    axes = inputs.obstacle_axes.to(dt)
+
+def _obstacle_rows(inputs: DMPCInputs, mats: DMPCMatrices, origin: torch.Tensor, p_bar: torch.Tensor,
+                   free: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Obstacle rows ζ: ``F [B,M(·P),54]``, ``g`` and the 1-based step of each obstacle's row ``k_coll [B,M]``
+    (``kcoll``: one row per obstacle at its first violating step, else the closest; otherwise every step)."""
+    c = mats.config
+    B, P = origin.shape[0], mats.layout.horizon
+    dev = origin.device
+    Phi_t = mats.Phi.unflatten(0, (P, 3))  # [P,3,54]
+    centre_c = inputs.obstacle_center.to(origin.dtype) - origin[:, None, :]  # [B,M,3]
+    axes = inputs.obstacle_axes.to(origin.dtype)
     M = centre_c.shape[1]
     pts = p_bar[:, None].expand(B, M, P, 3)
     closest, sd, normal = ellipsoid_closest_point(pts, centre_c[:, :, None], axes[:, :, None])
     tau_idx = torch.arange(P, device=dev).expand(B, M, P)
-    if c.obstacle_rows == "kcoll":
-        violating = sd < c.r_min
-        first = torch.where(violating, tau_idx, P).amin(-1)
-        k_idx = torch.where(first < P, first, sd.argmin(-1))  # [B,M] 0-based
-        sel = k_idx[..., None, None].expand(B, M, 1, 3)
-        nu = normal.gather(2, sel)[:, :, 0]
-        qpt = closest.gather(2, sel)[:, :, 0]
-        free_k = free[:, None].expand(B, M, P, 3).gather(2, sel)[:, :, 0]
-        Phi_k = Phi_t[k_idx]  # [B,M,3,54]
-        F_obs = -torch.einsum("bma,bman->bmn", nu, Phi_k)
-        g_obs = -c.r_min + (nu * (free_k - qpt)).sum(-1)
-        k_coll = k_idx + 1
-    else:
+    if c.obstacle_rows != "kcoll":
         F_obs = -torch.einsum("bmpa,pan->bmpn", normal, Phi_t).flatten(1, 2)
         g_obs = (-c.r_min + (normal * (free[:, None] - closest)).sum(-1)).flatten(1, 2)
-        k_coll = tau_idx.amin(-1) + 1
+        return F_obs, g_obs, tau_idx.amin(-1) + 1
+    violating = sd < c.r_min
+    first = torch.where(violating, tau_idx, P).amin(-1)
+    k_idx = torch.where(first < P, first, sd.argmin(-1))  # [B,M] 0-based
+    sel = k_idx[..., None, None].expand(B, M, 1, 3)
+    nu = normal.gather(2, sel)[:, :, 0]
+    qpt = closest.gather(2, sel)[:, :, 0]
+    free_k = free[:, None].expand(B, M, P, 3).gather(2, sel)[:, :, 0]
+    Phi_k = Phi_t[k_idx]  # [B,M,3,54]
+    F_obs = -torch.einsum("bma,bman->bmn", nu, Phi_k)
+    g_obs = -c.r_min + (nu * (free_k - qpt)).sum(-1)
+    return F_obs, g_obs, k_idx + 1
 
-    F = torch.cat([F_saf.flatten(1, 2), F_coh.flatten(1, 2), F_obs], dim=1)
-    g = torch.cat([g_saf.flatten(1, 2), g_coh.flatten(1, 2), g_obs], dim=1)
-    n_pair = K * P
-    n_obs = F_obs.shape[1]
-    ones = torch.ones(B, 1, dtype=dt, device=dev)
+
+def _slack_weights(c: DMPCConfig, B: int, n_pair: int, n_obs: int, like: torch.Tensor
+                   ) -> tuple[torch.Tensor, torch.Tensor]:
+    """The slacks' linear and quadratic weights ``[B, 2·n_pair + n_obs]`` in the soft rows' order."""
+    ones = torch.ones(B, 1, dtype=like.dtype, device=like.device)
     slack_linear = torch.cat([c.l_saf * ones.expand(B, n_pair), c.l_coh * ones.expand(B, n_pair),
                               c.l_saf * ones.expand(B, n_obs)], dim=1)
     slack_quadratic = torch.cat([2 * c.q_saf * ones.expand(B, n_pair), 2 * c.q_coh * ones.expand(B, n_pair),
                                  2 * c.q_saf * ones.expand(B, n_obs)], dim=1)
+    return slack_linear, slack_quadratic
 
-    # --- equalities: pinned initial reference, C0..C2 continuity --------------------------------
-    rho = inputs.reference.to(dt).clone()
+
+def _equality_rhs(inputs: DMPCInputs, mats: DMPCMatrices, origin: torch.Tensor) -> torch.Tensor:
+    """``b [B, n_eq]``: the pinned initial reference (centred), zeros for the C0..C2 continuity rows."""
+    B = origin.shape[0]
+    rho = inputs.reference.to(origin.dtype).clone()
     rho[:, 0] = rho[:, 0] - origin
-    n_eq = mats.Aeq.shape[0]
-    b = torch.zeros(B, n_eq, dtype=dt, device=dev)
+    b = torch.zeros(B, mats.Aeq.shape[0], dtype=origin.dtype, device=origin.device)
     b[:, :9] = rho.reshape(B, 9)
-    qp = SoftQP(
-        Q=mats.Q.expand(B, -1, -1), q=q, G=mats.G_dyn.expand(B, -1, -1), h=mats.h_dyn.expand(B, -1),
-        F=F, g=g, slack_linear=slack_linear, slack_quadratic=slack_quadratic,
-        A=mats.Aeq.expand(B, -1, -1), b=b,
-    )
-    return qp, BuildInfo(origin=origin, constant=constant, k_coll=k_coll, migration_offset=resid)
+    return b
 
 
 def planned_terms(z: torch.Tensor, info: BuildInfo, mats: DMPCMatrices) -> torch.Tensor:
