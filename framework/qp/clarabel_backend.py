@@ -24,8 +24,15 @@ import clarabel
 import numpy as np
 import torch
 
-from swarmcast.qp._common import csc_batch, finalize, initial_status, map_status, prepare, to_numpy, validate
+from swarmcast.qp.backend import Capabilities
+from swarmcast.qp.inputs import prepare_dense
+from swarmcast.qp.results import finalize, map_status
 from swarmcast.qp.solution import QPSolution, QPStatus
+from swarmcast.qp.sparse import csc_batch, to_numpy
+from swarmcast.qp.validation import initial_status, validate
+
+CAPABILITIES = Capabilities(name="clarabel", differentiable=False, devices=("cpu",), batched=False,
+                            structured=False, duals=True, iterations=True, output_dtype="input")
 
 DirectSolveMethod = Literal["auto", "qdldl", "faer"]
 
@@ -63,9 +70,9 @@ def solve_dense(
     tolerances keep their defaults (1e-8) so that tightening ``tol`` does not make feasible problems
     look infeasible. ``AlmostSolved`` and ``InsufficientProgress`` (what Clarabel reports when it
     stalls just short of a very tight ``tol``) become ``SOLVED`` only if the residuals pass
-    ``residual_tol`` (see :func:`swarmcast.qp._common.finalize`).
+    ``residual_tol`` (see :func:`swarmcast.qp.results.finalize`).
     """
-    Q, q, G, h, A, b = prepare(Q, q, G, h, A, b)
+    Q, q, G, h, A, b = prepare_dense(Q, q, G, h, A, b)
     checked = validate(Q, q, G, h, A, b)
     B, n = q.shape
     m, p = G.shape[1], A.shape[1]

@@ -1,7 +1,7 @@
 """PIQP backend: the sparse proximal interior-point solver, one CPU solve per batch sample.
 
 ``solve_dense`` converts each sample to ``scipy.sparse`` CSC (the upper triangle of ``Q``, which
-is all PIQP reads; see :func:`swarmcast.qp._common.csc_batch`), solves
+is all PIQP reads; see :func:`swarmcast.qp.sparse.csc_batch`), solves
 ``min ½xᵀQx + qᵀx  s.t.  Gx ≤ h, Ax = b`` with ``piqp.SparseSolver`` and returns a
 :class:`QPSolution` with duals in the convention ``Qx + q + Gᵀλ + Aᵀν = 0``, ``λ ≥ 0`` (PIQP's
 ``z_u`` and ``y`` are already in it). Not differentiable: ``x`` is a plain tensor on the input's
@@ -28,8 +28,15 @@ import numpy as np
 import piqp
 import torch
 
-from swarmcast.qp._common import csc_batch, finalize, initial_status, map_status, prepare, to_numpy, validate
+from swarmcast.qp.backend import Capabilities
+from swarmcast.qp.inputs import prepare_dense
+from swarmcast.qp.results import finalize, map_status
 from swarmcast.qp.solution import QPSolution, QPStatus
+from swarmcast.qp.sparse import csc_batch, to_numpy
+from swarmcast.qp.validation import initial_status, validate
+
+CAPABILITIES = Capabilities(name="piqp", differentiable=False, devices=("cpu",), batched=False, structured=False,
+                            duals=True, iterations=True, output_dtype="input")
 
 KKTSolver = Literal[
     "sparse_ldlt", "sparse_ldlt_eq_cond", "sparse_ldlt_ineq_cond", "sparse_ldlt_cond", "sparse_multistage"
@@ -62,9 +69,9 @@ def solve_dense(
 
     ``eps_abs``/``eps_rel`` are PIQP's absolute/relative primal and dual tolerances, ``max_iter``
     its iteration limit; ``residual_tol`` is the relative residual a ``SOLVED`` sample must meet
-    (see :func:`swarmcast.qp._common.finalize`).
+    (see :func:`swarmcast.qp.results.finalize`).
     """
-    Q, q, G, h, A, b = prepare(Q, q, G, h, A, b)
+    Q, q, G, h, A, b = prepare_dense(Q, q, G, h, A, b)
     checked = validate(Q, q, G, h, A, b)
     B, n = q.shape
     m, p = G.shape[1], A.shape[1]

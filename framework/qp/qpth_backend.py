@@ -5,7 +5,7 @@ settings (qpth's defaults, ``eps=1e-12, notImprovedLim=3, maxIter=20``, stop aft
 iterations on DMPC-like problems and return the starting point with only a printed warning). Around
 the call it
 
-- validates each sample (:func:`swarmcast.qp._common.validate`) and also requires a positive
+- validates each sample (:func:`swarmcast.qp.validation.validate`) and also requires a positive
   *definite* ``Q`` (qpth factorises it); a sample that fails runs as a trivial stand-in problem so
   that the rest of the batch is unaffected;
 - row-normalises ``G`` and ``h`` (raw row norms of 1–49 made qpth stop early with violations up
@@ -48,8 +48,14 @@ from collections.abc import Callable
 import torch
 from qpth.qp import QPFunction
 
-from swarmcast.qp._common import finalize, initial_status, prepare, validate
+from swarmcast.qp.backend import Capabilities
+from swarmcast.qp.inputs import prepare_dense
+from swarmcast.qp.results import finalize
 from swarmcast.qp.solution import QPSolution, QPStatus
+from swarmcast.qp.validation import initial_status, validate
+
+CAPABILITIES = Capabilities(name="qpth", differentiable=True, devices=("cpu", "cuda"), batched=True,
+                            structured=False, duals=False, iterations=False, output_dtype="input")
 
 
 def solve_dense(
@@ -71,7 +77,7 @@ def solve_dense(
     ``maxIter`` (the whole batch stops on its worst member; running far past convergence turns
     iterates NaN, so keep ``max_iter`` near 30).
     """
-    Q, q, G, h, A, b = prepare(Q, q, G, h, A, b)
+    Q, q, G, h, A, b = prepare_dense(Q, q, G, h, A, b)
     checked = validate(Q, q, G, h, A, b)
     status = initial_status(checked)
     details = dict(checked.reasons)

@@ -2,10 +2,12 @@
 
 Backends (``Backend``): ``piqp`` (sparse interior point, CPU), ``clarabel`` (robust interior point,
 CPU), ``qpth`` (batched dense PDIPM with KKT backward, CPU/GPU; always run with tuned settings) and
-``condensed`` (ours: slacks eliminated in closed form, batched torch, differentiable). Each backend
-module exposes ``solve_dense(Q, q, G, h, A, b, **options) -> QPSolution``; ``condensed`` also
-exposes ``solve_structured(SoftQP, **options)``. Modules are imported lazily so that importing
-``swarmcast.qp`` stays cheap.
+``condensed`` (ours: slacks eliminated in closed form, batched torch, differentiable). Each is a
+module that conforms to :class:`~swarmcast.qp.backend.QPBackend`: its declared ``CAPABILITIES``
+and ``solve_dense(Q, q, G, h, A, b, **options) -> QPSolution``; a ``structured`` one (``condensed``)
+also has ``solve_structured(SoftQP, **options)``. :data:`REGISTRY` imports a module on first use so
+that importing ``swarmcast.qp`` stays cheap. Shapes and dtypes are checked in
+:mod:`swarmcast.qp.inputs`.
 
 Shapes (qpth convention; an argument without the batch dim is shared across the batch):
 ``Q [B,n,n] | [n,n]``, ``q [B,n] | [n]``, ``G [B,m,n] | [m,n]``, ``h [B,m] | [m]``,
@@ -28,65 +30,39 @@ Example:
 from __future__ import annotations
 
 import dataclasses
-import importlib
 import logging
-from collections.abc import Callable
-from typing import Literal, get_args
+from collections.abc import Callable, Mapping
+from typing import Literal, cast, get_args
 
 import torch
 
+from swarmcast.qp.backend import LazyBackend, QPBackend, StructuredQPBackend
+from swarmcast.qp.inputs import check_soft, prepare_dense
 from swarmcast.qp.solution import QPSolution
 from swarmcast.qp.structured import SoftQP
 
 _log = logging.getLogger(__name__)
 Backend = Literal["piqp", "clarabel", "qpth", "condensed"]
 BACKENDS: tuple[str, ...] = get_args(Backend)
-_MODULES = {
-    "piqp": "swarmcast.qp.piqp_backend",
-    "clarabel": "swarmcast.qp.clarabel_backend",
-    "qpth": "swarmcast.qp.qpth_backend",
-    "condensed": "swarmcast.qp.condensed.solver",
+#: Every backend by name; each conforms to :class:`~swarmcast.qp.backend.QPBackend` and imports its
+#: module on first use.
+REGISTRY: Mapping[str, LazyBackend] = {
+    "piqp": LazyBackend("swarmcast.qp.piqp_backend"),
+    "clarabel": LazyBackend("swarmcast.qp.clarabel_backend"),
+    "qpth": LazyBackend("swarmcast.qp.qpth_backend"),
+    "condensed": LazyBackend("swarmcast.qp.condensed.solver"),
 }
 
 
-def _backend_module(backend: str):
-    if backend not in _MODULES:
-        raise ValueError(f"unknown QP backend {backend!r}; choose one of {list(BACKENDS)}")
-    return importlib.import_module(_MODULES[backend])
+def get_backend(backend: str) -> QPBackend:
+    """The backend module registered as ``backend`` (``ValueError`` listing the names if there is none).
 
-
-def broadcast_dense(
-    Q: torch.Tensor,
-    q: torch.Tensor,
-    G: torch.Tensor,
-    h: torch.Tensor,
-    A: torch.Tensor | None,
-    b: torch.Tensor | None,
-) -> tuple[torch.Tensor, ...]:
-    """Give every argument the batch dimension (expanded views, no copies); empty A/b if None.
-
-    An argument with one dimension fewer than its batched form (``Q [n,n]``, ``q [n]``, ...) is
-    shared across the batch, and so is a batched argument of batch size 1. Any other number of
-    dimensions, or two different batch sizes, raises ``ValueError`` naming the argument.
+    >>> get_backend("clarabel").CAPABILITIES.differentiable
+    False
     """
-    if A is None or b is None:
-        A, b = q.new_zeros(0, q.shape[-1]), q.new_zeros(0)
-    args = {"Q": (Q, 3), "q": (q, 2), "G": (G, 3), "h": (h, 2), "A": (A, 3), "b": (b, 2)}
-    batch, batch_of = 1, "q"
-    for name, (t, nd) in args.items():
-        if t.dim() not in (nd - 1, nd):
-            raise ValueError(f"QP argument {name} has shape {tuple(t.shape)}: expected {nd} dimensions "
-                             f"(batched) or {nd - 1} (shared across the batch)")
-        if t.dim() == nd and t.shape[0] != 1:
-            if batch != 1 and t.shape[0] != batch:
-                raise ValueError(f"QP argument {name} has batch size {t.shape[0]} but {batch_of} has {batch}")
-            batch, batch_of = int(t.shape[0]), name
-
-    def lift(t: torch.Tensor, nd: int) -> torch.Tensor:
-        core = t.shape[1:] if t.dim() == nd else t.shape
-        return t.expand(batch, *core) if t.dim() == nd else t.unsqueeze(0).expand(batch, *core)
-
-    return tuple(lift(t, nd) for t, nd in args.values())
+    if backend not in REGISTRY:
+        raise ValueError(f"unknown QP backend {backend!r}; choose one of {list(BACKENDS)}")
+    return REGISTRY[backend].load()
 
 
 def solve(
@@ -106,10 +82,8 @@ def solve(
     non-symmetric ``Q``) becomes its :class:`QPStatus` on every backend. A batch of size 0 returns an
     empty :class:`QPSolution` (every field with batch dimension 0) without calling the backend.
     """
-    module = _backend_module(backend)
-    Q, q, G, h, A, b = broadcast_dense(Q, q, G, h, A, b)
-    _check_dense_shapes(Q, q, G, h, A, b)
-    _check_dtypes(Q, q, G, h, A, b)
+    module = get_backend(backend)
+    Q, q, G, h, A, b = prepare_dense(Q, q, G, h, A, b)
     if q.shape[0] == 0:
         return empty_solution(q, G, A)
     return split_when_out_of_memory(lambda *t: module.solve_dense(*t, **options), Q, q, G, h, A, b)
@@ -126,12 +100,18 @@ def empty_solution(q: torch.Tensor, G: torch.Tensor, A: torch.Tensor) -> QPSolut
 
 
 def solve_soft(qp: SoftQP, backend: Backend = "piqp", **options: object) -> QPSolution:
-    """Solve a structured :class:`SoftQP`; ``x`` is ``z = [w; s]`` as in :meth:`SoftQP.to_dense`."""
-    module = _backend_module(backend)
+    """Solve a structured :class:`SoftQP`; ``x`` is ``z = [w; s]`` as in :meth:`SoftQP.to_dense`.
+
+    A backend that declares ``structured`` gets the :class:`SoftQP` itself, any other its dense form.
+    Shapes and dtypes are checked first (:func:`swarmcast.qp.inputs.check_soft`).
+    """
+    module = get_backend(backend)
+    check_soft(qp)
     fields = [f.name for f in dataclasses.fields(SoftQP)]
-    if hasattr(module, "solve_structured"):
+    if module.CAPABILITIES.structured:
+        structured = cast(StructuredQPBackend, module)
         return split_when_out_of_memory(
-            lambda *t: module.solve_structured(SoftQP(**dict(zip(fields, t, strict=True))), **options),
+            lambda *t: structured.solve_structured(SoftQP(**dict(zip(fields, t, strict=True))), **options),
             *(getattr(qp, name) for name in fields))
     return split_when_out_of_memory(lambda *t: module.solve_dense(*t, **options), *qp.to_dense())
 
@@ -177,23 +157,3 @@ def concatenate_solutions(first: QPSolution, second: QPSolution) -> QPSolution:
             joined[field.name] = a
     return QPSolution(**joined)
 
-
-def _check_dense_shapes(Q, q, G, h, A, b) -> None:
-    B, n = q.shape
-    expected = {"Q": (Q, (B, n, n)), "G": (G, (B, G.shape[1], n)), "h": (h, (B, G.shape[1])),
-                "A": (A, (B, A.shape[1], n)), "b": (b, (B, A.shape[1]))}
-    for name, (t, shape) in expected.items():
-        if tuple(t.shape) != shape:
-            raise ValueError(f"QP argument {name} has shape {tuple(t.shape)}, expected {shape} "
-                             f"(batch {B}, {n} variables); see swarmcast.qp.solve's docstring")
-
-
-def _check_dtypes(Q, q, G, h, A, b) -> None:
-    """Every argument floating point and of ``q``'s dtype (``ValueError`` naming the first that is not)."""
-    for name, t in {"q": q, "Q": Q, "G": G, "h": h, "A": A, "b": b}.items():
-        if not t.is_floating_point():
-            raise ValueError(f"QP argument {name} has dtype {t.dtype}: QP data must be floating point (float64 "
-                             "recommended; convert with .double())")
-        if t.dtype != q.dtype:
-            raise ValueError(f"QP argument {name} has dtype {t.dtype} but q has {q.dtype}; give every argument "
-                             "the same floating dtype (e.g. .double() on all of them)")

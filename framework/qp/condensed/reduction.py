@@ -24,10 +24,10 @@ from swarmcast.qp.condensed.system import (
 )
 from swarmcast.qp.solution import QPStatus
 from swarmcast.qp.structured import SoftQP
+from swarmcast.qp.validation import PSD_TOL
 
-#: Relative tolerance of the symmetry check on ``Q`` (as ``swarmcast.qp._common.PSD_TOL``, which the other
-#: backends use; not imported, so the condensed solver does not pull in scipy).
-SYMMETRY_TOL = 1e-9
+#: Relative tolerance of the symmetry check on ``Q``: the one the other backends use.
+SYMMETRY_TOL = PSD_TOL
 
 
 def _is_shared(t: Tensor) -> bool:

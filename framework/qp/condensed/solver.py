@@ -41,86 +41,24 @@ from typing import Any, Literal
 
 import torch
 
+from swarmcast.qp.backend import Capabilities
 from swarmcast.qp.condensed.adjoint import dense_gradients, kkt_adjoint, structured_gradients
 from swarmcast.qp.condensed.detect import DenseStructure, detect_structure, from_dense
+from swarmcast.qp.condensed.interior_point import IPMResult, interior_point, merit
+from swarmcast.qp.condensed.options import CondensedOptions
 from swarmcast.qp.condensed.reduction import reduce_softqp
-from swarmcast.qp.condensed.system import (
-    ReducedSystem,
-    amax,
-    batched_mv,
-    batched_rmv,
-    eliminate,
-    kkt_residuals,
-    polish,
-    where_rows,
-)
+from swarmcast.qp.condensed.system import ReducedSystem, amax, batched_mv, batched_rmv, polish, where_rows
+from swarmcast.qp.inputs import check_soft, prepare_dense
 from swarmcast.qp.residuals import dual_residual, objective, primal_residual
 from swarmcast.qp.solution import QPSolution, QPStatus
 from swarmcast.qp.structured import SoftQP
 
-__all__ = ["CondensedOptions", "from_dense", "solve_dense", "solve_structured"]
+__all__ = ["CAPABILITIES", "CondensedOptions", "from_dense", "solve_dense", "solve_structured"]
 
 Tensor = torch.Tensor
 _F64 = torch.float64
-
-
-@dataclasses.dataclass(frozen=True)
-class CondensedOptions:
-    """Solver settings (the keyword options of :func:`solve_structured` and :func:`solve_dense`).
-
-    - ``tol``: a sample is solved when its scaled primal and dual residuals and relative gap are
-      below ``tol`` (residuals over ``1 + ‖h‖∞`` and ``1 + max(‖q‖∞, ‖c₁‖∞)`` of the scaled problem).
-    - ``max_iter``: fixed iteration budget; samples still running then get ``MAX_ITER``.
-    - ``check_every``: every so many iterations stop the whole batch if every sample is done (one
-      host synchronisation); 0 always runs ``max_iter`` iterations.
-    - ``step_fraction``: fraction of the step to the boundary of the positive orthant.
-    - ``compact_fraction``: at a check, continue on the running samples only once they are at most
-      this fraction of the current batch (gathers their data; 0 never compacts).
-    - ``stall_window``: a sample whose merit (once below 1e-6) has not improved for this many
-      iterations stops; rounding then dominates and its best iterate goes to the polish.
-    - ``polish``: finish with an exact solve on the active set (accepted per sample if it validates).
-    - ``polish_at``: merit at which the interior point stops to polish; samples whose polish is
-      rejected resume the interior point down to ``tol`` and are polished again.
-    - ``chunk_size``: solve the batch in chunks of this many samples (0: all at once; ``None``:
-      96 per torch thread, which keeps one chunk's rows and vectors in cache).
-    - ``regularisation``: added to the Newton matrix diagonal (does not move the solution).
-    - ``infeasible_tol``: tolerance of the Farkas certificate for infeasible hard rows.
-    - ``rank_tol``: relative pivot below which the equalities count as rank-deficient.
-    - ``backward_damping``: ``δ`` in ``D = λ / (t + δ)`` of the backward's complementarity block.
-    """
-
-    tol: float = 1e-9
-    max_iter: int = 40
-    check_every: int = 5
-    step_fraction: float = 0.99
-    stall_window: int = 5
-    compact_fraction: float = 0.7
-    polish: bool = True
-    polish_at: float = 1e-7
-    chunk_size: int | None = None
-    regularisation: float = 1e-10
-    infeasible_tol: float = 1e-9
-    rank_tol: float = 1e-10
-    backward_damping: float = 1e-8
-
-
-@dataclasses.dataclass
-class _IPMResult:
-    """Best iterate of the interior point and per-sample outcome masks (``[B]`` bool)."""
-
-    y: Tensor
-    s: Tensor
-    T: Tensor
-    L: Tensor
-    converged: Tensor
-    infeasible: Tensor
-    failed: Tensor
-    stalled: Tensor
-    iterations: Tensor
-    kappa: Tensor
-    hscale: Tensor
-    qscale: Tensor
-
+CAPABILITIES = Capabilities(name="condensed", differentiable=True, devices=("cpu", "cuda"), batched=True,
+                            structured=True, duals=True, iterations=True, output_dtype="float64")
 
 @dataclasses.dataclass
 class _Core:
@@ -141,167 +79,6 @@ class _Core:
     polished: Tensor
 
 
-def _interior_point(
-    sys: ReducedSystem, status: Tensor, opts: CondensedOptions, tol: float, max_iter: int,
-    start: tuple[Tensor, Tensor, Tensor, Tensor] | None = None,
-) -> _IPMResult:
-    """Mehrotra predictor–corrector on the reduced, row-scaled problem (``w`` eliminated to ``y``).
-
-    Variables: ``y [B,k]``, slacks ``s [B,ms]``, and for the rows ``[hard; soft; s ≥ 0]``
-    (``m = mh + 2ms``) the row slacks ``T [B,m]`` and multipliers ``L [B,m]``. Row products are
-    cached and updated with the step (``G'y``, ``F'y``, ``G'ᵀλ``, ``F'ᵀλ``), so an iteration reads
-    the per-sample rows only for the Gram product and the two eliminations. At each check the
-    samples still running are compacted into a smaller batch once they are few enough.
-    """
-    B, mh, ms = sys.batch, sys.hard.m, sys.soft.m
-    m = mh + 2 * ms
-    S1, S2 = slice(mh, mh + ms), slice(mh + ms, m)
-    dev = sys.qN.device
-    reg, eta, m_ = opts.regularisation, opts.step_fraction, max(m, 1)
-
-    # Starting point (CVXOPT's): minimise ½yᵀQy + qᵀy + c(s) + ½κ‖a(y,s) - h‖², i.e. one elimination
-    # with D = κ from (y, s, λ) = 0; κ puts the initial multipliers on the scale of the costs.
-    kap = torch.maximum(amax(sys.qN), amax(sys.c1s)).clamp_min(1.0)
-    kc = kap[:, None]
-    hfull = sys.rhs
-    zero = torch.zeros(B, m, dtype=_F64, device=dev)
-    if start is None:
-        st = eliminate(sys, sys.factor(kc.expand(B, m), reg), -hfull, zero, sys.qN, sys.c1s)
-        y, s = st.dy, st.ds
-        # Caches updated with every step instead of re-reading the rows: AR = a(y,s) - h, GL = G'ᵀλ_h + F'ᵀλ₁.
-        AR = st.da - hfull
-        T, L = -AR, AR * kc
-        if m:
-            for X, unit in ((T, torch.ones_like(kc)), (L, kc)):
-                lo = (X / unit).amin(-1, keepdim=True)
-                X.add_(torch.where(lo < 1e-8, 1.0 - lo, 0.0) * unit)
-    else:  # warm start from an interior iterate (T, L > 0)
-        y, s, T, L = (t.clone() for t in start)
-        AR = sys.rows(y, s) - hfull
-    GL = sys.hard.rmv(L[:, :mh]) + sys.soft.rmv(L[:, S1])
-
-    hscale_full = 1.0 + torch.maximum(amax(sys.hh), amax(sys.gg))
-    qscale_full = 1.0 + torch.maximum(amax(sys.qN), amax(sys.c1s))
-    converged, infeasible, failed, stalled = (torch.zeros(B, dtype=torch.bool, device=dev) for _ in range(4))
-    iters = torch.zeros(B, dtype=torch.int64, device=dev)
-    out = [y.clone(), s.clone(), T.clone(), L.clone()]  # best iterate of every sample
-    idx = torch.arange(B, device=dev)  # the samples in the current (compacted) batch
-    cur, hscale, qscale = sys, hscale_full, qscale_full
-    active = status < 0
-    best = [y, s, T, L]
-    phi_best = torch.full((B,), float("inf"), dtype=_F64, device=dev)
-    it_best = torch.zeros(B, dtype=torch.int64, device=dev)
-
-    def max_step(dT: Tensor, dL: Tensor) -> Tensor:
-        # Largest α with T + α dT ≥ 0 and L + α dL ≥ 0 is 1 / max(-dT/T, -dL/L).
-        if not m:
-            return torch.zeros(dT.shape[0], dtype=_F64, device=dev)
-        return -torch.minimum((dT / T).amin(-1), (dL / L).amin(-1))
-
-    for it in range(max_iter + 1):
-        qN, c1, c2 = cur.qN, cur.c1s, cur.c2s
-        L1 = L[:, S1]
-        r = AR + T
-        Qy = cur.qmv(y)
-        ry = Qy + qN + GL
-        rs = torch.addcmul(c1, c2, s).sub_(L1).sub_(L[:, S2])
-        TL = T * L
-        gap = TL.sum(-1)
-        # Gap relative to the size of the objective's terms: the reduced objective drops a constant and
-        # can pass through 0, which would make |objective| a useless scale.
-        cost = ((0.5 * (y * Qy).sum(-1)).add_((qN * y).sum(-1).abs_()).add_((c1 * s).sum(-1).abs_())
-                .add_(0.5 * (c2 * s * s).sum(-1)).clamp_min_(1.0))
-        phi = torch.maximum(torch.maximum(amax(r) / hscale, torch.maximum(amax(ry), amax(rs)) / qscale),
-                            gap / cost)
-        better = active & (phi < phi_best)
-        best = [where_rows(better, a, b) for a, b in zip((y, s, T, L), best, strict=True)]
-        phi_best = torch.where(better, phi, phi_best)
-        it_best = torch.where(better, it, it_best)
-        done = active & (phi <= tol)
-        checkpoint = bool(opts.check_every) and it % opts.check_every == 0 and it > 0
-        if checkpoint or it == max_iter or not opts.check_every:
-            # Farkas certificate for the hard rows: λ ≥ 0 with G'ᵀλ ≈ 0 and h'ᵀλ < 0 (soft rows can always
-            # be met by their slack, so only hard multipliers diverge on an infeasible problem).
-            Lh = L[:, :mh]
-            lnorm = amax(Lh).clamp_min(1e-300)
-            cert = (active & ~done & (amax(cur.hard.rmv(Lh)) <= opts.infeasible_tol * lnorm)
-                    & (-(cur.hh * Lh).sum(-1) > 1e3 * opts.infeasible_tol * lnorm * hscale))
-        else:
-            cert = torch.zeros_like(active)
-        # Stalling only matters near the float64 floor; early on, slow phases are normal.
-        stall = active & ~done & (phi_best <= 1e-6) & (it - it_best >= opts.stall_window)
-        converged[idx] |= done
-        infeasible[idx] |= cert
-        stalled[idx] |= stall
-        active = active & ~(done | cert | stall)
-        if it == max_iter:
-            break
-        if checkpoint:
-            n_active = int(active.sum())
-            if n_active == 0:
-                break
-            if n_active <= opts.compact_fraction * len(idx):
-                for buf, b in zip(out, best, strict=True):
-                    buf[idx] = b
-                keep = torch.nonzero(active).flatten()
-                idx, cur = idx[keep], cur.subset(keep)
-                y, s, T, L, AR, GL = (t[keep] for t in (y, s, T, L, AR, GL))
-                best = [b[keep] for b in best]
-                hscale, qscale = hscale[keep], qscale[keep]
-                phi_best, it_best, active = phi_best[keep], it_best[keep], active[keep]
-                r, ry, rs, TL, gap = r[keep], ry[keep], rs[keep], TL[keep], gap[keep]
-
-        D = L / T
-        fac = cur.factor(D, reg)
-        mu = gap / m_
-        Dr = D * r
-        # Predictor (affine scaling), then Mehrotra's corrector with the same factorisation.
-        st = eliminate(cur, fac, r, L, ry, rs, Dr)
-        dT = (r + st.da).neg_()
-        dL = torch.addcmul(L, D, dT).neg_()
-        a_aff = (1.0 / max_step(dT, dL).clamp_min(1.0))[:, None]
-        mu_aff = (torch.addcmul(T, a_aff, dT).mul_(torch.addcmul(L, a_aff, dL))).sum(-1) / m_
-        sigma = (mu_aff / mu.clamp_min(1e-300)).clamp(0.0, 1.0) ** 3
-        rc_t = TL.addcmul_(dT, dL).sub_((sigma * mu)[:, None]).div_(T)
-        st = eliminate(cur, fac, r, rc_t, ry, rs, Dr)
-        dT = (r + st.da).neg_()
-        dL = torch.addcmul(rc_t, D, dT).neg_()
-        alpha = eta / max_step(dT, dL).clamp_min(eta)
-
-        bad = active & ((fac.info != 0) | ~torch.isfinite(alpha))
-        failed[idx] |= bad
-        active = active & ~bad
-        # Frozen samples take a zero step. A failed one may carry NaN from here on, confined to its own
-        # rows of every batched kernel; its best iterate (kept above) is what it returns.
-        a = torch.where(active, alpha, 0.0)[:, None]
-        dGL = st.dual_products(cur, fac, dL[:, :mh])
-        y = y.addcmul(a, st.dy)
-        s = s.addcmul(a, st.ds)
-        T = T.addcmul(a, dT)
-        L = L.addcmul(a, dL)
-        AR = AR.addcmul(a, st.da)
-        GL = GL.addcmul(a, dGL)
-        iters[idx] += active.to(torch.int64)
-
-    for buf, b in zip(out, best, strict=True):
-        buf[idx] = b
-    return _IPMResult(y=out[0], s=out[1], T=out[2], L=out[3], converged=converged, infeasible=infeasible,
-                      failed=failed, stalled=stalled, iterations=iters,
-                      kappa=torch.maximum(amax(sys.qN), amax(sys.c1s)).clamp_min(1.0),
-                      hscale=hscale_full, qscale=qscale_full)
-
-
-def _merit(sys: ReducedSystem, y: Tensor, s: Tensor, T: Tensor, L: Tensor, hscale: Tensor, qscale: Tensor
-           ) -> Tensor:
-    """``[B]`` exact ``max(‖a - h + t‖∞ / hs, max(‖r_y‖∞, ‖r_s‖∞) / qs, tᵀλ / cost)`` at an iterate."""
-    ry, rs, ar = kkt_residuals(sys, y, s, L)
-    Qy = sys.qmv(y)
-    cost = (0.5 * (y * Qy).sum(-1) + (sys.qN * y).sum(-1).abs() + (sys.c1s * s).sum(-1).abs()
-            + 0.5 * (sys.c2s * s * s).sum(-1)).clamp_min(1.0)
-    return torch.maximum(torch.maximum(amax(ar + T) / hscale, torch.maximum(amax(ry), amax(rs)) / qscale),
-                         (T * L).sum(-1) / cost)
-
-
 _STATUS_WHY = {
     QPStatus.MAX_ITER: "iteration limit reached before the tolerances were met",
     QPStatus.INFEASIBLE: "hard constraints infeasible (Farkas certificate from diverging multipliers)",
@@ -310,7 +87,7 @@ _STATUS_WHY = {
 
 
 def _polish_into(
-    sys: ReducedSystem, ipm: _IPMResult, rows: Tensor, y: Tensor, s: Tensor, T: Tensor, L: Tensor,
+    sys: ReducedSystem, ipm: IPMResult, rows: Tensor, y: Tensor, s: Tensor, T: Tensor, L: Tensor,
     polished: Tensor, opts: CondensedOptions,
 ) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
     """Polish the samples ``rows [B]`` (bool) and keep the accepted ones."""
@@ -323,7 +100,7 @@ def _polish_into(
 
 def _solve_reduced(
     sys: ReducedSystem, status: Tensor, opts: CondensedOptions
-) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor, _IPMResult]:
+) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor, IPMResult]:
     """Interior point to ``polish_at``, polish, resume the rejected samples to ``tol``, polish again.
 
     Returns the scaled ``y, s, T, L``, the ``[B]`` polished flags and the interior-point record.
@@ -331,7 +108,7 @@ def _solve_reduced(
     undecided = status < 0
     # Stop the interior point at polish_at, polish, and resume only the samples whose polish failed.
     early = opts.polish and opts.polish_at > opts.tol
-    ipm = _interior_point(sys, status, opts, opts.polish_at if early else opts.tol, opts.max_iter)
+    ipm = interior_point(sys, status, opts, opts.polish_at if early else opts.tol, opts.max_iter)
     y, s_sc, T, L = ipm.y, ipm.s, ipm.T, ipm.L
     polished = torch.zeros_like(undecided)
     if opts.polish:
@@ -341,7 +118,7 @@ def _solve_reduced(
         left = opts.max_iter - int(ipm.iterations[rows].max()) if len(rows) else 0
         if early and left > 0:
             sub = sys.subset(rows)
-            ipm2 = _interior_point(sub, status[rows], opts, opts.tol, left,
+            ipm2 = interior_point(sub, status[rows], opts, opts.tol, left,
                                    start=(y[rows], s_sc[rows], T[rows], L[rows]))
             for name in ("converged", "infeasible", "failed", "stalled"):
                 getattr(ipm, name)[rows] = getattr(ipm2, name)
@@ -366,15 +143,15 @@ def _solve_core(fields: tuple[Tensor, ...], opts: CondensedOptions) -> _Core:
         parts = [_solve_reduced(sys.subset(torch.arange(i, min(B, i + chunk), device=qp.q.device)),
                                 status[i : i + chunk], opts) for i in range(0, B, chunk)]
         y, s_sc, T, L, polished = (torch.cat([p[j] for p in parts]) for j in range(5))
-        ipm = _IPMResult(*(torch.cat([getattr(p[5], f.name) for p in parts])
-                           for f in dataclasses.fields(_IPMResult)))
+        ipm = IPMResult(*(torch.cat([getattr(p[5], f.name) for p in parts])
+                           for f in dataclasses.fields(IPMResult)))
     else:
         y, s_sc, T, L, polished, ipm = _solve_reduced(sys, status, opts)
 
     # The loop judged convergence on cached residuals, so every returned iterate gets an exact check
     # (a polished one was validated with unclamped multipliers, hence the margin).
-    merit = _merit(sys, y, s_sc, T, L, ipm.hscale, ipm.qscale)
-    good = torch.where(polished, merit <= 100 * opts.tol, ipm.converged & (merit <= opts.tol))
+    exact = merit(sys, y, s_sc, T, L, ipm.hscale, ipm.qscale)
+    good = torch.where(polished, exact <= 100 * opts.tol, ipm.converged & (exact <= opts.tol))
     code = status.clone()
     code[undecided & good] = int(QPStatus.SOLVED)
     code[(code < 0) & ipm.infeasible] = int(QPStatus.INFEASIBLE)
@@ -446,8 +223,10 @@ def solve_structured(qp: SoftQP, **options: Any) -> QPSolution:
     Shapes: see :class:`SoftQP`. Returns ``x = [w; s] [B, n+ms]`` (the layout of
     :meth:`SoftQP.to_dense`), ``ineq_dual [B, mh+2ms]`` ordered ``[hard; soft; s ≥ 0]``,
     ``eq_dual [B, p]``, per-sample status, iterations, dense-form residuals and objective.
-    Options: the fields of :class:`CondensedOptions`.
+    Options: the fields of :class:`CondensedOptions`. Shapes and dtypes are checked first
+    (:func:`swarmcast.qp.inputs.check_soft`).
     """
+    check_soft(qp)
     opts = _options(options)
     fields = tuple(getattr(qp, f.name).to(_F64) for f in dataclasses.fields(SoftQP))
     holder: dict[str, _Core] = {}
@@ -517,16 +296,14 @@ def solve_dense(
     """Solve ``min ½xᵀQx + qᵀx s.t. Gx ≤ h, Ax = b`` (qpth convention, batched, differentiable).
 
     Shapes: ``Q [B,nz,nz]``, ``q [B,nz]``, ``G [B,m,nz]``, ``h [B,m]``, ``A [B,p,nz]``, ``b [B,p]``
-    (unbatched arguments are broadcast as in :func:`swarmcast.qp.solve.broadcast_dense`). With
+    (unbatched arguments are broadcast and all are checked by :func:`swarmcast.qp.inputs.prepare_dense`). With
     ``structure="auto"`` slack variables are detected (:func:`from_dense`) and eliminated; with
     ``"none"``, or when none are found, every variable is a plan variable and every row is hard.
     """
     if structure not in ("auto", "none"):
         raise ValueError(f"structure must be 'auto' or 'none', got {structure!r}")
     opts = _options(options)
-    from swarmcast.qp.solve import broadcast_dense  # solve imports this module lazily
-
-    dense = tuple(t.to(_F64) for t in broadcast_dense(Q, q, G, h, A, b))
+    dense = tuple(t.to(_F64) for t in prepare_dense(Q, q, G, h, A, b))
     st = detect_structure(*(t.detach() for t in dense)) if structure == "auto" else None
     if st is None:
         st = DenseStructure.trivial(dense[1].shape[-1], dense[2].shape[-2], device=dense[1].device)
