@@ -84,18 +84,17 @@ def _hard_rows(GN: Tensor, shared: bool, p: int) -> RowBlock:
     return UnitSplitRows.from_rows(GN)
 
 
-def reduce_softqp(qp: SoftQP, rank_tol: float) -> tuple[ReducedSystem, Tensor, list[str]]:
-    """Validate a float64 SoftQP, eliminate its equalities and normalise its rows.
+def _screen(qp: SoftQP, status: Tensor, messages: list[str]) -> tuple[SoftQP, bool]:
+    """Flag the samples that cannot be solved (in ``status``/``messages``) and replace their data.
 
-    Returns the :class:`ReducedSystem`, a ``[B]`` int64 status seed (``-1``: to be solved, else the
-    :class:`QPStatus` of an invalid sample, whose data are replaced by a harmless stand-in so that
-    no NaN reaches the batched kernels) and one message per sample.
+    Checks, in order: finite data, symmetric ``Q`` (relative to ``max |Qᵢᵢ|``) and a convex
+    objective (``Q + tiny·I`` factors, slack curvatures ``≥ 0``). Returns the stand-in problem with
+    ``Q`` replaced by its symmetric part ``½(Q + Qᵀ)`` (expanded over the batch), and whether that
+    ``Q`` is one matrix shared by every sample.
     """
     Q, q, G, h, F, g = qp.Q, qp.q, qp.G, qp.h, qp.F, qp.g
     c1, c2, A, b = qp.slack_linear, qp.slack_quadratic, qp.A, qp.b
     B, n, p, dev = qp.batch, qp.n_plan, int(qp.b.shape[-1]), q.device
-    status = torch.full((B,), -1, dtype=torch.int64, device=dev)
-    messages = [""] * B
     eye_n = torch.eye(n, dtype=_F64, device=dev)
     eye_pn = torch.eye(p, n, dtype=_F64, device=dev)
 
@@ -134,6 +133,23 @@ def reduce_softqp(qp: SoftQP, rank_tol: float) -> tuple[ReducedSystem, Tensor, l
     if bool(nonconvex.any()):
         Qs, c2 = where_rows(~nonconvex, Qs.expand(B, n, n), eye_n), where_rows(~nonconvex, c2, 1.0)
         Q_shared = _is_shared(Qs)
+    return SoftQP(Q=Qs, q=q, G=G, h=h, F=F, g=g, slack_linear=c1, slack_quadratic=c2, A=A, b=b), Q_shared
+
+
+def reduce_softqp(qp: SoftQP, rank_tol: float) -> tuple[ReducedSystem, Tensor, list[str]]:
+    """Validate a float64 SoftQP, eliminate its equalities and normalise its rows.
+
+    Returns the :class:`ReducedSystem`, a ``[B]`` int64 status seed (``-1``: to be solved, else the
+    :class:`QPStatus` of an invalid sample, whose data are replaced by a harmless stand-in so that
+    no NaN reaches the batched kernels) and one message per sample.
+    """
+    B, n, p, dev = qp.batch, qp.n_plan, int(qp.b.shape[-1]), qp.q.device
+    status = torch.full((B,), -1, dtype=torch.int64, device=dev)
+    messages = [""] * B
+    eye_pn = torch.eye(p, n, dtype=_F64, device=dev)
+    screened, Q_shared = _screen(qp, status, messages)
+    Qs, q, G, h, F, g = screened.Q, screened.q, screened.G, screened.h, screened.F, screened.g
+    c1, c2, A, b = screened.slack_linear, screened.slack_quadratic, screened.A, screened.b
 
     # Equalities: Aᵀ = [Y N][R; 0]; N spans null(A) and w_p = Y R⁻ᵀ b is the least-norm point of Aw = b.
     A_shared = _is_shared(A)
