@@ -25,29 +25,22 @@ import torch
 
 from swarmcast.qp.structured import SoftQP
 from swarmcast.sim.bezier import PlanLayout, shift_plan
+from swarmcast.sim.costs import CostWeights
 from swarmcast.sim.dynamics import ModelConfig, discrete_model, prediction_matrices
 from swarmcast.sim.geometry import ellipsoid_closest_point
 
 
 @dataclasses.dataclass(frozen=True)
-class DMPCConfig:
+class DMPCConfig(CostWeights):
     """Weights, radii and bounds of the DMPC QP (paper values; docs/dmpc.md §3, §9 for the choices).
 
-    ``collision_scaling`` is Θ of the E-norm ``‖Θ⁻¹ d‖`` (downwash ellipsoid). ``dyn_samples``:
-    ``odd`` constrains samples h = 1, 3, …, 15; ``all`` h = 1..15. ``obstacle_rows``: ``kcoll`` one
-    row per obstacle at the first predicted violation; ``all_steps`` one row per obstacle and step.
+    The cost weights and radii are the fields of :class:`~swarmcast.sim.costs.CostWeights` (a
+    recipe's ``dmpc:`` section stays one flat mapping). ``collision_scaling`` is Θ of the E-norm
+    ``‖Θ⁻¹ d‖`` (downwash ellipsoid). ``dyn_samples``: ``odd`` constrains samples h = 1, 3, …, 15;
+    ``all`` h = 1..15. ``obstacle_rows``: ``kcoll`` one row per obstacle at the first predicted
+    violation; ``all_steps`` one row per obstacle and step.
     """
 
-    n_neighbours: int = 4
-    q_mig: float = 1.0
-    l_saf: float = 1e4
-    q_saf: float = 1e2
-    l_coh: float = 1e3
-    q_coh: float = 10.0
-    q_eft: float = 70.0
-    r_min: float = 0.15
-    r_coh: float = 2.5
-    collision_scaling: tuple[float, float, float] = (1.0, 1.0, 2.0)
     v_max: float = 1.5
     a_max: float = 1.0
     dyn_samples: Literal["odd", "all"] = "odd"
@@ -117,10 +110,6 @@ class BuildInfo:
     constant: torch.Tensor
     k_coll: torch.Tensor
     migration_offset: torch.Tensor | None = None
-
-
-#: The five terms of the paper's objective, in the order of :func:`planned_terms` and the metrics.
-COST_TERMS = ("migration", "effort", "safe_agent", "safe_obstacle", "cohesion")
 
 
 @dataclasses.dataclass
@@ -301,7 +290,7 @@ def build_dmpc_qp(inputs: DMPCInputs, mats: DMPCMatrices) -> tuple[SoftQP, Build
 
 def planned_terms(z: torch.Tensor, info: BuildInfo, mats: DMPCMatrices) -> torch.Tensor:
     """``[B, 5]`` float64: each objective term of Eq. (obj) at the solution ``z [B, nz]`` over the
-    QP's own horizon (:data:`COST_TERMS` order; the migration term includes the constant the QP drops,
+    QP's own horizon (:data:`~swarmcast.sim.costs.COST_NAMES` order; the migration term includes the constant the QP drops,
     so the five sum to the objective + ``info.constant``; docs/dmpc.md §5).
 
     migration ``q_mig Σ_τ ‖p(k+τ|k) − r_τ‖²`` (τ = 1..P), effort ``q_eft Σ_h ‖f̈(t_h)‖²`` (h = 0..P−1),

@@ -33,38 +33,25 @@ from tensordict import TensorDict, TensorDictBase
 
 from swarmcast.core import keys
 from swarmcast.sim.bezier import PlanLayout, evaluate
+from swarmcast.sim.costs import COST_NAMES, CostWeights
 from swarmcast.sim.geometry import ellipsoid_closest_point
 from swarmcast.sim.neighbours import nearest_neighbours
 
-#: The paper's five costs, in the order of ``("qp","planned_terms")``.
-COST_NAMES = ("migration", "effort", "safe_agent", "safe_obstacle", "cohesion")
-
-
 @dataclasses.dataclass(frozen=True)
-class MetricsConfig:
-    """Weights and radii (defaults = the paper's DMPC weights; see :class:`DMPCConfig`)."""
+class MetricsConfig(CostWeights):
+    """The cost weights and radii (:class:`~swarmcast.sim.costs.CostWeights`, defaults = the paper's
+    DMPC weights), plus the collision radius ``r_coll`` (m), the ``goal_tolerance`` (m), the step
+    ``dt`` (s) and the ``effort_substep`` (s) of the fine effort accounting."""
 
-    q_mig: float = 1.0
-    q_eft: float = 70.0
-    l_saf: float = 1e4
-    q_saf: float = 1e2
-    l_coh: float = 1e3
-    q_coh: float = 10.0
-    r_min: float = 0.15
-    r_coh: float = 2.5
     r_coll: float = 0.07
-    collision_scaling: tuple[float, float, float] = (1.0, 1.0, 2.0)
-    n_neighbours: int = 4
     goal_tolerance: float = 1.0
     dt: float = 0.2
     effort_substep: float = 0.01
 
     @staticmethod
-    def from_dmpc(dmpc_config: object, **overrides: float) -> MetricsConfig:
-        names = {f.name for f in dataclasses.fields(MetricsConfig)}
-        values = {k: v for k, v in dataclasses.asdict(dmpc_config).items() if k in names}
-        values.update(overrides)
-        return MetricsConfig(**values)
+    def from_dmpc(dmpc_config: CostWeights, **overrides: float) -> MetricsConfig:
+        """The metrics priced with a DMPC config's own cost weights (``overrides`` by name on top)."""
+        return MetricsConfig(**{**dmpc_config.weights(), **overrides})
 
 
 def _penalty(violation: torch.Tensor, linear: float, quadratic: float) -> torch.Tensor:

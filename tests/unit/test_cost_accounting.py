@@ -13,8 +13,9 @@ import torch
 from swarmcast.core import keys
 from swarmcast.dmpc.problem import DMPCConfig
 from swarmcast.sim.bezier import PlanLayout, evaluate
+from swarmcast.sim.costs import COST_NAMES
 from swarmcast.sim.dynamics import ModelConfig, discrete_model
-from swarmcast.sim.metrics import COST_NAMES, MetricsConfig, episode_metrics
+from swarmcast.sim.metrics import MetricsConfig, episode_metrics
 
 STEPS = 6
 
