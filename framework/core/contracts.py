@@ -65,8 +65,18 @@ class ContractError(TypeError):
     """A plugin breaks a written contract (the message names the rule)."""
 
 
-def _l2(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-    return ((pred - target.to(pred.dtype)) ** 2).mean()
+def l2(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+    """The paper's L2 ``mean‖Ũ − U‖²`` over every element of ``[B, P, 3]`` (``target`` taken in
+    ``pred``'s dtype); ``mask [B]`` selects samples. Plugins import it as ``swarmcast.nn.losses.l2``.
+
+    >>> float(l2(torch.zeros(2, 16, 3), torch.ones(2, 16, 3), mask=torch.tensor([True, False])))
+    1.0
+    """
+    err = (pred - target.to(pred.dtype)) ** 2
+    if mask is None:
+        return err.mean()
+    m = mask.to(err.dtype).view(-1, *([1] * (err.dim() - 1)))
+    return (err * m).sum() / (m.sum() * err[0].numel()).clamp_min(1)
 
 
 class Predictor(TensorDictModuleBase):
@@ -98,7 +108,7 @@ class Predictor(TensorDictModuleBase):
         ``batch`` holds the ground truth ``("target","plan")`` ``[b, P, 3]`` (m, world). The default
         is the paper's ``{"l2": mean‖Ũ − U‖²}``; the ``"l2"`` term is the one the KKT loss replaces.
         """
-        return {"l2": _l2(outputs.get(keys.PRED_MEAN), batch.get(keys.TARGET_PLAN))}
+        return {"l2": l2(outputs.get(keys.PRED_MEAN), batch.get(keys.TARGET_PLAN))}
 
     def calibration_residuals(self, outputs: TensorDictBase, batch: TensorDictBase) -> dict[str, torch.Tensor]:
         """Named residual tensors ``[b, ...]`` of one validation batch that :meth:`calibrate` consumes

@@ -290,8 +290,8 @@ def build_dmpc_qp(inputs: DMPCInputs, mats: DMPCMatrices) -> tuple[SoftQP, Build
 
 def planned_terms(z: torch.Tensor, info: BuildInfo, mats: DMPCMatrices) -> torch.Tensor:
     """``[B, 5]`` float64: each objective term of Eq. (obj) at the solution ``z [B, nz]`` over the
-    QP's own horizon (:data:`~swarmcast.sim.costs.COST_NAMES` order; the migration term includes the constant the QP drops,
-    so the five sum to the objective + ``info.constant``; docs/dmpc.md §5).
+    QP's own horizon (:data:`~swarmcast.sim.costs.COST_NAMES` order; the migration term includes the
+    constant the QP drops, so the five sum to the objective + ``info.constant``; docs/dmpc.md §5).
 
     migration ``q_mig Σ_τ ‖p(k+τ|k) − r_τ‖²`` (τ = 1..P), effort ``q_eft Σ_h ‖f̈(t_h)‖²`` (h = 0..P−1),
     safe-agent ``Σ l_saf ε + q_saf ε²``, safe-obstacle ``Σ l_saf ζ + q_saf ζ²``, cohesion

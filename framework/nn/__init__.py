@@ -1,4 +1,5 @@
-"""Neural building blocks shared by the learned predictor plugins (re-exports only)."""
+"""Neural building blocks shared by the learned predictor plugins (re-exports only; their training
+losses are in :mod:`swarmcast.nn.losses`)."""
 
 from swarmcast.nn.blocks import SeqDecoder, constant_velocity_offsets, flat, unflat
 from swarmcast.nn.egcn import EGCNOInteraction, EGCNOLayer, normalized_adjacency

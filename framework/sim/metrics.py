@@ -37,6 +37,7 @@ from swarmcast.sim.costs import COST_NAMES, CostWeights
 from swarmcast.sim.geometry import ellipsoid_closest_point
 from swarmcast.sim.neighbours import nearest_neighbours
 
+
 @dataclasses.dataclass(frozen=True)
 class MetricsConfig(CostWeights):
     """The cost weights and radii (:class:`~swarmcast.sim.costs.CostWeights`, defaults = the paper's

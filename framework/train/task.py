@@ -33,8 +33,8 @@ from tensordict import TensorDict, TensorDictBase
 
 from swarmcast.core import keys
 from swarmcast.core.contracts import Predictor
+from swarmcast.nn.losses import horizon_errors, kkt_loss, l2
 from swarmcast.qp.solve import Backend
-from swarmcast.train.losses import kkt_loss
 from swarmcast.train.weights import PREDICTOR_TAG, RUN_ID_TAG, CheckpointError, load_weights
 
 
@@ -131,7 +131,7 @@ class PredictionTask(L.LightningModule):
         mean = out[keys.PRED_MEAN]
         terms = dict(self.predictor.loss_terms(out, batch))
         if "l2" not in terms:
-            terms["l2"] = ((mean - target) ** 2).mean()
+            terms["l2"] = l2(mean, target)
         if not self._checked_weights:
             unknown = sorted(set(self.hparams.loss_weights or {}) - set(terms))
             if unknown:
@@ -231,7 +231,7 @@ class PredictionTask(L.LightningModule):
             return
         self.log(f"{stage}/loss", float(sums[0] / sums[2]), prog_bar=True)
         self.log(f"{stage}/l2", float(sums[1] / sums[2]))
-        mean, rmse = dist.mean(0), dist.pow(2).mean(0).sqrt()
+        mean, rmse = horizon_errors(dist)
         for h in range(mean.shape[0]):
             self.log(f"{stage}/error_step_{h + 1}", mean[h])
             self.log(f"{stage}/rmse_step_{h + 1}", rmse[h])

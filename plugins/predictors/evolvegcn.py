@@ -34,7 +34,7 @@ from swarmcast.core.contracts import Predictor
 from swarmcast.core.keys import NestedKey
 from swarmcast.nn.blocks import SeqDecoder, constant_velocity_offsets, flat, unflat
 from swarmcast.nn.egcn import EGCNOInteraction, Readout
-from swarmcast.train.losses import gaussian_nll, l2
+from swarmcast.nn.losses import gaussian_nll, l2
 
 # EG's own outputs (world frame, m): they survive inside a fusion, whose ("pred", ...) is the posterior.
 EG_MEAN: NestedKey = ("eg", "mean")  # [*B, P, 3] m, prior mean

@@ -45,7 +45,7 @@ from swarmcast.core import keys
 from swarmcast.core.contracts import FusedPredictor, MessagePredictor, Predictor, check_fusion_inputs
 from swarmcast.core.keys import NestedKey
 from swarmcast.core.registry import instantiate
-from swarmcast.train.losses import l2
+from swarmcast.nn.losses import l2
 
 PRIOR_MEAN: NestedKey = ("prior", "mean")  # [*B, P, 3] m, the prior's prediction
 PRIOR_STD: NestedKey = ("prior", "std")

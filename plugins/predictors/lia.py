@@ -31,7 +31,7 @@ from swarmcast.core import keys
 from swarmcast.core.contracts import Predictor
 from swarmcast.core.keys import NestedKey
 from swarmcast.nn.blocks import SeqDecoder, flat, set_rmse_buffer, unflat
-from swarmcast.train.losses import l2
+from swarmcast.nn.losses import l2
 
 LIA_MEAN: NestedKey = ("lia", "mean")  # [*B, P, 3] m world, LIA's own prediction (survives a fusion)
 

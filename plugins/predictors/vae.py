@@ -41,8 +41,8 @@ from swarmcast.core import keys
 from swarmcast.core.contracts import MessagePredictor, MessageSource
 from swarmcast.core.keys import NestedKey
 from swarmcast.nn.blocks import flat, unflat
+from swarmcast.nn.losses import l2, vae_kl
 from swarmcast.sim.bezier import shift_plan
-from swarmcast.train.losses import l2, vae_kl
 
 # The VAE's own keys (world frame, m; latents in units of the scaled target frame).
 VAE_MEAN: NestedKey = ("vae", "mean")  # [*B, P, 3] m, the decoded plan

@@ -20,7 +20,7 @@ Gaussian heatmaps of the ground-truth plan (σ = 1 voxel, peak 1, points outside
 to its border): the predictor renders them whenever ``("target","plan")`` is in its input (training
 and evaluation batches; never in closed loop, where the ground truth is removed) and writes them
 with both decoders' logits; its loss terms are ``l2`` and ``bce``
-(:func:`swarmcast.train.losses.ynet_bce`, × ``loss_scale``). The std is a per-step, per-axis
+(:func:`swarmcast.nn.losses.ynet_bce`, × ``loss_scale``). The std is a per-step, per-axis
 validation RMSE buffer (``rmse``, set by :meth:`YNet3D.calibrate`, as LIA)::
 
     reads   ("frame","origin") [*B,3] m world, ("target","pos_hist") [*B,H+1,3] target frame (/S_P),
@@ -55,8 +55,8 @@ from swarmcast.core import keys
 from swarmcast.core.contracts import Predictor
 from swarmcast.core.keys import NestedKey
 from swarmcast.nn.blocks import flat, set_rmse_buffer, unflat
+from swarmcast.nn.losses import l2, ynet_bce
 from swarmcast.nn.unet import UNetDecoder3d, UNetEncoder3d, pool_to, soft_argmax3d
-from swarmcast.train.losses import l2, ynet_bce
 
 # Y-Net's own keys; D, H, W = voxels along z, y, x of the box around p̂_j(k).
 YNET_MEAN: NestedKey = ("ynet", "mean")  # [*B, P, 3] m world, the soft-argmax plan

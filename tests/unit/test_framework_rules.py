@@ -1,6 +1,6 @@
 """House rules, read from the source itself: the framework never imports or names its plugins,
-imports point down the layers, no module grows past 600 lines, and documentation cites only files
-that are in the repository."""
+plugins never import ``swarmcast.train``, imports point down the layers, no module grows past 600
+lines, and documentation cites only files that are in the repository."""
 
 from __future__ import annotations
 
@@ -75,6 +75,16 @@ def test_the_framework_never_imports_a_plugin(path: Path):
     bad = [(line, name) for line, name in _imports(ast.parse(path.read_text()))
            if name == "swarmcast_plugins" or name.startswith("swarmcast_plugins.")]
     assert not bad, f"{path.relative_to(REPO)} imports plugins at {bad}: talk to them through swarmcast.core.contracts"
+
+
+PLUGIN_FILES = [p for p in SOURCES if PLUGINS in p.parents]
+
+
+@pytest.mark.parametrize("path", PLUGIN_FILES, ids=lambda p: str(p.relative_to(REPO)))
+def test_plugins_never_import_train(path: Path):
+    bad = [(line, name) for line, name in _imports(ast.parse(path.read_text()))
+           if name == "swarmcast.train" or name.startswith("swarmcast.train.")]
+    assert not bad, f"{path.relative_to(REPO)} imports swarmcast.train at {bad}: losses are in swarmcast.nn.losses"
 
 
 @pytest.mark.parametrize("path", [p for p in FRAMEWORK_FILES if p != PAPER_DATA],

@@ -13,9 +13,9 @@ import pytest
 import torch
 
 from swarmcast.core import keys
+from swarmcast.nn.losses import ynet_bce
 from swarmcast.nn.unet import UNetDecoder3d, UNetEncoder3d, soft_argmax3d
 from swarmcast.testing import tiny_samples
-from swarmcast.train.losses import ynet_bce
 from swarmcast.train.task import PredictionTask
 from swarmcast_plugins.predictors.ynet import YNET_GOAL_LOGITS, YNET_TARGET_HEATMAP, YNET_TRAJ_LOGITS, YNet3D
 

@@ -1,11 +1,15 @@
 """Training losses of the predictors (docs/predictors.md §2): L2, Gaussian NLL for the std head (mean
-detached), a variational encoder's KL term, the paper's KKT loss α‖Ũ−U‖² + β‖Ũ−U*‖², and Y-Net's heatmap BCE.
+detached), a variational encoder's KL term, the paper's KKT loss α‖Ũ−U‖² + β‖Ũ−U*‖², Y-Net's heatmap
+BCE, and the per-horizon-step errors that training logs.
 
-All but the heatmap BCE take world-frame metres; means are over every element (samples × 16 × 3).
+Plugins import their losses from here (``swarmcast.nn.losses``), never from ``swarmcast.train``.
+:func:`l2` is the one in :mod:`swarmcast.core.contracts` (the default loss term of every
+predictor), re-exported. All but the heatmap BCE take world-frame metres; means are over every
+element (samples × 16 × 3).
 
 Example:
     >>> import torch
-    >>> from swarmcast.train.losses import l2
+    >>> from swarmcast.nn.losses import l2
     >>> float(l2(torch.zeros(2, 16, 3), torch.ones(2, 16, 3)))
     1.0
 """
@@ -14,14 +18,9 @@ from __future__ import annotations
 
 import torch
 
+from swarmcast.core.contracts import l2
 
-def l2(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
-    """Mean squared error over ``[B, P, 3]``; ``mask [B]`` selects samples."""
-    err = (pred - target) ** 2
-    if mask is None:
-        return err.mean()
-    m = mask.to(err.dtype).view(-1, *([1] * (err.dim() - 1)))
-    return (err * m).sum() / (m.sum() * err[0].numel()).clamp_min(1)
+__all__ = ["gaussian_nll", "horizon_errors", "kkt_loss", "l2", "vae_kl", "ynet_bce"]
 
 
 def gaussian_nll(mean: torch.Tensor, std: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
@@ -38,7 +37,7 @@ def kkt_loss(
     pred: torch.Tensor, target: torch.Tensor, qp_plan: torch.Tensor, ok: torch.Tensor, alpha: float, beta: float
 ) -> torch.Tensor:
     """``α mean‖Ũ−U‖² + β mean‖Ũ−U*_QP‖²`` with QP-failed samples (``ok`` False) masked out of the β term."""
-    return alpha * l2(pred, target) + beta * l2(pred, qp_plan.to(pred.dtype), ok)
+    return alpha * l2(pred, target) + beta * l2(pred, qp_plan, ok)
 
 
 def ynet_bce(
@@ -55,7 +54,12 @@ def ynet_bce(
     return loss_scale * (bce(goal_logits, target) + bce(traj_logits, target))
 
 
-def horizon_errors(pred: torch.Tensor, target: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Per horizon step ``(mean Euclidean error [P], RMSE [P])`` in metres over ``[B, P, 3]``."""
-    dist = (pred - target).norm(dim=-1)
-    return dist.mean(0), dist.pow(2).mean(0).sqrt()
+def horizon_errors(distance: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per horizon step ``(mean Euclidean error [P], RMSE [P])`` in metres of the Euclidean errors
+    ``distance [B, P]`` (``‖Ũ − U‖`` per sample and step: ``(pred - target).norm(dim=-1)``).
+
+    >>> mean, rmse = horizon_errors(torch.tensor([[3.0, 0.0], [4.0, 0.0]]))
+    >>> mean.tolist(), rmse.tolist()
+    ([3.5, 0.0], [3.535533905029297, 0.0])
+    """
+    return distance.mean(0), distance.pow(2).mean(0).sqrt()
