@@ -358,31 +358,3 @@ def check_channel(cls: type, init_args: dict[str, Any] | None = None) -> None:
 
 
 CHECKS = {"predictors": check_predictor, "controllers": check_controller, "channels": check_channel}
-
-
-def _lightning_callback_base() -> type:
-    import lightning as L
-
-    return L.Callback
-
-
-class MetricsToFile(_lightning_callback_base()):
-    """Test helper: after each validation/test run (not the sanity check), write the logged metrics to
-    ``path`` as YAML on rank 0 (to compare runs, e.g. one process against several ranks)."""
-
-    def __init__(self, path: str) -> None:
-        self.path = path
-
-    def _write(self, trainer: Any) -> None:
-        import yaml
-
-        if trainer.is_global_zero and not trainer.sanity_checking:
-            metrics = {k: float(v) for k, v in trainer.callback_metrics.items()}
-            with open(self.path, "w", encoding="utf-8") as out:
-                yaml.safe_dump(metrics, out)
-
-    def on_validation_end(self, trainer: Any, pl_module: Any) -> None:
-        self._write(trainer)
-
-    def on_test_end(self, trainer: Any, pl_module: Any) -> None:
-        self._write(trainer)

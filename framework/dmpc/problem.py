@@ -390,15 +390,3 @@ def midflight_inputs(batch: int, seed: int = 0) -> DMPCInputs:
         goal=inputs.pos + direction * uniform(1.0, 18.0, batch, 1),
     )
 
-
-def midflight_dense_qps(batch: int, seed: int = 0) -> tuple[torch.Tensor, ...]:
-    """``(Q, q, G, h, A, b)``: the DMPC QPs of :func:`midflight_inputs` in the dense (qpth) form, float64
-    (n = 184 with the 130 slacks as variables, m = 356, p = 27): the DMPC family of the generic-path
-    checks and benchmarks (the others: :mod:`swarmcast.qp.families`).
-
-    >>> Q, q, G, h, A, b = midflight_dense_qps(2)
-    >>> tuple(Q.shape), tuple(G.shape), tuple(A.shape)
-    ((2, 184, 184), (2, 356, 184), (2, 27, 184))
-    """
-    qp, _ = build_dmpc_qp(midflight_inputs(batch, seed), DMPCMatrices.from_config(DMPCConfig()))
-    return tuple(t.to(torch.float64) for t in qp.to_dense())

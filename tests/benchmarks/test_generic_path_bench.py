@@ -1,5 +1,5 @@
 """The generic (dense, qpth-style) path: ``solve(..., backend="condensed")`` beside PIQP, per QP, on
-three families of different shapes (:mod:`swarmcast.qp.families`: the DMPC QP in dense form, a
+three families of different shapes (``tests/qp_families.py``: the DMPC QP in dense form, a
 bound-heavy family, qpth-style random problems), at batch 140 and 1400 for condensed and 140 for
 PIQP (it solves one QP at a time, so its per-QP time does not depend on the batch), with the largest
 error against a tight Clarabel solve on 20 QPs. One torch thread; the table printed at the end gives
@@ -11,11 +11,8 @@ import time
 import pytest
 import torch
 
-from swarmcast.dmpc.problem import midflight_dense_qps
+from qp_families import FAMILIES
 from swarmcast.qp import QPStatus, solve
-from swarmcast.qp.families import FAMILIES as QP_FAMILIES
-
-FAMILIES = {"dmpc": midflight_dense_qps, **QP_FAMILIES}
 
 RESULTS: dict[str, dict[str, float]] = {}
 

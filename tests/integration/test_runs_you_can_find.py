@@ -31,8 +31,10 @@ def work(tmp_path_factory):
 
 
 def swarmcast(work: Path, *args: str, env: dict | None = None) -> subprocess.CompletedProcess:
+    """The ``swarmcast`` command in ``work``, with tests/ on ``PYTHONPATH`` (for ``metrics_to_file``)."""
     script = Path(sys.executable).with_name("swarmcast")
-    full = dict(os.environ, OMP_NUM_THREADS="1", **(env or {}))
+    path = os.pathsep.join(p for p in (str(REPO / "tests"), os.environ.get("PYTHONPATH", "")) if p)
+    full = dict(os.environ, OMP_NUM_THREADS="1", PYTHONPATH=path, **(env or {}))
     return subprocess.run([str(script), *args], cwd=work, capture_output=True, text=True, timeout=600, env=full)
 
 
@@ -86,7 +88,7 @@ def test_two_ddp_ranks_log_the_validation_metrics_of_one(work: Path):
                          "--trainer.limit_val_batches", "1.0", "--trainer.logger", "false",
                          # z = μ: a sampled message would draw different noise on each rank
                          "--model.predictor.init_args.deterministic_message", "true",
-                         "--trainer.callbacks+=swarmcast.testing.MetricsToFile",
+                         "--trainer.callbacks+=metrics_to_file.MetricsToFile",
                          f"--trainer.callbacks.init_args.path={out}")
         assert done.returncode == 0, done.stderr[-3000:]
         results[devices] = yaml.safe_load(out.read_text())

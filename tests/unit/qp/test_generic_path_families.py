@@ -1,15 +1,12 @@
 """The generic (dense, qpth-style) path of the condensed solver against Clarabel on each QP family
-of :mod:`swarmcast.qp.families`: where Clarabel is sure (SOLVED at tight tolerances), condensed is
+of ``tests/qp_families.py``: where Clarabel is sure (SOLVED at tight tolerances), condensed is
 SOLVED with the same solution within 1e-6."""
 
 import pytest
 import torch
 
-from swarmcast.dmpc.problem import midflight_dense_qps
+from qp_families import FAMILIES
 from swarmcast.qp import QPStatus, solve
-from swarmcast.qp.families import FAMILIES as QP_FAMILIES
-
-FAMILIES = {"dmpc": midflight_dense_qps, **QP_FAMILIES}
 
 TIGHT = {"tol": 1e-11}
 

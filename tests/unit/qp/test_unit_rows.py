@@ -6,10 +6,10 @@ import pytest
 import torch
 
 import swarmcast.qp.condensed.reduction as reduction
+from qp_families import bounds
 from swarmcast.qp import QPStatus, solve
 from swarmcast.qp.condensed.detect import DenseStructure
 from swarmcast.qp.condensed.system import RowBlock, UnitSplitRows
-from swarmcast.qp.families import bounds
 
 F64 = torch.float64
 

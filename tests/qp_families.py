@@ -1,7 +1,7 @@
 """Dense (qpth-style) QP families of different shapes for checking and timing the generic solve path
-(``solve(Q, q, G, h, A, b, backend=...)``): a bound-heavy family and random feasible problems built
-the way qpth's own tests build theirs. The third family of the benchmarks, the DMPC QP in its dense
-form, is :func:`swarmcast.dmpc.problem.midflight_dense_qps` (it needs the DMPC builder, a layer above).
+(``solve(Q, q, G, h, A, b, backend=...)``): the DMPC QP in its dense form, a bound-heavy family and
+random feasible problems built the way qpth's own tests build theirs. A test helper (tests/unit/qp and
+tests/benchmarks import it as ``qp_families``: tests/conftest.py puts tests/ on ``sys.path``).
 
 Every family returns ``(Q, q, G, h, A, b)`` float64 with batch first: ``Q [B,n,n]`` symmetric
 positive definite, ``q [B,n]``, ``G [B,m,n]``, ``h [B,m]``, ``A [B,p,n]``, ``b [B,p]``; every sample is
@@ -10,12 +10,13 @@ feasible by construction. Deterministic in ``seed``.
 ========== ==== ===== ==== ==================================================================
 family       n    m    p   shape
 ========== ==== ===== ==== ==================================================================
+dmpc        184   356   27  the DMPC QP of a mid-flight drone, its 130 slacks as variables
 bounds       60   140    0  box bounds on every variable (120 rows) plus 20 dense rows
 qpth         50    40   10  ``Q = LLᵀ + 10⁻³I``, dense ``G``, ``A``; ``h = Gz₀ + s₀``, ``b = Az₀``
 ========== ==== ===== ==== ==================================================================
 
 Example:
-    >>> from swarmcast.qp.families import FAMILIES
+    >>> from qp_families import FAMILIES
     >>> Q, q, G, h, A, b = FAMILIES["bounds"](batch=3)
     >>> tuple(Q.shape), tuple(G.shape), tuple(A.shape)
     ((3, 60, 60), (3, 140, 60), (3, 0, 60))
@@ -26,6 +27,8 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import torch
+
+from swarmcast.dmpc.problem import DMPCConfig, DMPCMatrices, build_dmpc_qp, midflight_inputs
 
 F64 = torch.float64
 Dense = tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]
@@ -65,4 +68,16 @@ def qpth(batch: int, seed: int = 0, n: int = 50, m: int = 40, p: int = 10) -> De
     return Q, q, G, h, A, b
 
 
-FAMILIES: dict[str, Callable[..., Dense]] = {"bounds": bounds, "qpth": qpth}
+def midflight_dense_qps(batch: int, seed: int = 0) -> Dense:
+    """The DMPC QPs of :func:`swarmcast.dmpc.problem.midflight_inputs` in the dense (qpth) form
+    (n = 184 with the 130 slacks as variables, m = 356, p = 27).
+
+    >>> Q, q, G, h, A, b = midflight_dense_qps(2)
+    >>> tuple(Q.shape), tuple(G.shape), tuple(A.shape)
+    ((2, 184, 184), (2, 356, 184), (2, 27, 184))
+    """
+    qp, _ = build_dmpc_qp(midflight_inputs(batch, seed), DMPCMatrices.from_config(DMPCConfig()))
+    return tuple(t.to(F64) for t in qp.to_dense())
+
+
+FAMILIES: dict[str, Callable[..., Dense]] = {"dmpc": midflight_dense_qps, "bounds": bounds, "qpth": qpth}
