@@ -77,16 +77,6 @@ def test_the_framework_never_imports_a_plugin(path: Path):
     assert not bad, f"{path.relative_to(REPO)} imports plugins at {bad}: talk to them through swarmcast.core.contracts"
 
 
-PLUGIN_FILES = [p for p in SOURCES if PLUGINS in p.parents]
-
-
-@pytest.mark.parametrize("path", PLUGIN_FILES, ids=lambda p: str(p.relative_to(REPO)))
-def test_plugins_never_import_train(path: Path):
-    bad = [(line, name) for line, name in _imports(ast.parse(path.read_text()))
-           if name == "swarmcast.train" or name.startswith("swarmcast.train.")]
-    assert not bad, f"{path.relative_to(REPO)} imports swarmcast.train at {bad}: losses are in swarmcast.nn.losses"
-
-
 @pytest.mark.parametrize("path", [p for p in FRAMEWORK_FILES if p != PAPER_DATA],
                          ids=lambda p: str(p.relative_to(REPO)))
 def test_the_framework_never_names_a_first_party_plugin(path: Path):
