@@ -246,7 +246,7 @@ def check_fusion(cls: type, init_args: dict[str, Any] | None = None) -> None:
 
 
 def _run_closed_loop(predictor: Predictor, name: str, steps: int = 3) -> None:
-    from swarmcast.eval.closed_loop import PRED_FALLBACK, ClosedLoopPredictor
+    from swarmcast.predictors.closed_loop_predictor import PRED_FALLBACK, ClosedLoopPredictor
     from swarmcast.sim.rollout import build_controller, build_transforms, make_env, make_policy, run_episodes
 
     wrapped = ClosedLoopPredictor(predictor.eval(), _contract_features())

@@ -78,7 +78,7 @@ class Predictor(TensorDictModuleBase):
     (e.g. ``("eg", "mean")``), so that they survive inside a fusion.
 
     The batch ``[*B]`` is ``[B]`` samples in training; in the closed loop either per-sample
-    features (through :class:`swarmcast.eval.closed_loop.ClosedLoopPredictor`) or, when every
+    features (through :class:`swarmcast.predictors.closed_loop_predictor.ClosedLoopPredictor`) or, when every
     ``in_key`` is an env key, the env's neighbour slots ``[S, N, K]``.
     """
 

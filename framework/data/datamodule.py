@@ -363,7 +363,7 @@ class PredictionDataModule(L.LightningDataModule):
     def replay_previous_predictions(self, replay: Any, splits: tuple[str, ...] = ("train", "val")) -> None:
         """Replace the ``("prev_pred", ·)`` inputs of ``splits`` by a predictor's own previous
         predictions. ``replay(episodes) -> TensorDict`` computes them for a subset of episodes
-        (``("replay","prev_mean"|"prev_valid")``, e.g. :func:`swarmcast.eval.replay.replay_previous_predictions`
+        (``("replay","prev_mean"|"prev_valid")``, e.g. :func:`swarmcast.predictors.replay.replay_previous_predictions`
         bound to a predictor); only the scenarios the split samples are replayed, and pre-built
         features are rebuilt. Each split has its own view of the episodes, so replaying one leaves
         the others' inputs alone."""

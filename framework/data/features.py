@@ -15,7 +15,7 @@ The previous-prediction input ``("prev_pred", ·)`` is, by default, ``j``'s true
 re-aligned with the one shift rule of the framework (:func:`swarmcast.sim.bezier.shift_plan`, which
 holds the last sample, as the closed loop does). When the episodes carry the predictor's *own*
 previous predictions (``("replay","prev_mean"|"prev_valid")`` per ego and neighbour slot, written by
-:func:`swarmcast.eval.replay.replay_previous_predictions`), those are used instead: the input the
+:func:`swarmcast.predictors.replay.replay_previous_predictions`), those are used instead: the input the
 closed loop feeds at the same episode and step. The sender's message-encoder input ``("sender","plan")`` uses the same
 sensed origin (j's DMPC plans from its sensed position too, so that is what j knows of itself),
 and ``("message","origin") = o`` is the origin the receiver adds back for a fresh message.

@@ -1,7 +1,7 @@
 """``ClosedLoopEval``: a predictor in every drone's DMPC loop, episodes simulated to the end (Lightning).
 
 Every drone predicts its ≤ K neighbours' plans with the predictor under test (through
-:class:`swarmcast.eval.closed_loop.ClosedLoopPredictor` for learned ones) and feeds them to its own QP.
+:class:`swarmcast.predictors.closed_loop_predictor.ClosedLoopPredictor` for learned ones) and feeds them to its own QP.
 The scenarios are the test split of a dataset (``ScenarioDataModule``), so every row of a table runs
 on the same seeds, the same obstacles and the same DMPC settings as the oracle that made the data.
 Batches are lists of seeds; under a Lightning strategy (e.g. ``ddp``) the distributed sampler
@@ -92,7 +92,7 @@ class ClosedLoopEval(L.LightningModule):
     Args:
         row: the name in tables (e.g. ``"Fused + KKT"``).
         recipe: the training recipe of a learned row: the predictor and its trained weights come from
-            it (:func:`swarmcast.train.weights.trained_predictor`); ``checkpoint`` overrides the weights.
+            it (:func:`swarmcast.predictors.weights.trained_predictor`); ``checkpoint`` overrides the weights.
         predictor: instead of a recipe, a ``{"class_path", "init_args"}`` spec of a parameter-free
             predictor (the oracle, constant velocity, a plugin); env-level predictors (reading
             ``("message",·)``) run as they are, per-sample ones through ``ClosedLoopPredictor``.
@@ -155,8 +155,8 @@ class ClosedLoopEval(L.LightningModule):
         if self._predictor is not None:
             return self._predictor
         from swarmcast.data.features import FeatureConfig
-        from swarmcast.eval.closed_loop import ClosedLoopPredictor
-        from swarmcast.train.weights import build_predictor, trained_predictor
+        from swarmcast.predictors.closed_loop_predictor import ClosedLoopPredictor
+        from swarmcast.predictors.weights import build_predictor, trained_predictor
 
         if self.hparams.recipe is not None:
             self._check_dataset(self.hparams.recipe)
@@ -337,7 +337,7 @@ class ClosedLoopEval(L.LightningModule):
 
     def run_episodes(self, seeds: list[int]) -> list[dict[str, Any]]:
         """Simulate ``seeds`` as one env batch with the predictor under test; one record per episode."""
-        from swarmcast.eval.closed_loop import PRED_FALLBACK, PredictionErrorProbe
+        from swarmcast.predictors.closed_loop_predictor import PRED_FALLBACK, PredictionErrorProbe
         from swarmcast.sim.metrics import MetricsConfig, episode_metrics
         from swarmcast.sim.rollout import build_rollout, run_episodes, to_episodes
         from swarmcast.sim.scenario import sample_scenarios

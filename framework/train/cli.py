@@ -21,7 +21,7 @@ from lightning.pytorch.cli import LightningCLI, SaveConfigCallback
 from swarmcast.core.tracking import logger_spec, logger_text, tag_logger
 from swarmcast.data.datamodule import PredictionDataModule
 from swarmcast.train.task import PredictionTask
-from swarmcast.train.weights import RUN_ID_TAG, TRAINED_IN_TAG, CheckpointError, load_checkpoint
+from swarmcast.predictors.weights import RUN_ID_TAG, TRAINED_IN_TAG, CheckpointError, load_checkpoint
 
 
 def default_logger(runs_dir: str = "runs", experiment: str = "swarmcast-train", run_name: str | None = None) -> dict:

@@ -38,7 +38,7 @@ class ReplayPreviousPredictions(L.Callback):
 
     @staticmethod
     def _replay(trainer: L.Trainer, pl_module: L.LightningModule, splits: tuple[str, ...]) -> None:
-        from swarmcast.eval.replay import replay_previous_predictions
+        from swarmcast.predictors.replay import replay_previous_predictions
 
         dm = trainer.datamodule
         if not hasattr(dm, "replay_previous_predictions"):

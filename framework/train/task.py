@@ -35,7 +35,7 @@ from swarmcast.core import keys
 from swarmcast.core.contracts import Predictor
 from swarmcast.qp.solve import Backend
 from swarmcast.train.losses import kkt_loss
-from swarmcast.train.weights import PREDICTOR_TAG, RUN_ID_TAG, CheckpointError, load_weights
+from swarmcast.predictors.weights import PREDICTOR_TAG, RUN_ID_TAG, CheckpointError, load_weights
 
 
 class PredictionTask(L.LightningModule):

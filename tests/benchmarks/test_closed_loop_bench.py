@@ -22,7 +22,7 @@ def report():
 
 
 def _predictor(name):
-    from swarmcast.eval.closed_loop import ClosedLoopPredictor
+    from swarmcast.predictors.closed_loop_predictor import ClosedLoopPredictor
     from swarmcast_plugins.predictors.evolvegcn import EvolveGCN
     from swarmcast_plugins.predictors.fusion import BayesFusion
     from swarmcast_plugins.predictors.oracle import Oracle

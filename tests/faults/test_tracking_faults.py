@@ -120,7 +120,7 @@ def test_a_fit_stopped_by_ctrl_c_and_resumed_from_its_last_checkpoint_continues_
     assert "Traceback" not in err and "interrupted; rerun the same command to resume" in err
     (stopped,) = runs_by_name(root, "swarmcast-train").values()
     assert stopped.info.status in ("FAILED", "KILLED")
-    from swarmcast.train.weights import load_checkpoint
+    from swarmcast.predictors.weights import load_checkpoint
 
     # How far the fit got before the signal depends on the machine: resume to three epochs past both
     # the checkpoint and the last epoch the stopped run logged, so the new epochs are unambiguous.

@@ -39,7 +39,7 @@ def recipe(tmp_path: Path, name: str, base: str, **sections: dict) -> Path:
 def fake_checkpoint(path: Path, spec: dict) -> Path:
     """A checkpoint of freshly built weights in the PredictionTask layout (what fit writes)."""
     from swarmcast.core.registry import instantiate
-    from swarmcast.train.weights import PREDICTOR_TAG
+    from swarmcast.predictors.weights import PREDICTOR_TAG
 
     predictor = instantiate(spec, "predictors")
     state = {f"predictor.{k}": v for k, v in predictor.state_dict().items()}
@@ -58,7 +58,7 @@ def test_swarmcast_test_without_weights_names_the_recipe_and_checkpoint(capsys, 
 def test_a_sweep_cell_without_weights_is_refused_unless_allowed(capsys, tmp_path: Path, scenarios: Path,
                                                                monkeypatch):
     from swarmcast.eval.task import ClosedLoopEval, ScenarioDataModule
-    from swarmcast.train.weights import CheckpointError
+    from swarmcast.predictors.weights import CheckpointError
 
     # The recipe's relative `datasets/tiny` must not resolve to a dataset `make demo` left in the repo.
     monkeypatch.chdir(tmp_path)
@@ -78,7 +78,7 @@ def test_a_sweep_cell_without_weights_is_refused_unless_allowed(capsys, tmp_path
 
 
 def test_the_fusion_row_of_trained_children_and_parameter_free_rows_are_not_untrained(tmp_path: Path):
-    from swarmcast.train.weights import trained_predictor
+    from swarmcast.predictors.weights import trained_predictor
 
     fusion = yaml.safe_load((REPO / "recipes/tiny/vae_eg.yaml").read_text())["model"]["predictor"]["init_args"]
     prior = fake_checkpoint(tmp_path / "eg.ckpt", fusion["prior"])
@@ -126,7 +126,7 @@ def test_a_truncated_checkpoint_in_init_from_or_a_sweep_cell_is_named(capsys, tm
     assert len(err.strip().splitlines()) == 1
     from swarmcast.core.registry import instantiate
     from swarmcast.train.task import PredictionTask
-    from swarmcast.train.weights import CheckpointError
+    from swarmcast.predictors.weights import CheckpointError
 
     vae = instantiate({"class_path": "VAE", "init_args": {"hidden": 128}}, "predictors")
     with pytest.raises(CheckpointError, match=rf"model\.init_from: {bad} is not a readable checkpoint"):

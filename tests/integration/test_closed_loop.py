@@ -106,7 +106,7 @@ class _NaNPredictor(Predictor):
 
 def test_nan_predictions_are_contained_and_counted():
     from swarmcast.data.features import FeatureConfig
-    from swarmcast.eval.closed_loop import PRED_FALLBACK, ClosedLoopPredictor
+    from swarmcast.predictors.closed_loop_predictor import PRED_FALLBACK, ClosedLoopPredictor
     from swarmcast.testing import TINY_AGENTS, tiny_env
 
     env = tiny_env()
@@ -127,7 +127,7 @@ def _fusion_and_prior():
 
 def test_stale_messages_are_not_fused_and_fresh_ones_are():
     from swarmcast.data.features import FeatureConfig
-    from swarmcast.eval.closed_loop import ClosedLoopPredictor
+    from swarmcast.predictors.closed_loop_predictor import ClosedLoopPredictor
     from swarmcast.testing import TINY_AGENTS, tiny_env
 
     features = FeatureConfig(max_swarm=TINY_AGENTS - 1)
@@ -162,7 +162,7 @@ def test_vae_decoder_realigns_a_stale_message_by_its_age():
 
 def test_message_only_predictor_falls_back_without_a_message():
     from swarmcast.data.features import FeatureConfig
-    from swarmcast.eval.closed_loop import PRED_FALLBACK, ClosedLoopPredictor
+    from swarmcast.predictors.closed_loop_predictor import PRED_FALLBACK, ClosedLoopPredictor
     from swarmcast.testing import TINY_AGENTS, tiny_env
     from swarmcast_plugins.predictors.constant_velocity import ConstantVelocity
     from swarmcast_plugins.predictors.vae import VAE
@@ -238,7 +238,7 @@ def test_sweep_with_an_unknown_channel_argument_is_refused(workdir):
 def test_checkpoint_of_another_predictor_is_refused(tmp_path):
     from swarmcast.core.config import ConfigError
     from swarmcast.train.task import PREDICTOR_TAG
-    from swarmcast.train.weights import trained_predictor
+    from swarmcast.predictors.weights import trained_predictor
 
     ckpt = tmp_path / "vae.ckpt"
     torch.save({PREDICTOR_TAG: "VAE", "state_dict": {}}, ckpt)
@@ -322,7 +322,7 @@ def test_two_ddp_ranks_give_the_single_process_result(workdir):
 
 
 def test_predictions_through_an_obstacle_are_counted():
-    from swarmcast.eval.closed_loop import PredictionErrorProbe
+    from swarmcast.predictors.closed_loop_predictor import PredictionErrorProbe
     from swarmcast.testing import tiny_observation
 
     td = tiny_observation()

@@ -37,7 +37,7 @@ def swarmcast(work: Path, *args: str, env: dict | None = None) -> subprocess.Com
 
 
 def weights_hash(path: Path) -> str:
-    from swarmcast.train.weights import load_checkpoint
+    from swarmcast.predictors.weights import load_checkpoint
 
     state = load_checkpoint(path)["state_dict"]
     return hashlib.sha256(b"".join(state[k].numpy().tobytes() for k in sorted(state))).hexdigest()
@@ -59,7 +59,7 @@ def test_fit_is_named_tagged_quiet_and_a_rerun_replaces_best(work: Path, monkeyp
     assert again.returncode == 0, again.stderr
     assert not list(best.parent.glob("best-v*.ckpt"))  # no version counter: one name, the newest weights
     assert weights_hash(best) != before  # what an evaluation reads now are the new weights
-    from swarmcast.train.weights import trained_predictor
+    from swarmcast.predictors.weights import trained_predictor
 
     monkeypatch.chdir(work)  # the recipe's paths are relative to where it is run
     _, info = trained_predictor(work / "recipes/tiny/vae.yaml")

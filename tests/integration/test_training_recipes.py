@@ -68,7 +68,7 @@ def test_tiny_recipe_trains_and_tests(recipe, tiny_workdir, monkeypatch):
     assert "test/ade" in metrics and "test/error_step_16" in metrics
     assert {a.path for a in client.list_artifacts(runs[0].info.run_id)} >= {"config.yaml"}
     if trains:  # the test is a run of its own, linked to the run that trained the checkpoint
-        from swarmcast.train.weights import RUN_ID_TAG, TRAINED_IN_TAG, load_checkpoint
+        from swarmcast.predictors.weights import RUN_ID_TAG, TRAINED_IN_TAG, load_checkpoint
 
         trained_in = load_checkpoint(ckpt)[RUN_ID_TAG]
         assert runs[0].info.run_id != trained_in and runs[0].data.tags.get(TRAINED_IN_TAG) == trained_in

@@ -33,7 +33,7 @@ def hostile(tmp_path: Path) -> tuple[Path, Path]:
 def test_every_reader_refuses_a_hostile_pickle(tmp_path: Path):
     from swarmcast.core.registry import instantiate
     from swarmcast.train.task import PredictionTask
-    from swarmcast.train.weights import CheckpointError, load_checkpoint, trained_predictor
+    from swarmcast.predictors.weights import CheckpointError, load_checkpoint, trained_predictor
 
     path, marker = hostile(tmp_path)
     with pytest.raises(CheckpointError, match="weights-only"):
@@ -47,7 +47,7 @@ def test_every_reader_refuses_a_hostile_pickle(tmp_path: Path):
 
 
 def test_a_truncated_checkpoint_is_named(tmp_path: Path):
-    from swarmcast.train.weights import CheckpointError, load_checkpoint
+    from swarmcast.predictors.weights import CheckpointError, load_checkpoint
 
     good = tmp_path / "good.ckpt"
     torch.save({"state_dict": {"predictor.w": torch.ones(3)}}, good)
@@ -60,7 +60,7 @@ def test_a_truncated_checkpoint_is_named(tmp_path: Path):
 def test_an_untrained_learned_predictor_is_refused(tmp_path: Path):
     from swarmcast.core.registry import instantiate
     from swarmcast.train.task import PredictionTask
-    from swarmcast.train.weights import CheckpointError, trained_predictor
+    from swarmcast.predictors.weights import CheckpointError, trained_predictor
 
     recipe = yaml.safe_load((REPO / "recipes/tiny/eg.yaml").read_text())
     recipe["__base__"] = str(REPO / "recipes/tiny/train_base.yaml")

@@ -103,7 +103,7 @@ def test_a_range_without_neighbours_is_flown_and_reported():
     drone-steps, and a learned predictor in the loop has nothing to predict — no crash."""
     from swarmcast.core.registry import instantiate
     from swarmcast.data.features import FeatureConfig
-    from swarmcast.eval.closed_loop import ClosedLoopPredictor
+    from swarmcast.predictors.closed_loop_predictor import ClosedLoopPredictor
     from swarmcast.sim.rollout import build_rollout, run_episodes, to_episodes
     from swarmcast.testing import TINY_AGENTS, _scenarios
 

@@ -21,7 +21,7 @@ SOURCES = sorted(path for folder in PACKAGE_DIRS.values() for path in folder.rgl
 # which happen to equal some plugin names: that module is data, not code that picks a plugin.
 PAPER_DATA = FRAMEWORK / "experiments" / "paper.py"
 # Sub-package -> floor; a module may import only from its own floor or below.
-LAYERS = {"core": 0, "sim": 1, "qp": 1, "dmpc": 2, "data": 3, "nn": 3, "train": 4, "eval": 4, "testing": 5,
+LAYERS = {"core": 0, "sim": 1, "qp": 1, "dmpc": 2, "data": 3, "nn": 3, "predictors": 3, "train": 4, "eval": 4, "testing": 5,
           "experiments": 5, "cli": 6}
 
 

@@ -10,8 +10,8 @@ from tensordict.nn import TensorDictSequential
 
 from swarmcast.core import keys
 from swarmcast.data.features import REPLAY_PREV_MEAN, REPLAY_PREV_VALID, FeatureConfig, build_features, sample_index
-from swarmcast.eval.closed_loop import PRED_PREV_INPUT, PRED_PREV_VALID, ClosedLoopPredictor
-from swarmcast.eval.replay import replay_previous_predictions
+from swarmcast.predictors.closed_loop_predictor import PRED_PREV_INPUT, PRED_PREV_VALID, ClosedLoopPredictor
+from swarmcast.predictors.replay import replay_previous_predictions
 
 STEPS = 12
 

@@ -6,7 +6,7 @@ Every path that reads a checkpoint goes through :func:`load_checkpoint`, which u
 naming the file.
 
 Example:
-    >>> from swarmcast.train.weights import PREDICTOR_TAG
+    >>> from swarmcast.predictors.weights import PREDICTOR_TAG
     >>> PREDICTOR_TAG
     'swarmcast_predictor'
 """

@@ -4,7 +4,7 @@ previous predictions become the ``("prev_pred", ·)`` inputs of training (docs/p
 A sensing predictor's query module (the paper's EG) reads ``Ũ_j^{k−1}``, the drone's *previous
 prediction* of ``j``. Trained
 on ``j``'s true previous plan, it meets its own (worse) predictions in the closed loop. Replaying
-the predictor over the dataset's episodes with :class:`~swarmcast.eval.closed_loop.ClosedLoopPredictor`
+the predictor over the dataset's episodes with :class:`~swarmcast.predictors.closed_loop_predictor.ClosedLoopPredictor`
 — the same wrapper, the same window, the same shift rule and cold start, messages as the dataset's
 ideal channel delivered them (the neighbours' plans of step ``k − 1``, age 1) — gives, for every
 (step, ego, neighbour slot), exactly the input the closed loop would feed on those states::
@@ -13,7 +13,7 @@ ideal channel delivered them (the neighbours' plans of step ``k − 1``, age 1) 
     returns ("replay","prev_mean") [S,T,N,K,P,3] m world, ("replay","prev_valid") [S,T,N,K] bool
 
 Example:
-    >>> from swarmcast.eval.replay import replay_previous_predictions
+    >>> from swarmcast.predictors.replay import replay_previous_predictions
     >>> callable(replay_previous_predictions)
     True
 """
@@ -26,7 +26,7 @@ from tensordict import TensorDict, TensorDictBase
 from swarmcast.core import keys
 from swarmcast.core.contracts import Predictor
 from swarmcast.data.features import REPLAY_PREV_MEAN, REPLAY_PREV_VALID, FeatureConfig
-from swarmcast.eval.closed_loop import PRED_PREV_INPUT, PRED_PREV_VALID, ClosedLoopPredictor
+from swarmcast.predictors.closed_loop_predictor import PRED_PREV_INPUT, PRED_PREV_VALID, ClosedLoopPredictor
 
 #: Episode keys the replay reads.
 REPLAY_EPISODE_KEYS = (keys.AGENT_MASK, keys.AGENT_POS_MEASURED, keys.AGENT_PLAN, keys.AGENT_NEIGHBOURS,

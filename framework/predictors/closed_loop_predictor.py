@@ -34,11 +34,11 @@ Keys::
             ("pred","fallback") [S,N,K] bool (a non-finite prediction was replaced by constant velocity),
             ("pred","prev_input") [S,N,K,P,3] m world and ("pred","prev_input_valid") [S,N,K] bool: the
             previous-prediction input fed to the predictor (training replays the same, see
-            :mod:`swarmcast.eval.replay`)
+            :mod:`swarmcast.predictors.replay`)
 
 Example:
     >>> from swarmcast.core.registry import role_class
-    >>> from swarmcast.eval.closed_loop import ClosedLoopPredictor
+    >>> from swarmcast.predictors.closed_loop_predictor import ClosedLoopPredictor
     >>> ClosedLoopPredictor(role_class("oracle")()).features.history
     20
 """
