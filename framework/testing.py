@@ -63,7 +63,8 @@ def tiny_env(transforms: list[Channel] | None = None, max_steps: int = 3, seeds:
 
 @functools.cache
 def _tiny_episodes() -> TensorDictBase:
-    from swarmcast.data.simulate import SimulateConfig, simulate_shard
+    from swarmcast.data.simulate import simulate_shard
+    from swarmcast.data.simulate_config import SimulateConfig
     from swarmcast.sim.scenario import ScenarioConfig
 
     cfg = SimulateConfig()

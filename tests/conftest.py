@@ -16,7 +16,7 @@ if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
 
 @pytest.fixture(scope="session")
 def oracle_config():
-    from swarmcast.data.simulate import SimulateConfig
+    from swarmcast.data.simulate_config import SimulateConfig
 
     cfg = SimulateConfig()
     cfg.scenario = type(cfg.scenario)(n_agents_range=(6, 8))
@@ -49,8 +49,8 @@ def simulate_short_tiny(root, steps: int = 25, splits: dict | None = None):
     """``root/datasets/tiny``: the tiny recipe's scenarios with ``steps``-step episodes, untracked."""
     from pathlib import Path
 
-    from swarmcast.data.simulate import load_simulate_config
-    from swarmcast.data.simulate_job import run_simulate
+    from swarmcast.data.simulate import run_simulate
+    from swarmcast.data.simulate_config import load_simulate_config
 
     repo = Path(__file__).resolve().parents[1]
     cfg = load_simulate_config(repo / "recipes/tiny/simulate.yaml", out=str(Path(root) / "datasets/tiny"), steps=steps)
@@ -69,7 +69,7 @@ def scenario_dataset(root, test_seeds: tuple[int, ...] = (100000,), max_agents: 
 
     from swarmcast.core.config import to_mapping
     from swarmcast.data.manifest import FORMAT_NAME, FORMAT_VERSION
-    from swarmcast.data.simulate import SimulateConfig
+    from swarmcast.data.simulate_config import SimulateConfig
     from swarmcast.sim.scenario import ScenarioConfig
 
     cfg = SimulateConfig()

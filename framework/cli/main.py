@@ -114,7 +114,7 @@ def user_errors() -> tuple[type[Exception], ...]:
 
 
 def _simulate(args: argparse.Namespace) -> int:
-    from swarmcast.data.simulate import check_output_dir, load_simulate_config
+    from swarmcast.data.simulate_config import check_output_dir, load_simulate_config
 
     cfg = load_simulate_config(args.config, out=args.out, seed=args.seed, scenarios=args.scenarios,
                                steps=args.steps)
@@ -132,7 +132,7 @@ def _simulate(args: argparse.Namespace) -> int:
         cfg.simulation.backend = args.backend
     if args.tracking_uri is not None:
         cfg.tracking.uri = args.tracking_uri
-    from swarmcast.data.simulate_job import run_simulate
+    from swarmcast.data.simulate import run_simulate
 
     result = run_simulate(cfg, show_progress=not args.no_progress, source=args.config)
     if result is None:

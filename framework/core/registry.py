@@ -427,7 +427,31 @@ def role_class(role: str) -> type:
     return cls
 
 
-def _spec_parts(spec: Any, where: str) -> tuple[str | None, dict[str, Any]]:
+@dataclasses.dataclass
+class ComponentSpec:
+    """A component by its short ``class_path`` (entry-point name) or dotted path, with ``init_args``
+    (the one spec type of the framework; recipes write it as ``{class_path: Name, init_args: {...}}``);
+    ``class_path: null`` takes the plugin that fills the framework's role for that slot.
+
+    >>> ComponentSpec("Ideal", {"n_neighbours": 4}).init_args
+    {'n_neighbours': 4}
+    """
+
+    class_path: str | None = None
+    init_args: dict[str, Any] = dataclasses.field(default_factory=dict)
+
+
+def spec_parts(spec: Any, where: str) -> tuple[Any, dict[str, Any]]:
+    """``(class_path, init_args)`` of a spec in any accepted form (a mapping with exactly those keys, a
+    :class:`ComponentSpec` or another object with those fields, a bare class-path string); the one shape
+    check of specs. Raises :class:`PluginError` naming ``where``.
+
+    >>> spec_parts({"class_path": "Ideal"}, "channel")
+    ('Ideal', {})
+    >>> spec_parts({"class": "Ideal"}, "model.channels[0]")  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    swarmcast.core.registry.PluginError: model.channels[0]: a component spec has keys class_path and init_args, ...
+    """
     if isinstance(spec, str):
         return spec, {}
     if isinstance(spec, dict):
@@ -442,6 +466,47 @@ def _spec_parts(spec: Any, where: str) -> tuple[str | None, dict[str, Any]]:
     if hasattr(spec, "class_path"):
         return spec.class_path, dict(getattr(spec, "init_args", None) or {})
     raise PluginError(f"{where}: expected a {{class_path, init_args}} spec, got {type(spec).__name__} {spec!r}")
+
+
+def _spec_class(class_path: Any, kind: Kind | None, role: str | None, where: str) -> type:
+    """The class a spec's ``class_path`` names (a class, a plugin name, a dotted path, or None: the role's)."""
+    base = _kind_base(kind) if kind is not None else None
+    noun = kind[:-1] if kind is not None else "component"
+    if isinstance(class_path, type):
+        if base is not None and not issubclass(class_path, base):
+            raise PluginError(f"{where}: {_qualified(class_path)} is not a {_qualified(base)}")
+        return class_path
+    if class_path is None:
+        if role is None:
+            known = f" plugin (known: {', '.join(registry(kind).names())})" if kind is not None else " class"
+            raise PluginError(f"{where}: no class_path given; name a {noun}{known}")
+        return role_class(role)
+    try:
+        if kind is None:
+            if "." not in str(class_path) and ":" not in str(class_path):
+                raise PluginError(f"{class_path!r} is not a dotted class path (package.module.Class)")
+            return _resolve_dotted("component", str(class_path))
+        return resolve_class_path(kind, str(class_path), base=base)
+    except PluginError as err:
+        raise PluginError(f"{where}.class_path: {err}") from err
+
+
+def check_spec(spec: Any, kind: Kind | None, *, role: str | None = None, where: str | None = None) -> type:
+    """The class a spec builds, with its shape and argument names checked, without building it
+    (:class:`PluginError` naming ``where``, the field and a close name, as :func:`instantiate` would).
+
+    >>> check_spec({"class_path": "lightning.pytorch.loggers.CSVLogger", "init_args": {"save_dir": "x"}}, None)
+    <class 'lightning.pytorch.loggers.csv_logs.CSVLogger'>
+    """
+    if kind is not None:
+        _check_kind(kind)
+    where = where or (kind[:-1] if kind is not None else "component")
+    if isinstance(spec, type):
+        spec = {"class_path": spec}
+    class_path, args = spec_parts(spec, where) if spec is not None else (None, {})
+    cls = _spec_class(class_path, kind, role, where)
+    check_init_args(cls, args, where, kind[:-1] if kind is not None else "component")
+    return cls
 
 
 def constructor_arguments(cls: type) -> tuple[list[str], bool]:
@@ -476,41 +541,36 @@ def check_init_args(cls: type, args: dict[str, Any], where: str, kind: str = "co
                               + f" (known: {', '.join(known) or 'none'})")
 
 
-def instantiate(spec: Any, kind: Kind, *, role: str | None = None, where: str | None = None,
+def instantiate(spec: Any, kind: Kind | None, *, role: str | None = None, where: str | None = None,
                 defaults: dict[str, Any] | None = None, context: dict[str, Any] | None = None) -> Any:
-    """Build a plugin from ``{"class_path", "init_args"}`` (a dict, a dataclass with those fields, a
-    bare class-path string, a class, or an already built instance, returned as is).
+    """Build a component from ``{"class_path", "init_args"}`` (a dict, a :class:`ComponentSpec` or another
+    object with those fields, a bare class-path string, a class, or an already built instance of the
+    kind's contract, returned as is): the one place where a spec becomes an object.
 
+    ``kind`` is a plugin kind (short entry-point names or dotted paths, checked against the kind's
+    contract) or None for a framework or library class by dotted path (a Lightning logger).
     ``class_path`` None (or no spec) takes the class of ``role``. ``defaults`` fill init_args the spec
     leaves out and ``context`` (the framework's construction contract, e.g.
     :func:`swarmcast.core.contracts.controller_context`) is passed too, both only for the arguments the
     constructor accepts.
     Every problem — unknown plugin (with a suggestion), unknown argument, a constructor that
     rejects its arguments — is one :class:`PluginError` naming ``where``.
+
+    >>> logger = instantiate({"class_path": "lightning.pytorch.loggers.CSVLogger",
+    ...                       "init_args": {"save_dir": "runs"}}, None, where="trainer.logger")
+    >>> type(logger).__name__
+    'CSVLogger'
     """
-    _check_kind(kind)
-    base = _kind_base(kind)
-    where = where or kind[:-1]
-    if isinstance(spec, base):
-        return spec
+    if kind is not None:
+        _check_kind(kind)
+        if isinstance(spec, _kind_base(kind)):
+            return spec
+    where = where or (kind[:-1] if kind is not None else "component")
     if isinstance(spec, type):  # a class itself (a notebook's, a test's): its defaults
         spec = {"class_path": spec}
-    class_path, args = _spec_parts(spec, where) if spec is not None else (None, {})
-    if isinstance(class_path, type):
-        if not issubclass(class_path, base):
-            raise PluginError(f"{where}: {_qualified(class_path)} is not a {_qualified(base)}")
-        cls = class_path
-    elif class_path is None:
-        if role is None:
-            raise PluginError(f"{where}: no class_path given; name a {kind[:-1]} plugin "
-                              f"(known: {', '.join(registry(kind).names())})")
-        cls = role_class(role)
-    else:
-        try:
-            cls = resolve_class_path(kind, str(class_path), base=base)
-        except PluginError as err:
-            raise PluginError(f"{where}.class_path: {err}") from err
-    check_init_args(cls, args, where, kind[:-1])
+    class_path, args = spec_parts(spec, where) if spec is not None else (None, {})
+    cls = _spec_class(class_path, kind, role, where)
+    check_init_args(cls, args, where, kind[:-1] if kind is not None else "component")
     known, open_kwargs = constructor_arguments(cls)
     for name, value in (defaults or {}).items():
         if name not in args and (name in known or open_kwargs):

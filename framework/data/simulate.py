@@ -1,200 +1,88 @@
-"""The ``simulate`` job's configuration and the simulation of one shard of scenarios.
+"""The ``swarmcast simulate`` job, in the order it runs: check every scenario can be placed, prepare the
+dataset folder (a new manifest, or resume one: damaged shards moved aside), shard the scenarios over
+ranks with a Lightning Trainer (``SimulationModule.predict_step`` simulates one shard with the oracle
+and writes it, skipping shards already complete), then (rank 0) finalise the manifest and log the
+oracle's metrics and plots. Its configuration is :mod:`swarmcast.data.simulate_config`; its storage
+layer is :mod:`swarmcast.data.shards` and :mod:`swarmcast.data.manifest`.
 
-A recipe (``recipes/<preset>/simulate.yaml``) maps to :class:`SimulateConfig`; every section is
-strict (unknown keys and wrong types are errors naming the field). Scenario seeds are
-``seed * 1_000_000 + split_index * 100_000 + i`` so that splits never share a scenario and a
-scenario's content depends only on its own seed.
+``ShardDataModule`` hands each rank the shards ``index % world_size == rank`` (whole shards, so the
+dataset does not depend on the number of ranks).
 
 Example:
-    >>> from swarmcast.data.simulate import SimulateConfig, split_seeds
-    >>> cfg = SimulateConfig()
-    >>> split_seeds(cfg)["test"][:2]
-    [100000, 100001]
+    >>> from swarmcast.data.simulate import ShardJobs, prepare_dataset_dir
+    >>> len(ShardJobs([{"split": "train", "index": 0, "seeds": [0]}]))
+    1
 """
 
 from __future__ import annotations
 
 import dataclasses
+import datetime as dt
+import os
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import lightning as L
+import torch
+import yaml
 from tensordict import TensorDict
+from torch.utils.data import DataLoader, Dataset
 
-from swarmcast.core.config import ConfigError, config_hash, from_mapping, to_mapping
-from swarmcast.core.recipes import load_recipe
-from swarmcast.dmpc.problem import DMPCConfig
-from swarmcast.qp.solve import Backend
-from swarmcast.sim.dynamics import ModelConfig
-from swarmcast.sim.scenario import ScenarioConfig, sample_scenarios
-
-
-@dataclasses.dataclass
-class ComponentSpec:
-    """A plugin by its short ``class_path`` (entry-point name) or dotted path, with ``init_args``;
-    ``class_path: null`` takes the plugin that fills the framework's role for that slot."""
-
-    class_path: str | None = None
-    init_args: dict[str, Any] = dataclasses.field(default_factory=dict)
-
-
-@dataclasses.dataclass
-class SimulationSettings:
-    """Episode count and length, sharding and the QP backend."""
-
-    seed: int = 0
-    steps: int = 150
-    splits: dict[str, int] = dataclasses.field(default_factory=lambda: {"train": 300, "test": 50})
-    shard_size: int = 5
-    backend: Backend = "condensed"
-    solver_options: dict[str, Any] = dataclasses.field(default_factory=dict)
-
-    def validate(self) -> None:
-        if self.steps <= 0:
-            raise ValueError(f"simulation.steps must be > 0, got {self.steps}")
-        if self.shard_size <= 0:
-            raise ValueError(f"simulation.shard_size must be > 0, got {self.shard_size}")
-        if self.seed < 0:
-            raise ValueError(f"simulation.seed must be >= 0, got {self.seed}")
-        if not self.splits:
-            raise ValueError("simulation.splits must name at least one split, e.g. {train: 300, test: 50}")
-        for name, count in self.splits.items():
-            if not isinstance(count, int) or isinstance(count, bool) or count < 0:
-                raise ValueError(f"simulation.splits.{name} must be an integer >= 0, got {count!r}")
-            if count >= 100_000:
-                raise ValueError(f"simulation.splits.{name} must be < 100000 scenarios, got {count}")
-        if len(self.splits) > 10:
-            raise ValueError("simulation.splits: at most 10 splits")
+from swarmcast.core import keys
+from swarmcast.core.config import ConfigError, to_mapping
+from swarmcast.core.files import atomic_save_figure, atomic_write_text
+from swarmcast.core.fingerprint import code_fingerprint
+from swarmcast.data.manifest import (
+    FORMAT_NAME,
+    FORMAT_VERSION,
+    MANIFEST,
+    DatasetError,
+    package_versions,
+    read_manifest,
+    write_manifest,
+)
+from swarmcast.data.shards import damaged_shards, load_episodes, move_aside, shard_complete, write_shard
+from swarmcast.data.simulate_config import SimulateConfig, split_seeds
+from swarmcast.sim.scenario import sample_scenarios
 
 
-@dataclasses.dataclass
-class SensingConfig:
-    """Measurement noise σ (m) on sensed positions (0 disables it), applied by the sensing model
-    ``class_path`` (default: the ``sensing`` role) built as ``cls(sigma=σ, **init_args)``."""
+def run_simulate(cfg: SimulateConfig, show_progress: bool = True,
+                 source: str | Path | None = None) -> SimulateResult | None:
+    """Run (or resume) the job. Returns the result on rank 0, ``None`` on other ranks. ``source``
+    (the recipe file) is named in the error of a scenario that cannot be placed."""
+    from swarmcast.core.tracking import check_tracking_uri, tracker_backend
 
-    sigma: float = 0.004
-    class_path: str | None = None
-    init_args: dict[str, Any] = dataclasses.field(default_factory=dict)
+    if cfg.tracking.enabled:  # an unusable tracker fails before any simulation
+        tracker_backend()
+        check_tracking_uri(cfg.tracking.uri)
+    check_scenarios(cfg, source)  # a swarm that cannot be placed fails before anything is written
+    root, manifest, complete = prepare_dataset_dir(cfg)
+    if complete:
+        metrics = {}
+        return SimulateResult(root, manifest, metrics, None, root / "report", already_complete=True)
+    from swarmcast.core.output import is_verbose, quiet_libraries
 
-    def component(self) -> ComponentSpec:
-        return ComponentSpec(self.class_path, dict(self.init_args))
+    quiet_libraries()
+    os.environ.setdefault("OMP_NUM_THREADS", str(cfg.trainer.threads_per_rank))
+    trainer = L.Trainer(
+        accelerator=cfg.trainer.accelerator, devices=cfg.trainer.devices, num_nodes=cfg.trainer.num_nodes,
+        strategy=cfg.trainer.strategy, logger=False, enable_checkpointing=False, enable_model_summary=False,
+        use_distributed_sampler=False, enable_progress_bar=show_progress and is_verbose(),
+    )
+    from swarmcast.core.signals import lightning_interrupted
 
-    def validate(self) -> None:
-        if not self.sigma >= 0:
-            raise ValueError(f"sensing.sigma must be >= 0 metres, got {self.sigma}")
-
-
-@dataclasses.dataclass
-class TrainerSettings:
-    """Lightning Trainer arguments for sharding scenarios over ranks."""
-
-    accelerator: str = "cpu"
-    devices: int = 1
-    num_nodes: int = 1
-    strategy: str = "auto"
-    threads_per_rank: int = 1
-
-
-@dataclasses.dataclass
-class TrackingSettings:
-    """MLflow: ``uri`` defaults to an embedded sqlite store ``sqlite:///<runs_dir>/mlflow.db``."""
-
-    enabled: bool = True
-    uri: str | None = None
-    runs_dir: str = "runs"
-    experiment: str = "swarmcast-simulate"
-    run_name: str | None = None
-
-
-@dataclasses.dataclass
-class SimulateConfig:
-    """Everything ``swarmcast simulate`` needs. Sections mirror the recipe's top-level keys."""
-
-    simulation: SimulationSettings = dataclasses.field(default_factory=SimulationSettings)
-    scenario: ScenarioConfig = dataclasses.field(default_factory=ScenarioConfig)
-    dmpc: DMPCConfig = dataclasses.field(default_factory=DMPCConfig)
-    model: ModelConfig = dataclasses.field(default_factory=ModelConfig)
-    sensing: SensingConfig = dataclasses.field(default_factory=SensingConfig)
-    channel: ComponentSpec = dataclasses.field(default_factory=ComponentSpec)  # role "channel"
-    predictor: ComponentSpec = dataclasses.field(default_factory=ComponentSpec)  # role "oracle"
-    controller: ComponentSpec = dataclasses.field(default_factory=ComponentSpec)  # role "controller"
-    trainer: TrainerSettings = dataclasses.field(default_factory=TrainerSettings)
-    tracking: TrackingSettings = dataclasses.field(default_factory=TrackingSettings)
-    output_dir: str = "datasets/default"
-
-    def dataset_mapping(self) -> dict[str, Any]:
-        """The part of the config that determines the dataset's content (hashed into the manifest)."""
-        full = to_mapping(self)
-        return {k: full[k] for k in ("simulation", "scenario", "dmpc", "model", "sensing", "channel", "predictor",
-                                     "controller")}
-
-    def dataset_hash(self) -> str:
-        return config_hash(self.dataset_mapping())
-
-
-def load_simulate_config(
-    path: str | Path | None,
-    out: str | None = None,
-    seed: int | None = None,
-    scenarios: int | None = None,
-    steps: int | None = None,
-) -> SimulateConfig:
-    """Parse a recipe and apply the command-line overrides.
-
-    ``scenarios`` sets the size of the first split (``train``); the other splits keep theirs.
-    """
-    data = load_recipe(path) if path is not None else {}
     try:
-        cfg = from_mapping(SimulateConfig, data)
-    except ConfigError as err:
-        raise ConfigError(f"{path}: {err}" if path is not None else str(err)) from err
-    if out is not None:
-        cfg.output_dir = out
-    if seed is not None:
-        cfg.simulation.seed = seed
-    if steps is not None:
-        cfg.simulation.steps = steps
-    if scenarios is not None:
-        first = next(iter(cfg.simulation.splits))
-        cfg.simulation.splits = {**cfg.simulation.splits, first: scenarios}
-    try:
-        cfg.simulation.validate()
-    except ValueError as err:
-        raise ConfigError(f"{err} (from the command line)") from err
-    return cfg
-
-
-def check_output_dir(path: str | Path, where: str = "output_dir") -> None:
-    """:class:`ConfigError` before any work if the dataset folder cannot be written: an existing
-    regular file (or a file on the way to it), or a folder (or its nearest existing parent) in which
-    a file cannot be created (read-only folder or file system)."""
-    import os
-    import tempfile
-
-    target = Path(path)
-    if target.exists() and not target.is_dir():
-        raise ConfigError(f"{where}: {target} is an existing file, not a folder; name a new folder or an "
-                          "existing dataset folder")
-    folder = target
-    while not folder.exists():
-        folder = folder.parent
-    if not folder.is_dir():
-        raise ConfigError(f"{where}: {target} cannot be created: {folder} is a file, not a folder; name "
-                          "another folder")
-    try:
-        fd, probe = tempfile.mkstemp(prefix=".swarmcast-write-check-", dir=folder)
-    except OSError as err:
-        raise ConfigError(f"{where}: cannot write in {folder} ({err.strerror or err}); name a writable folder or "
-                          "make it writable") from err
-    os.close(fd)
-    os.unlink(probe)  # our own empty probe file
-
-
-def split_seeds(cfg: SimulateConfig) -> dict[str, list[int]]:
-    """Scenario seeds per split (see the module docstring)."""
-    base = cfg.simulation.seed * 1_000_000
-    return {name: [base + j * 100_000 + i for i in range(count)]
-            for j, (name, count) in enumerate(cfg.simulation.splits.items())}
+        trainer.predict(SimulationModule(cfg, root, show_steps=show_progress), datamodule=ShardDataModule(cfg),
+                        return_predictions=False)
+    except SystemExit:
+        if lightning_interrupted(trainer):
+            raise KeyboardInterrupt from None
+        raise
+    trainer.strategy.barrier()
+    if not trainer.is_global_zero:
+        return None
+    return finalise(cfg, root, read_manifest(root))
 
 
 def check_scenarios(cfg: SimulateConfig, source: str | Path | None = None) -> None:
@@ -264,3 +152,220 @@ def simulate_shard(
     env, policy = oracle_rollout(cfg, scenarios, cfg.simulation.steps)
     rollout = run_episodes(env, policy, cfg.simulation.steps, on_step=on_step)
     return to_episodes(rollout, scenarios, MetricsConfig.from_dmpc(cfg.dmpc))
+
+
+@dataclasses.dataclass
+class SimulateResult:
+    """Where the results are and the headline numbers (per split)."""
+
+    dataset: Path
+    manifest: dict[str, Any]
+    metrics: dict[str, dict[str, float]]
+    run_id: str | None
+    report_dir: Path | None
+    tracking_uri: str | None = None
+    already_complete: bool = False
+
+
+def prepare_dataset_dir(cfg: SimulateConfig) -> tuple[Path, dict[str, Any], bool]:
+    """Create or resume ``cfg.output_dir``. Returns ``(root, manifest, already_complete)``.
+
+    Refuses (``DatasetError``) a folder holding a dataset of another config, a folder holding
+    other files, and never rewrites a finished dataset.
+    """
+    root = Path(cfg.output_dir)
+    digest = cfg.dataset_hash()
+    if (root / MANIFEST).is_file():
+        manifest = read_manifest(root)
+        if manifest.get("config_hash") != digest:
+            raise DatasetError(
+                f"{root} holds a dataset of another config (hash {manifest.get('config_hash')} vs this recipe's "
+                f"{digest}); pass --out with a new folder, or delete {root} to rebuild it")
+        damaged = damaged_shards(root, manifest, shard_jobs(cfg))
+        if damaged:
+            _repair(root, manifest, damaged)
+            return root, read_manifest(root), False
+        return root, manifest, manifest.get("status") == "complete"
+    if root.exists() and any(root.iterdir()):
+        raise DatasetError(f"{root} exists and is not a swarmcast dataset (no {MANIFEST}); pass --out with an "
+                           "empty or new folder")
+    root.mkdir(parents=True, exist_ok=True)
+    jobs = shard_jobs(cfg)
+    manifest = {
+        "format": FORMAT_NAME, "format_version": FORMAT_VERSION, "status": "in_progress",
+        "created": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
+        "config_hash": digest, "config": cfg.dataset_mapping(), "seeds": split_seeds(cfg),
+        "shard_size": cfg.simulation.shard_size,
+        "shards": {split: sum(1 for j in jobs if j["split"] == split) for split in cfg.simulation.splits},
+        "versions": package_versions(), "code": code_fingerprint(),
+    }
+    write_manifest(root, manifest)
+    return root, manifest, False
+
+
+def _repair(root: Path, manifest: dict[str, Any], damaged: dict[tuple[str, int], str]) -> None:
+    """Move every damaged shard aside (one line each) and reopen the dataset, so the run simulates
+    exactly those shards again and finalises the manifest anew."""
+    from swarmcast.core.output import result_line
+
+    for (split, index), problem in sorted(damaged.items()):
+        moved = move_aside(root, split, index)
+        result_line(f"shard {split}/{index:05d} of {root}: {problem}; "
+                    + (f"moved to {moved.name}, " if moved else "") + "simulating it again")
+    write_manifest(root, dict(manifest, status="in_progress"))
+
+
+def _episode_stats(split: str, episodes, metrics) -> list[dict[str, Any]]:
+    rows = []
+    for i in range(episodes.batch_size[0]):
+        rows.append({
+            "split": split, "seed": int(episodes[keys.SCENARIO_SEED][i]),
+            "n_agents": int(episodes[keys.SCENARIO_N_AGENTS][i]),
+            "success": bool(metrics["success"][i]), "collisions": int(metrics["collisions"][i]),
+            "qp_failures": int(episodes[keys.EPISODE_QP_FAILURES][i]),
+            "min_distance": round(float(metrics["min_distance"][i]), 4),
+            "min_obstacle_distance": round(float(metrics["min_obstacle_distance"][i]), 4),
+            "goal_distance": round(float(metrics["goal_distance"][i]), 4),
+            "total_cost_1e5": round(float(metrics["total"][i]) / 1e5, 4),
+        })
+    return rows
+
+
+def finalise(cfg: SimulateConfig, root: Path, manifest: dict[str, Any]) -> SimulateResult:
+    """Compute the oracle metrics, log them (MLflow) with plots, then mark the dataset complete."""
+    from swarmcast.sim.metrics import MetricsConfig, episode_metrics, summarise
+
+    missing = [j for j in shard_jobs(cfg) if not shard_complete(root, j["split"], j["index"])]
+    if missing:
+        raise DatasetError(f"{len(missing)} shards of {root} are not complete (first: {missing[0]['split']} "
+                           f"{missing[0]['index']}); rerun the same command to finish them")
+    mcfg = MetricsConfig.from_dmpc(cfg.dmpc)
+    per_split, stats, all_metrics, all_episodes = {}, [], {}, {}
+    for split, count in cfg.simulation.splits.items():
+        if count == 0:
+            continue
+        episodes = load_episodes(root, split, require_complete=False)
+        metrics = episode_metrics(episodes, mcfg)
+        per_split[split] = summarise(metrics)
+        per_split[split]["episode/qp_failures"] = float(episodes[keys.EPISODE_QP_FAILURES].sum())
+        stats += _episode_stats(split, episodes, metrics)
+        all_metrics[split], all_episodes[split] = metrics, episodes
+    manifest.update({
+        "episodes": {s: int(c) for s, c in cfg.simulation.splits.items()},
+        "successes": {s: int(m["success"].sum()) for s, m in all_metrics.items()},
+        "episode_stats": stats,
+        "finished": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"), "status": "complete",
+    })
+    run_id, report_dir = _log_run(cfg, root, manifest, per_split, all_metrics, all_episodes)
+    # The completion mark is the last thing written: a kill before it only repeats the finalising.
+    write_manifest(root, manifest)
+    from swarmcast.core.tracking import default_tracking_uri
+
+    uri = cfg.tracking.uri or default_tracking_uri(cfg.tracking.runs_dir)
+    return SimulateResult(root, manifest, per_split, run_id, report_dir, tracking_uri=uri)
+
+
+def _log_run(cfg, root, manifest, per_split, all_metrics, all_episodes) -> tuple[str | None, Path | None]:
+    from swarmcast.core.tracking import flatten, save_figure, tracked_run
+    from swarmcast.sim.plotting import distance_over_time, top_view
+
+    report_dir = root / "report"
+    report_dir.mkdir(exist_ok=True)
+    atomic_write_text(report_dir / "config.yaml", yaml.safe_dump(to_mapping(cfg), sort_keys=False))
+    figures = []
+    for split, metrics in all_metrics.items():
+        figures.append((distance_over_time(metrics, cfg.model.dt, cfg.dmpc.r_min, f"DMPC oracle ({split})"),
+                        f"plots/{split}_distance_over_time.png"))
+        figures.append((top_view(all_episodes[split], 0, f"DMPC oracle ({split})"), f"plots/{split}_top_view.png"))
+    if not cfg.tracking.enabled:
+        import matplotlib.pyplot as plt
+
+        for fig, name in figures:
+            atomic_save_figure(fig, report_dir / Path(name).name, dpi=120, bbox_inches="tight")
+            plt.close(fig)
+        return None, report_dir
+    from swarmcast.core.registry import role_class
+
+    tags = {"job": "simulate", "predictor": cfg.predictor.class_path or role_class("oracle").__name__,
+            "channel": cfg.channel.class_path or role_class("channel").__name__,
+            "noise": str(cfg.sensing.sigma), "seed": str(cfg.simulation.seed),
+            "dataset_hash": manifest["config_hash"], "dataset": str(root.resolve()),
+            "qp_backend": cfg.simulation.backend}
+    with tracked_run(cfg.tracking.runs_dir, cfg.tracking.experiment, cfg.tracking.run_name, tags,
+                     uri=cfg.tracking.uri, job_type="simulate") as run:
+        run.log_params({k: str(v)[:500] for k, v in flatten(to_mapping(cfg)).items()})
+        for split, summary in per_split.items():
+            run.log_metrics({f"{split}/{k}": v for k, v in summary.items()})
+        run.log_dict(to_mapping(cfg), "config.yaml")
+        run.log_dict({k: v for k, v in manifest.items() if k != "episode_stats"}, "manifest.json")
+        for fig, name in figures:
+            save_figure(run, fig, name, also_to=report_dir)
+        run_id = run.run_id
+    return run_id, report_dir
+
+
+class ShardJobs(Dataset):
+    """A list of shard jobs ``{"split", "index", "seeds"}`` as a map-style dataset."""
+
+    def __init__(self, jobs: list[dict[str, Any]]) -> None:
+        self.jobs = jobs
+
+    def __len__(self) -> int:
+        return len(self.jobs)
+
+    def __getitem__(self, i: int) -> dict[str, Any]:
+        return self.jobs[i]
+
+
+class ShardDataModule(L.LightningDataModule):
+    """Shards of a :class:`SimulateConfig`, split over ranks round-robin."""
+
+    def __init__(self, config: SimulateConfig) -> None:
+        super().__init__()
+        self.config = config
+
+    def predict_dataloader(self) -> DataLoader:
+        rank = self.trainer.global_rank if self.trainer is not None else 0
+        world = self.trainer.world_size if self.trainer is not None else 1
+        jobs = [job for i, job in enumerate(shard_jobs(self.config)) if i % world == rank]
+        return DataLoader(ShardJobs(jobs), batch_size=None, shuffle=False, collate_fn=lambda job: job)
+
+
+class SimulationModule(L.LightningModule):
+    """Simulates and writes one shard per ``predict_step``; returns the shard's outcome counts."""
+
+    def __init__(self, config: SimulateConfig, root: str | Path, show_steps: bool = True) -> None:
+        super().__init__()
+        self.config = config
+        self.root = Path(root)
+        self.show_steps = show_steps
+        self.dataset_hash = config.dataset_hash()
+
+    def on_predict_start(self) -> None:
+        torch.set_num_threads(max(1, self.config.trainer.threads_per_rank))
+        self._bar_context = None
+        if self.show_steps and self.trainer.is_global_zero:
+            from swarmcast.core.output import stage_bar
+
+            world = self.trainer.world_size
+            mine = [j for i, j in enumerate(shard_jobs(self.config)) if i % world == self.trainer.global_rank]
+            todo = [j for j in mine if not shard_complete(self.root, j["split"], j["index"])]
+            self._bar_context = stage_bar(len(todo) * self.config.simulation.steps,
+                                          f"simulate {self.root.name} ({len(todo)} shards)")
+            self._bar = self._bar_context.__enter__()
+
+    def on_predict_end(self) -> None:
+        if self._bar_context is not None:
+            self._bar_context.__exit__(None, None, None)
+
+    def predict_step(self, batch: dict[str, Any], batch_idx: int) -> dict[str, Any]:
+        split, index, seeds = batch["split"], batch["index"], batch["seeds"]
+        if shard_complete(self.root, split, index):
+            return {"split": split, "index": index, "skipped": True}
+        bar = self._bar if self._bar_context is not None else None
+        episodes = simulate_shard(self.config, seeds, on_step=(lambda _k: bar.update(1)) if bar is not None else None)
+        write_shard(self.root, split, index, episodes, self.dataset_hash)
+        return {"split": split, "index": index, "skipped": False}
+
+    def configure_optimizers(self) -> None:
+        return None

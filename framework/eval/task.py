@@ -62,7 +62,7 @@ class ScenarioDataModule(L.LightningDataModule):
 
     def setup(self, stage: str | None = None) -> None:
         from swarmcast.data.manifest import read_manifest
-        from swarmcast.data.simulate import SimulateConfig
+        from swarmcast.data.simulate_config import SimulateConfig
 
         manifest = read_manifest(self.dataset)
         if manifest.get("status") != "complete":

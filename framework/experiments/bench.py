@@ -94,7 +94,7 @@ def qp_cases(size: BenchSize, device: torch.device) -> dict[str, Callable[[], ob
 
 def oracle_step(cfg: Any, seeds: list[int], device: torch.device | str = "cpu") -> Callable[[], None]:
     """One closed-loop env step (sensing, channel, oracle, QP build, batched solve, dynamics) of the
-    scenarios ``seeds`` of a :class:`~swarmcast.data.simulate.SimulateConfig`, started mid-flight
+    scenarios ``seeds`` of a :class:`~swarmcast.data.simulate_config.SimulateConfig`, started mid-flight
     (three steps already flown); each call advances the swarm by one step."""
     from swarmcast.data.simulate import oracle_rollout
     from swarmcast.sim.scenario import sample_scenarios
@@ -112,7 +112,7 @@ def oracle_step(cfg: Any, seeds: list[int], device: torch.device | str = "cpu") 
 
 def closed_loop_case(size: BenchSize, device: torch.device) -> Callable[[], object]:
     """One closed-loop env step of ``size.scenarios`` paper-funnel scenarios with the DMPC oracle."""
-    from swarmcast.data.simulate import SimulateConfig, split_seeds
+    from swarmcast.data.simulate_config import SimulateConfig, split_seeds
 
     cfg = SimulateConfig()
     cfg.simulation.splits = {"test": size.scenarios}

@@ -199,8 +199,8 @@ def reproduce(preset: Preset, sweeps: tuple[str, ...] = SWEEP_ORDER, runs_dir: s
     report (Table I first) and whether the message rows of Table I passed
     :func:`~swarmcast.experiments.claims.message_rows_check`."""
     from swarmcast.data.manifest import read_manifest
-    from swarmcast.data.simulate import load_simulate_config
-    from swarmcast.data.simulate_job import run_simulate
+    from swarmcast.data.simulate import run_simulate
+    from swarmcast.data.simulate_config import load_simulate_config
     from swarmcast.experiments.claims import message_rows_check
     from swarmcast.experiments.sweeps import load_sweep, run_sweep
     from swarmcast.experiments.tables import build_tables

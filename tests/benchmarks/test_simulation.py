@@ -52,8 +52,8 @@ def test_env_step_with_dmpc_10_scenarios(benchmark, backend):
 
 @pytest.mark.bench
 def test_tiny_simulate_end_to_end(benchmark, tmp_path):
-    from swarmcast.data.simulate import load_simulate_config
-    from swarmcast.data.simulate_job import run_simulate
+    from swarmcast.data.simulate import run_simulate
+    from swarmcast.data.simulate_config import load_simulate_config
 
     def run():
         out = tmp_path / f"ds{len(list(tmp_path.iterdir()))}"

@@ -31,7 +31,7 @@ def report():
 def test_env_step_cost_per_drone(benchmark, n_drones):
     import torch
 
-    from swarmcast.data.simulate import load_simulate_config, split_seeds
+    from swarmcast.data.simulate_config import load_simulate_config, split_seeds
     from swarmcast.experiments.bench import oracle_step
 
     torch.set_num_threads(1)

@@ -75,8 +75,8 @@ CASES = [(name, kkt) for name in BUILDERS for kkt in (False, True)]  # no-KKT fi
 def batch(tmp_path_factory: pytest.TempPathFactory):
     """64 training samples with KKT entries from a real tiny dataset (2 train scenarios, 25 steps)."""
     from swarmcast.data.datamodule import PredictionDataModule
-    from swarmcast.data.simulate import load_simulate_config
-    from swarmcast.data.simulate_job import run_simulate
+    from swarmcast.data.simulate import run_simulate
+    from swarmcast.data.simulate_config import load_simulate_config
 
     folder = tmp_path_factory.mktemp("training_speed") / "datasets" / "tiny"
     cfg = load_simulate_config(REPO / "recipes/tiny/simulate.yaml", out=str(folder), steps=25)

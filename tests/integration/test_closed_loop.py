@@ -36,7 +36,7 @@ def _evaluate(workdir, **model_args):
 
 def test_oracle_closed_loop_equals_the_simulator(workdir):
     from swarmcast.data.shards import load_episodes
-    from swarmcast.data.simulate import SimulateConfig
+    from swarmcast.data.simulate_config import SimulateConfig
     from swarmcast.sim.metrics import MetricsConfig, episode_metrics, summarise
 
     module = _evaluate(workdir, row="DMPC", predictor={"class_path": "Oracle"})
@@ -237,8 +237,8 @@ def test_sweep_with_an_unknown_channel_argument_is_refused(workdir):
 
 def test_checkpoint_of_another_predictor_is_refused(tmp_path):
     from swarmcast.core.config import ConfigError
-    from swarmcast.train.task import PREDICTOR_TAG
     from swarmcast.predictors.weights import trained_predictor
+    from swarmcast.train.task import PREDICTOR_TAG
 
     ckpt = tmp_path / "vae.ckpt"
     torch.save({PREDICTOR_TAG: "VAE", "state_dict": {}}, ckpt)

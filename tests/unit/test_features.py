@@ -33,8 +33,8 @@ CFG = FeatureConfig()
 @pytest.fixture(scope="module")
 def dataset_dir(tmp_path_factory):
     """A complete dataset folder: train = 2 scenarios (one shard), test = 1, 6–7 drones, 25 steps."""
-    from swarmcast.data.simulate import SimulateConfig
-    from swarmcast.data.simulate_job import run_simulate
+    from swarmcast.data.simulate import run_simulate
+    from swarmcast.data.simulate_config import SimulateConfig
 
     cfg = SimulateConfig()
     cfg.scenario = dataclasses.replace(cfg.scenario, n_agents_range=(6, 7))

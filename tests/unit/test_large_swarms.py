@@ -13,7 +13,7 @@ import torch
 import yaml
 
 from swarmcast.core import keys
-from swarmcast.data.simulate import load_simulate_config, split_seeds
+from swarmcast.data.simulate_config import load_simulate_config, split_seeds
 from swarmcast.sim.scenario import sample_scenarios
 
 REPO = Path(__file__).resolve().parents[2]
