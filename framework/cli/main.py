@@ -271,17 +271,37 @@ def _main(argv: Sequence[str] | None = None) -> int:
         return 2
 
 
+def _lightning(argv: list[str]) -> int:
+    """``swarmcast fit|validate|test|predict``: a training recipe's LightningCLI, or the closed-loop one for
+    recipes marked ``__task__: closed_loop`` (only ``test``)."""
+    from swarmcast.core.lightning_cli import lightning_args
+
+    args, task, recipe = lightning_args(argv)
+    if task == "closed_loop":
+        if args and args[0] != "test":
+            raise SystemExit(f"swarmcast {args[0]}: closed-loop recipes run with `swarmcast test`")
+        from swarmcast.eval.cli import ClosedLoopCLI
+
+        ClosedLoopCLI(args=args)
+        return 0
+    if task is not None:
+        raise SystemExit(f"unknown recipe __task__ {task!r} (known: closed_loop)")
+    from swarmcast.train.cli import SwarmcastCLI
+
+    SwarmcastCLI(args=args, recipe=recipe)
+    return 0
+
+
 def _dispatch(argv: list[str]) -> int:
     """Run one command; the user's errors propagate to :func:`main`, which prints them in one line."""
     if argv and argv[0] in LIGHTNING_COMMANDS:
         from swarmcast.core.tracking import set_tracker
-        from swarmcast.train.cli import main as lightning_main
 
         if "--tracker" in argv[:-1]:  # ours, not Lightning's: choose the tracker, then drop it
             at = argv.index("--tracker")
             set_tracker(argv[at + 1])
             argv = argv[:at] + argv[at + 2:]
-        return lightning_main(argv)
+        return _lightning(argv)
     parser = build_parser()
     args = parser.parse_args(argv)
     _apply_common(args)

@@ -80,6 +80,38 @@ def stage_bar(total: int, desc: str, unit: str = "step") -> Iterator[Any]:
         bar.close()
 
 
+class HookBar:
+    """A :func:`stage_bar` opened in one Lightning hook and closed in another (``on_*_start`` / ``on_*_end``);
+    :meth:`update` and :meth:`close` do nothing while it is closed.
+
+    >>> bar = HookBar()
+    >>> bar.update(3); bar.close(); bar.is_open
+    False
+    """
+
+    def __init__(self) -> None:
+        self._stack: contextlib.ExitStack | None = None
+        self._bar: Any = None
+
+    @property
+    def is_open(self) -> bool:
+        return self._bar is not None
+
+    def open(self, total: int, desc: str, unit: str = "step") -> None:
+        self.close()
+        self._stack = contextlib.ExitStack()
+        self._bar = self._stack.enter_context(stage_bar(total, desc, unit=unit))
+
+    def update(self, n: int = 1) -> None:
+        if self._bar is not None:
+            self._bar.update(n)
+
+    def close(self) -> None:
+        if self._stack is not None:
+            self._stack.close()
+        self._stack, self._bar = None, None
+
+
 def result_line(text: str) -> None:
     """A stage's one-line result, on stdout."""
     print(text, flush=True)

@@ -285,12 +285,12 @@ def lightning_logger(runs_dir: str | Path, experiment: str, run_name: str, tags:
         run = _WandbRun(Path(runs_dir).resolve(), experiment, run_name, {"git_sha": git_sha(), **tags}, group,
                         job_type)
         return WandbLogger(experiment=run.run, save_dir=str(Path(runs_dir).resolve()))
-    from lightning.pytorch.loggers import MLFlowLogger
-
+    from swarmcast.core.registry import instantiate
     from swarmcast.core.store import process_tags
 
     prepare_logger_store(spec["init_args"])
-    return MLFlowLogger(**spec["init_args"], tags={**{k: str(v) for k, v in tags.items()}, **process_tags()})
+    init_args = {**spec["init_args"], "tags": {**{k: str(v) for k, v in tags.items()}, **process_tags()}}
+    return instantiate({"class_path": spec["class_path"], "init_args": init_args}, None, where="tracking logger")
 
 
 def prepare_logger_store(init_args: Any) -> None:

@@ -6,8 +6,8 @@ The scenarios are the test split of a dataset (``ScenarioDataModule``), so every
 on the same seeds, the same obstacles and the same DMPC settings as the oracle that made the data.
 Batches are lists of seeds; under a Lightning strategy (e.g. ``ddp``) the distributed sampler
 shards them over ranks. Each finished episode is written to ``output_dir/episodes/<seed>.pt``
-(metrics, per-step distances, positions and per-step prediction-error sums), so an interrupted
-evaluation resumes where it stopped; rank 0 aggregates at the end::
+(:mod:`swarmcast.eval.episodes`), so an interrupted evaluation resumes where it stopped; rank 0
+aggregates at the end (:mod:`swarmcast.eval.summary`)::
 
     logs    cost/{migration,effort,safe_agent,safe_obstacle,cohesion,total} (units of 1e5, scenario mean),
             distance/{min,avg,max}_distance, distance/min_obstacle_distance (m), safety/collisions,
@@ -35,8 +35,11 @@ from torch.utils.data import DataLoader
 
 from swarmcast.core import keys
 from swarmcast.core.config import ConfigError, config_hash, from_mapping, to_mapping
-from swarmcast.core.files import atomic_torch_save, atomic_write_text, set_aside
+from swarmcast.core.files import atomic_write_text, set_aside
+from swarmcast.core.output import HookBar
 from swarmcast.data.manifest import DatasetError, read_manifest
+from swarmcast.eval.episodes import episode_done, jsonable, load_records, read_json_file, write_episode
+from swarmcast.eval.summary import figures, format_summary, summarise_records
 from swarmcast.qp.solve import Backend
 
 
@@ -126,6 +129,8 @@ class ClosedLoopEval(L.LightningModule):
         self._info: dict[str, Any] = {}
         self._dm: ScenarioDataModule | None = None
         self._cell_hash: str | None = None
+        self._regime: dict[str, Any] | None = None
+        self._bar = HookBar()
 
     # --- building ----------------------------------------------------------------------------
     @property
@@ -137,7 +142,7 @@ class ClosedLoopEval(L.LightningModule):
         if getattr(datamodule, "sim_config", None) is None:
             datamodule.setup("test")
         self._dm = datamodule
-        self._cell_hash = None
+        self._cell_hash, self._regime = None, None
         self.build_predictor()
         self.build_transforms(self._sim_config())
 
@@ -192,31 +197,31 @@ class ClosedLoopEval(L.LightningModule):
                     f"(or retrain): {section} = {theirs.get(section)} vs {mine.get(section)}")
 
     def channel_specs(self, cfg) -> list[dict[str, Any]]:
-        """The cell's channel specs (default: the dataset's channel), each checked against the plugin."""
-        from swarmcast.core.registry import check_init_args, resolve_class_path
+        """The cell's channel specs (default: the dataset's channel), each checked against the plugin
+        (:func:`swarmcast.core.registry.check_spec`; a spec without class_path takes the ``channel`` role)."""
+        from swarmcast.core.registry import check_spec
 
         specs = self.hparams.channels or [to_mapping(cfg.channel)]
         for n, spec in enumerate(specs):
-            if not isinstance(spec, dict) or not set(spec) <= {"class_path", "init_args"}:
+            if not isinstance(spec, dict):
                 raise ConfigError(f"model.channels[{n}] must be {{class_path: Name, init_args: {{...}}}}, got {spec!r}")
-            if spec.get("class_path") is not None:
-                cls = resolve_class_path("channels", str(spec["class_path"]))
-                check_init_args(cls, dict(spec.get("init_args") or {}), f"model.channels[{n}]", "channel")
+            check_spec(spec, "channels", role="channel", where=f"model.channels[{n}]")
         return specs
-
     def sigma(self, cfg) -> float:
         return cfg.sensing.sigma if self.hparams.noise is None else float(self.hparams.noise)
 
     def dataset_regime(self, cfg) -> dict[str, Any]:
         """The communication regime the dataset was simulated in (its channel's neighbour count,
-        range, rule and lookahead, :func:`swarmcast.sim.comm.regime`)."""
+        range, rule and lookahead, :func:`swarmcast.sim.comm.regime`); its channel is built once, by the
+        registry, and kept for this cell."""
         from swarmcast.core.registry import instantiate
         from swarmcast.sim.comm import regime
 
-        channel = instantiate(cfg.channel, "channels", role="channel", where="dataset channel",
-                              defaults={"n_neighbours": cfg.dmpc.n_neighbours})
-        return regime(channel) or {"n_neighbours": cfg.dmpc.n_neighbours}
-
+        if getattr(self, "_regime", None) is None:
+            channel = instantiate(cfg.channel, "channels", role="channel", where="dataset channel",
+                                  defaults={"n_neighbours": cfg.dmpc.n_neighbours})
+            self._regime = regime(channel) or {"n_neighbours": cfg.dmpc.n_neighbours}
+        return dict(self._regime)
     def build_transforms(self, cfg) -> list:
         """Sensing and channel transforms of this cell (built once up front to fail early). Channel
         arguments the cell leaves out take the dataset's regime; a cell that sets another value is
@@ -273,7 +278,7 @@ class ClosedLoopEval(L.LightningModule):
         if self.trainer.is_global_zero:
             (self.out_dir / "episodes").mkdir(parents=True, exist_ok=True)
             stamp = self.out_dir / "cell.json"
-            mine = {"cell_hash": self.cell_hash(), "row": self.row, "hparams": _jsonable(dict(self.hparams))}
+            mine = {"cell_hash": self.cell_hash(), "row": self.row, "hparams": jsonable(dict(self.hparams))}
             if stamp.is_file():
                 old = read_json_file(stamp, "the episodes beside it are simulated again")
                 if old is None or old.get("cell_hash") != mine["cell_hash"]:
@@ -283,45 +288,23 @@ class ClosedLoopEval(L.LightningModule):
             atomic_write_text(stamp, json.dumps(mine, indent=1))
         self.trainer.strategy.barrier()
 
-    def _episode_path(self, seed: int) -> Path:
-        return self.out_dir / "episodes" / f"{seed}.pt"
-
     def on_test_start(self) -> None:
-        from swarmcast.core.output import is_verbose, stage_bar
+        from swarmcast.core.output import HookBar, is_verbose
 
-        self._bar_context = None
+        self._bar = HookBar()
         if self.trainer.is_global_zero and not is_verbose():
             batches = sum(int(n) for n in self.trainer.num_test_batches)
-            self._bar_context = stage_bar(batches * self._sim_config().simulation.steps, str(self.row))
-            self._bar = self._bar_context.__enter__()
+            self._bar.open(batches * self._sim_config().simulation.steps, str(self.row))
 
     def on_test_end(self) -> None:
-        if getattr(self, "_bar_context", None) is not None:
-            self._bar_context.__exit__(None, None, None)
-            self._bar_context = None
+        self._bar.close()
 
     def _on_step(self, _k: int) -> None:
-        if getattr(self, "_bar_context", None) is not None:
-            self._bar.update(1)
+        self._bar.update(1)
 
     def episode_done(self, seed: int) -> bool:
-        """Whether ``seed``'s episode file exists and loads; a damaged one (e.g. truncated by a kill) is
-        moved aside (``<seed>.pt.damaged-<time>``, never deleted), so the episode is simulated again."""
-        path = self._episode_path(seed)
-        if not path.is_file():
-            return False
-        try:
-            record = torch.load(path, map_location="cpu", weights_only=True)
-        except Exception as err:  # truncated or garbage: torch raises several kinds
-            moved = set_aside(path)
-            print(f"{path} is not a readable episode ({type(err).__name__}); moved aside to {moved.name}; "
-                  "simulating it again", flush=True)
-            return False
-        if not isinstance(record, dict) or "metrics" not in record:
-            moved = set_aside(path)
-            print(f"{path} is not an episode record; moved aside to {moved.name}; simulating it again", flush=True)
-            return False
-        return True
+        """Whether ``seed``'s episode is stored and readable (:func:`swarmcast.eval.episodes.episode_done`)."""
+        return episode_done(self.out_dir, seed)
 
     def episodes_done(self) -> bool:
         """Whether every episode of the scenarios is on disk and readable (damaged files moved aside)."""
@@ -329,11 +312,11 @@ class ClosedLoopEval(L.LightningModule):
 
     def test_step(self, seeds: list[int], batch_idx: int) -> None:
         todo = [int(s) for s in seeds if not self.episode_done(int(s))]
-        if not todo and getattr(self, "_bar_context", None) is not None:
+        if not todo:
             self._bar.update(self._sim_config().simulation.steps)  # resumed: already simulated
         if todo:
             for seed, record in zip(todo, self.run_episodes(todo), strict=True):
-                atomic_torch_save(record, self._episode_path(seed))
+                write_episode(self.out_dir, seed, record)
 
     def run_episodes(self, seeds: list[int]) -> list[dict[str, Any]]:
         """Simulate ``seeds`` as one env batch with the predictor under test; one record per episode."""
@@ -402,108 +385,10 @@ class ClosedLoopEval(L.LightningModule):
                 plt.close(fig)
 
     def load_records(self) -> list[dict[str, Any]]:
-        seeds = self._dm.seeds
-        missing = [s for s in seeds if not self._episode_path(s).is_file()]
-        if missing:
-            raise RuntimeError(f"episodes {missing[:5]} of {self.out_dir} were not simulated; rerun to finish them")
-        records = []
-        for seed in seeds:
-            path = self._episode_path(seed)
-            try:
-                records.append(torch.load(path, map_location="cpu", weights_only=True))
-            except Exception as err:  # truncated or garbage: torch raises several kinds
-                moved = set_aside(path)
-                raise DatasetError(f"episode file {path} is damaged ({type(err).__name__}); moved aside to "
-                                   f"{moved.name}: rerun the same command to simulate it again") from err
-        return records
+        return load_records(self.out_dir, self._dm.seeds)
 
     def figures(self, records: list[dict[str, Any]], cfg) -> list[tuple[Any, str]]:
-        from tensordict import TensorDict
-
-        from swarmcast.sim.plotting import distance_over_time, error_vs_horizon
-
-        series = {k: torch.stack([r["metrics"][k] for r in records]) for k in
-                  ("min_distance_t", "avg_distance_t", "max_distance_t", "min_obstacle_distance_t")}
-        metrics = TensorDict(series, batch_size=[len(records)])
-        mean, _ = prediction_errors(records)
-        return [(distance_over_time(metrics, cfg.model.dt, cfg.dmpc.r_min, self.row), "plots/distance_over_time.png"),
-                (error_vs_horizon({self.row: mean}, "closed-loop prediction error"), "plots/error_vs_horizon.png")]
+        return figures(records, cfg, self.row)
 
     def configure_optimizers(self) -> None:
         return None
-
-
-def format_summary(row: str, summary: dict[str, float], out_dir: Path) -> str:
-    """One line for the console: costs, safety, success and prediction error of one cell."""
-    return (f"{row}: total cost {summary['cost/total']:.3f}e5 (migration {summary['cost/migration']:.3f}, "
-            f"effort {summary['cost/effort']:.3f}, cohesion {summary['cost/cohesion']:.3f}), min/avg/max distance "
-            f"{summary['distance/min_distance']:.3f}/{summary['distance/avg_distance']:.3f}/"
-            f"{summary['distance/max_distance']:.3f} m, min obstacle {summary['distance/min_obstacle_distance']:.3f} m,"
-            f" collisions {summary['safety/collisions']:.0f}, success {summary['episode/success_rate']:.0%}, "
-            f"prediction ADE {summary['pred/ade']:.3f} m, QP failures {summary['qp/failures']:.0f}, "
-            f"fallbacks {summary['pred/fallbacks']:.0f} ({out_dir})")
-
-
-def prediction_errors(records: list[dict[str, Any]]) -> tuple[torch.Tensor, torch.Tensor]:
-    """Per-horizon-step mean Euclidean error and RMSE (m) over every prediction of the episodes."""
-    count = sum(r["error_count"] for r in records)
-    if count == 0:
-        P = records[0]["error_sum"].shape[0] if records else 16
-        return torch.full((P,), float("nan")), torch.full((P,), float("nan"))
-    total = torch.stack([r["error_sum"] for r in records]).sum(0)
-    squared = torch.stack([r["squared_sum"] for r in records]).sum(0)
-    return total / count, (squared / count).sqrt()
-
-
-def summarise_records(records: list[dict[str, Any]]) -> dict[str, float]:
-    """The logged summary (see the module docstring) of per-episode records."""
-    from tensordict import TensorDict
-
-    from swarmcast.sim.metrics import summarise
-
-    scalar = [k for k, v in records[0]["metrics"].items() if v.dim() == 0]
-    metrics = TensorDict({k: torch.stack([r["metrics"][k] for r in records]) for k in scalar},
-                         batch_size=[len(records)])
-    out = summarise(metrics)
-    out["qp/failures"] = float(sum(r["qp_failures"] for r in records))
-    out["pred/fallbacks"] = float(sum(r["fallbacks"] for r in records))
-    out["pred/through_obstacle"] = float(sum(r.get("inside_obstacle", 0.0) for r in records))
-    mean, rmse = prediction_errors(records)
-    for h in range(mean.shape[0]):
-        out[f"pred/error_step_{h + 1}"] = float(mean[h])
-        out[f"pred/rmse_step_{h + 1}"] = float(rmse[h])
-    out["pred/ade"] = float(mean.mean())
-    for k in ("total", "migration", "effort", "safe_agent", "safe_obstacle", "cohesion"):
-        values = metrics[k].double() / 1e5
-        out[f"cost_std/{k}"] = float(values.std()) if len(records) > 1 else 0.0
-    return out
-
-
-
-
-def read_json_file(path: Path, then: str) -> dict[str, Any] | None:
-    """The JSON mapping in ``path``, or None if it is missing or damaged (a damaged file is moved aside
-    with a one-line notice ending in ``then``, what happens instead)."""
-    if not path.is_file():
-        return None
-    try:
-        data = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as err:
-        why = f"not valid JSON ({err})" if isinstance(err, json.JSONDecodeError) else "not text"
-    else:
-        if isinstance(data, dict):
-            return data
-        why = f"a JSON {type(data).__name__}, not a mapping"
-    moved = set_aside(path)
-    print(f"{path} is {why}; moved aside to {moved.name}; {then}", flush=True)
-    return None
-
-
-def _jsonable(value: Any) -> Any:
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, str | int | float | bool) or value is None:
-        return value
-    return str(value)

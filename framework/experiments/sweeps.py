@@ -137,7 +137,8 @@ def run_sweep(cfg: SweepConfig, show_progress: bool = True) -> list[dict[str, An
 
     from swarmcast.core.output import is_verbose, quiet_libraries
     from swarmcast.core.tracking import lightning_logger, tracked_run, tracker_backend
-    from swarmcast.eval.task import ClosedLoopEval, ScenarioDataModule, read_json_file
+    from swarmcast.eval.episodes import read_json_file
+    from swarmcast.eval.task import ClosedLoopEval, ScenarioDataModule
 
     quiet_libraries()
     from swarmcast.core.tracking import set_tracker
@@ -246,7 +247,7 @@ def figures_for_sweep(run: Any, cfg: SweepConfig, modules: list[Any], results: l
     horizon per cell and a GIF of the first scenario of the first and last cells, to the parent run
     and ``<output_dir>/<sweep>/report/``."""
     from swarmcast.core.tracking import save_figure
-    from swarmcast.eval.task import prediction_errors
+    from swarmcast.eval.summary import prediction_errors
     from swarmcast.sim.plotting import animate_episode, distance_comparison, distances_per_method, error_vs_horizon
 
     report = Path(cfg.output_dir) / cfg.sweep / ("report" if cfg.train_seed == 0 else f"report-seed{cfg.train_seed}")

@@ -3,42 +3,29 @@
 MLflow on an explicit sqlite store by default, the resolved config logged as a run artifact, and
 resumption from a checkpoint continuing the same MLflow run.
 
+The predictor is built once, by the registry (:class:`swarmcast.core.lightning_cli.SwarmcastLightningCLI`),
+and that object is the one checked for trainable weights before the trainer is made.
+
 Example:
-    >>> from swarmcast.train.cli import default_logger
-    >>> default_logger("runs")["class_path"]
-    'lightning.pytorch.loggers.MLFlowLogger'
+    >>> from swarmcast.train.cli import RunTags
+    >>> RunTags("recipes/tiny/eg.yaml", seed=0).seed
+    0
 """
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 from typing import Any
 
 import lightning as L
-from lightning.pytorch.cli import LightningCLI, SaveConfigCallback
+from lightning.pytorch.cli import SaveConfigCallback
 
-from swarmcast.core.tracking import logger_spec, logger_text, tag_logger
+from swarmcast.core.lightning_cli import SwarmcastLightningCLI, default_logger, lightning_args, run_name
+from swarmcast.core.lightning_cli import config_get as _get
+from swarmcast.core.tracking import logger_text, tag_logger
 from swarmcast.data.datamodule import PredictionDataModule
-from swarmcast.train.task import PredictionTask
 from swarmcast.predictors.weights import RUN_ID_TAG, TRAINED_IN_TAG, CheckpointError, load_checkpoint
-
-
-def default_logger(runs_dir: str = "runs", experiment: str = "swarmcast-train", run_name: str | None = None) -> dict:
-    """The default logger spec: the chosen tracker's (``--tracker`` / ``SWARMCAST_TRACKER``; MLflow on
-    the embedded sqlite store unless W&B is chosen)."""
-    return logger_spec(runs_dir, experiment, run_name)
-
-
-def preload_plugins() -> None:
-    """Import every registered predictor so jsonargparse resolves short class names."""
-    import warnings
-
-    from swarmcast.core.registry import registry
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        registry("predictors").load_all(warn=False)
+from swarmcast.train.task import PredictionTask
 
 
 class ConfigToTracking(SaveConfigCallback):
@@ -105,38 +92,12 @@ class RunTags(L.Callback):
         tag_logger(logger, {**tags, **process_tags()})
 
 
-def run_name(recipe: str | None) -> str | None:
-    """The tracking run name of a recipe: its path from the recipes folder, e.g. ``small/eg`` or
-    ``small/seed1/eg`` (a derived recipe under ``runs/recipes/``)."""
-    if not recipe:
-        return None
-    parts = Path(recipe).with_suffix("").parts
-    anchor = max((i for i, part in enumerate(parts) if part == "recipes"), default=None)
-    return "/".join(parts[anchor + 1:]) if anchor is not None else Path(recipe).stem
-
-
-class _InterruptAware:
-    """Mixin for our LightningCLIs: Lightning ends a Ctrl-C with ``SystemExit(1)``; we raise
-    :class:`KeyboardInterrupt` instead, so the command ends it like every other (exit 130, one line)."""
-
-    def _run_subcommand(self, subcommand: str) -> None:
-        from swarmcast.core.signals import lightning_interrupted
-
-        try:
-            super()._run_subcommand(subcommand)  # type: ignore[misc]
-        except SystemExit:
-            if lightning_interrupted(getattr(self, "trainer", None)):
-                raise KeyboardInterrupt from None
-            raise
-
-
-class SwarmcastCLI(_InterruptAware, LightningCLI):
+class SwarmcastCLI(SwarmcastLightningCLI):
     """The Lightning CLI of swarmcast (see the module docstring)."""
 
     def __init__(self, args: list[str] | None = None, runs_dir: str = "runs", recipe: str | None = None) -> None:
         from swarmcast.core.output import is_verbose
 
-        preload_plugins()
         self.recipe = recipe
         logger = default_logger(runs_dir, run_name=run_name(recipe))
         # The data module shards over ranks itself (evaluation without padding: exact gathered metrics).
@@ -155,6 +116,7 @@ class SwarmcastCLI(_InterruptAware, LightningCLI):
         from swarmcast.core.output import is_verbose
         from swarmcast.train.progress import StageProgress
 
+        self._refuse_untrained()  # the model just built, before the trainer exists
         trainer = super().instantiate_trainer(**kwargs)
         sub = self.config.get(self.subcommand, self.config) if self.subcommand else self.config
         seed = sub.get("seed_everything") if hasattr(sub, "get") else None
@@ -166,7 +128,7 @@ class SwarmcastCLI(_InterruptAware, LightningCLI):
     def instantiate_classes(self) -> None:
         """Build model, data and trainer; a constructor's ``ValueError`` (a rejected recipe value) is one
         :class:`ConfigError` naming the recipe, and a learned predictor evaluated without weights is refused
-        before any data is read."""
+        before the trainer is made (:meth:`instantiate_trainer`), so before any data is read."""
         from swarmcast.core.config import ConfigError
         from swarmcast.data.manifest import DatasetError
 
@@ -178,12 +140,11 @@ class SwarmcastCLI(_InterruptAware, LightningCLI):
             raise
         except ValueError as err:
             raise ConfigError(f"{self.recipe or 'config'}: {' '.join(str(err).split())}") from err
-        self._refuse_untrained()
 
     def _refuse_untrained(self) -> None:
         """``swarmcast test|validate|predict`` of a predictor with trainable weights and no ``--ckpt_path``,
         ``model.init_from`` or ``model.allow_untrained: true``: a :class:`CheckpointError` naming the recipe
-        and the checkpoint its ModelCheckpoint writes (after building; :meth:`_refuse_untrained_spec` checks first)."""
+        and the checkpoint its ModelCheckpoint writes; checked on the model the registry just built."""
         if self.subcommand not in ("test", "validate", "predict"):
             return
         sub = self.config.get(self.subcommand, self.config)
@@ -191,23 +152,6 @@ class SwarmcastCLI(_InterruptAware, LightningCLI):
         if _get(sub, "ckpt_path") or model._has_weights or model.hparams.allow_untrained:
             return
         raise self._untrained_error(type(model.predictor).__name__, sub)
-
-    def _refuse_untrained_spec(self, sub: Any) -> None:
-        """The same refusal before anything is built (no logger, no data): the predictor of the parsed config
-        is built once through the registry to see whether it has trainable weights."""
-        model = _get(sub, "model")
-        if _get(sub, "ckpt_path") or _get(model, "init_from") or _get(model, "allow_untrained"):
-            return
-        spec = _get(model, "predictor")
-        spec = spec.as_dict() if hasattr(spec, "as_dict") else spec
-        if not isinstance(spec, dict) or not spec.get("class_path"):
-            return
-        from swarmcast.core.registry import instantiate
-
-        predictor = instantiate({"class_path": spec["class_path"], "init_args": dict(spec.get("init_args") or {})},
-                                "predictors", where=f"{self.recipe or 'config'}: model.predictor")
-        if any(p.requires_grad for p in predictor.parameters()):
-            raise self._untrained_error(type(predictor).__name__, sub)
 
     def _untrained_error(self, predictor: str, sub: Any) -> CheckpointError:
         hint = _checkpoint_hint(_get(_get(sub, "trainer"), "callbacks"))
@@ -221,8 +165,6 @@ class SwarmcastCLI(_InterruptAware, LightningCLI):
         sub = self.config.get(self.subcommand, self.config) if self.subcommand else self.config
         if self.subcommand == "fit":
             _refuse_unmonitored_checkpoint(sub, self.recipe or "config")
-        elif self.subcommand in ("test", "validate", "predict"):
-            self._refuse_untrained_spec(sub)
         # The store made safe for concurrent processes; resuming from a checkpoint continues the
         # MLflow run it came from (back to RUNNING: the killed process could not close it).
         ckpt = _get(sub, "ckpt_path")
@@ -310,112 +252,10 @@ def _refuse_unmonitored_checkpoint(sub: Any, recipe: str) -> None:
                 "data.val_fraction: 0.2) or monitor a training metric (monitor: train/loss)")
 
 
-def _get(node: Any, key: str) -> Any:
-    """``node[key]`` for dicts and jsonargparse Namespaces alike (None when absent)."""
-    if node is None:
-        return None
-    try:
-        return node[key] if key in node else None
-    except (TypeError, KeyError):
-        return getattr(node, key, None)
-
-
-def merged_config_args(argv: list[str], scratch: Path | None = None) -> tuple[list[str], str | None]:
-    """Replace every ``--config X`` by one file holding X with its ``__base__`` chain merged
-    (:func:`swarmcast.core.recipes.resolve_recipe`); returns ``(argv, __task__)``."""
-    import tempfile
-
-    import yaml
-
-    from swarmcast.core.recipes import resolve_recipe
-
-    out: list[str] = []
-    task: str | None = None
-    i = 0
-    while i < len(argv):
-        arg = argv[i]
-        if arg == "--config" and i + 1 < len(argv):
-            value, i = argv[i + 1], i + 2
-        elif arg.startswith("--config="):
-            value, i = arg.split("=", 1)[1], i + 1
-        else:
-            out.append(arg)
-            i += 1
-            continue
-        path = Path(value)
-        if not path.is_file():
-            out += ["--config", value]  # jsonargparse reports the missing file
-            continue
-        merged, found = resolve_recipe(path)
-        check_predictor_spec(merged, path)
-        task = task or found
-        folder = Path(tempfile.mkdtemp(prefix="swarmcast-config-", dir=scratch))
-        target = folder / path.name
-        target.write_text(yaml.safe_dump(merged, sort_keys=False))
-        out += ["--config", str(target)]
-    return out, task
-
-
-def check_predictor_spec(recipe: dict[str, Any], path: Path) -> None:
-    """Build the recipe's ``model.predictor`` once through the registry, so a mistyped ``class_path`` gets the
-    close name and a rejected ``init_args`` value names the recipe and field (:class:`PluginError`), as
-    ``swarmcast simulate`` does, instead of jsonargparse's usage text or a traceback. Specs in other
-    forms (jsonargparse extras) are left to jsonargparse."""
-    model = recipe.get("model")
-    spec = model.get("predictor") if isinstance(model, dict) else None
-    if not isinstance(spec, dict) or "class_path" not in spec or not set(spec) <= {"class_path", "init_args"}:
-        return
-    from swarmcast.core.registry import instantiate
-
-    preload_plugins()
-    instantiate(spec, "predictors", where=f"{path}: model.predictor")
-
-
-class ClosedLoopCLI(_InterruptAware, LightningCLI):
-    """``swarmcast test --config <eval recipe>``: :class:`ClosedLoopEval` over a ``ScenarioDataModule``
-    (recipes marked ``__task__: closed_loop``)."""
-
-    def __init__(self, args: list[str] | None = None, runs_dir: str = "runs") -> None:
-        from swarmcast.eval.task import ClosedLoopEval, ScenarioDataModule
-
-        preload_plugins()
-        super().__init__(
-            ClosedLoopEval, ScenarioDataModule, args=args, save_config_callback=None,
-            trainer_defaults={"logger": default_logger(runs_dir, experiment="swarmcast-eval"),
-                              "default_root_dir": str(Path(runs_dir) / "lightning"), "enable_checkpointing": False},
-            parser_kwargs={"prog": "swarmcast"}, auto_configure_optimizers=False,
-        )
-
-
 def main(argv: list[str] | None = None) -> int:
-    import warnings
-
-    from swarmcast.core.output import is_verbose, quiet_libraries
-
-    # We pass the merged argv ourselves (``__base__`` chains), which LightningCLI warns about.
-    warnings.filterwarnings("ignore", message=".*LightningCLI's args parameter.*")
-    quiet_libraries()
-    raw = list(argv if argv is not None else sys.argv[1:])
-    recipe = _first_config(raw)
-    args, task = merged_config_args(raw)
-    if not is_verbose() and args and args[0] in ("test", "validate") and not any(
-            a == "--verbose" or a.startswith("--verbose=") for a in args):
-        args += ["--verbose", "false"]  # StageProgress prints a one-line result instead of the metrics table
-    if task == "closed_loop":
-        if args and args[0] != "test":
-            raise SystemExit(f"swarmcast {args[0]}: closed-loop recipes run with `swarmcast test`")
-        ClosedLoopCLI(args=args)
-        return 0
+    """``swarmcast fit|validate|test|predict`` of a training recipe (closed-loop recipes: :mod:`swarmcast.eval.cli`)."""
+    args, task, recipe = lightning_args(argv)
     if task is not None:
-        raise SystemExit(f"unknown recipe __task__ {task!r} (known: closed_loop)")
+        raise SystemExit(f"unknown recipe __task__ {task!r} for training (closed-loop recipes: swarmcast test)")
     SwarmcastCLI(args=args, recipe=recipe)
     return 0
-
-
-def _first_config(argv: list[str]) -> str | None:
-    for n, arg in enumerate(argv):
-        if arg == "--config" and n + 1 < len(argv):
-            return argv[n + 1]
-        if arg.startswith("--config="):
-            return arg.split("=", 1)[1]
-    return None

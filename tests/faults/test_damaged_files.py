@@ -62,7 +62,7 @@ def test_loading_a_damaged_episode_names_the_file_and_the_fix(tmp_path: Path):
 
 @pytest.mark.parametrize("content", ['{"tags": {"cell_hash": "ab', "[1, 2]"])
 def test_a_damaged_summary_is_moved_aside(capsys, tmp_path: Path, content: str):
-    from swarmcast.eval.task import read_json_file
+    from swarmcast.eval.episodes import read_json_file
 
     path = tmp_path / "summary.json"
     path.write_text(content)

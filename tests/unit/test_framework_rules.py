@@ -21,8 +21,8 @@ SOURCES = sorted(path for folder in PACKAGE_DIRS.values() for path in folder.rgl
 # which happen to equal some plugin names: that module is data, not code that picks a plugin.
 PAPER_DATA = FRAMEWORK / "experiments" / "paper.py"
 # Sub-package -> floor; a module may import only from its own floor or below.
-LAYERS = {"core": 0, "sim": 1, "qp": 1, "dmpc": 2, "data": 3, "nn": 3, "predictors": 3, "train": 4, "eval": 4, "testing": 5,
-          "experiments": 5, "cli": 6}
+LAYERS = {"core": 0, "sim": 1, "qp": 1, "dmpc": 2, "data": 3, "nn": 3, "predictors": 3, "train": 4, "eval": 4,
+          "testing": 5, "experiments": 5, "cli": 6}
 
 
 def first_party_plugin_names() -> set[str]:
@@ -142,3 +142,81 @@ def test_citations_stay_inside_the_repository(path: Path):
         assert outside not in text, f"{path.relative_to(REPO)} cites {outside}, outside the repository"
     for cited in re.findall(r"docs/[A-Za-z0-9_-]+\.md", text):
         assert (REPO / cited).is_file(), f"{path.relative_to(REPO)} cites {cited}, which does not exist"
+
+
+#: Sub-packages on one floor that must not import each other at all (not even lazily, inside a function).
+SIBLINGS = (("train", "eval"),)
+
+
+def _sideways(path: Path, source: str) -> list[tuple[int, str]]:
+    """Imports of ``path`` (any, lazy included: ``_imports`` walks the whole tree) into its sibling package."""
+    mine = _module_name(path).split(".")
+    if len(mine) < 2:
+        return []
+    others = {b for a, b in SIBLINGS if a == mine[1]} | {a for a, b in SIBLINGS if b == mine[1]}
+    return [(line, name) for line, name in _imports(ast.parse(source))
+            if name.split(".")[0] == "swarmcast" and len(name.split(".")) > 1 and name.split(".")[1] in others]
+
+
+@pytest.mark.parametrize("path", [p for p in FRAMEWORK_FILES if p.relative_to(FRAMEWORK).parts[0] in ("train", "eval")],
+                         ids=lambda p: str(p.relative_to(REPO)))
+def test_train_and_eval_never_import_each_other(path: Path):
+    bad = _sideways(path, path.read_text())
+    assert not bad, (f"{path.relative_to(REPO)} imports its sibling at {bad}: move what both need below them "
+                     "(swarmcast.predictors, swarmcast.core.lightning_cli)")
+
+
+def test_the_sideways_rule_catches_an_injected_import():
+    """The check above is not vacuous: a lazy import of eval inside a train module, and the reverse, are found."""
+    train_module = FRAMEWORK / "train" / "cli.py"
+    lazy = "def f():\n    from swarmcast.eval.task import ClosedLoopEval\n    return ClosedLoopEval\n"
+    assert _sideways(train_module, lazy) == [(2, "swarmcast.eval.task"), (2, "swarmcast.eval.task.ClosedLoopEval")]
+    assert _sideways(FRAMEWORK / "eval" / "task.py", "import swarmcast.train.task\n") == [(1, "swarmcast.train.task")]
+    assert _sideways(train_module, "from swarmcast.predictors.weights import load_checkpoint\n") == []
+
+
+#: The registry's means of turning a class path into a class; nobody else calls them.
+RESOLVERS = {"resolve_class_path", "entry_points", "_import_dotted", "_resolve_dotted", "_spec_class", "locate",
+             "__import__", "import_module"}
+#: ``import_module`` for things that are not specs, each with its reason.
+IMPORTS_NOT_SPECS = {
+    FRAMEWORK / "__init__.py": "lazy sub-package attributes",
+    FRAMEWORK / "qp" / "solve.py": "the QP backend table (a Literal name, not a class_path)",
+    FRAMEWORK / "core" / "fingerprint.py": "the package folders hashed into the code fingerprint",
+}
+REGISTRY = FRAMEWORK / "core" / "registry.py"
+
+
+def _resolver_calls(source: str) -> list[tuple[int, str]]:
+    """Calls of a class-path resolver (``f(...)`` or ``module.f(...)``)."""
+    hits = []
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.Call):
+            func = node.func
+            name = func.id if isinstance(func, ast.Name) else func.attr if isinstance(func, ast.Attribute) else None
+            if name in RESOLVERS:
+                hits.append((node.lineno, name))
+    return hits
+
+
+@pytest.mark.parametrize("path", [p for p in SOURCES if p != REGISTRY], ids=lambda p: str(p.relative_to(REPO)))
+def test_one_builder_no_class_path_lookup_outside_the_registry(path: Path):
+    """Only :mod:`swarmcast.core.registry` turns a spec's class_path into a class (and builds it:
+    ``instantiate``); the listed modules import modules for reasons that are not specs."""
+    hits = _resolver_calls(path.read_text())
+    if path in IMPORTS_NOT_SPECS:
+        hits = [(line, name) for line, name in hits if name != "import_module"]
+    assert not hits, (f"{path.relative_to(REPO)} resolves a class path itself at {hits}: build specs with "
+                      "swarmcast.core.registry.instantiate (or check them with check_spec)")
+
+
+def test_the_one_builder_rule_catches_a_side_path():
+    """The check above is not vacuous: the ways a side path would resolve a class_path are found, and the
+    registry itself uses them (so the rule watches the calls that really resolve specs)."""
+    side = ("import importlib\nfrom swarmcast.core.registry import resolve_class_path\n"
+            "def build(spec):\n    module, _, name = spec['class_path'].rpartition('.')\n"
+            "    cls = getattr(importlib.import_module(module), name)\n"
+            "    return resolve_class_path('predictors', spec['class_path'])\n")
+    assert sorted(_resolver_calls(side)) == [(5, "import_module"), (6, "resolve_class_path")]
+    assert {name for _, name in _resolver_calls(REGISTRY.read_text())} >= {"import_module", "entry_points",
+                                                                            "resolve_class_path"}
