@@ -17,6 +17,8 @@ from typing import Any
 
 import lightning as L
 
+from swarmcast.core.output import HookBar
+
 
 def _metric(trainer: L.Trainer, name: str) -> float:
     value = trainer.callback_metrics.get(name)
@@ -28,18 +30,13 @@ class StageProgress(L.Callback):
 
     def __init__(self, name: str = "") -> None:
         self.name = name
-        self._bar: Any = None
+        self._bar = HookBar()
 
     def _open(self, total: int | None, desc: str) -> None:
-        from swarmcast.core.output import stage_bar
-
-        self._context = stage_bar(total or 0, desc, unit="batch")
-        self._bar = self._context.__enter__()
+        self._bar.open(total or 0, desc, unit="batch")
 
     def _close(self) -> None:
-        if self._bar is not None:
-            self._context.__exit__(None, None, None)
-            self._bar = None
+        self._bar.close()
 
     def on_train_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         if trainer.is_global_zero:
@@ -48,8 +45,7 @@ class StageProgress(L.Callback):
             self._open(total, f"fit {self.name}")
 
     def on_train_batch_end(self, trainer: L.Trainer, *args: Any) -> None:
-        if self._bar is not None:
-            self._bar.update(1)
+        self._bar.update(1)
 
     def on_fit_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         self._close()
@@ -67,8 +63,7 @@ class StageProgress(L.Callback):
             self._open(total, f"test {self.name}")
 
     def on_test_batch_end(self, trainer: L.Trainer, *args: Any) -> None:
-        if self._bar is not None:
-            self._bar.update(1)
+        self._bar.update(1)
 
     def on_test_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         self._close()
