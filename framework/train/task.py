@@ -35,7 +35,7 @@ from swarmcast.core import keys
 from swarmcast.core.contracts import Predictor
 from swarmcast.nn.losses import horizon_errors, kkt_loss, l2
 from swarmcast.qp.solve import Backend
-from swarmcast.train.weights import PREDICTOR_TAG, RUN_ID_TAG, CheckpointError, load_weights
+from swarmcast.predictors.weights import PREDICTOR_TAG, RUN_ID_TAG, CheckpointError, load_weights
 
 
 class PredictionTask(L.LightningModule):
