@@ -226,7 +226,7 @@ RESOLVERS = {"resolve_class_path", "entry_points", "_import_dotted", "_resolve_d
 #: ``import_module`` for things that are not specs, each with its reason.
 IMPORTS_NOT_SPECS = {
     FRAMEWORK / "__init__.py": "lazy sub-package attributes",
-    FRAMEWORK / "qp" / "solve.py": "the QP backend table (a Literal name, not a class_path)",
+    FRAMEWORK / "qp" / "backend.py": "a QP backend module loaded on first use (a Literal name, not a class_path)",
     FRAMEWORK / "core" / "fingerprint.py": "the package folders hashed into the code fingerprint",
 }
 REGISTRY = FRAMEWORK / "core" / "registry.py"
