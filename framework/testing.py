@@ -24,11 +24,29 @@ from typing import Any
 
 import torch
 from tensordict import TensorDictBase
+from torchrl.envs.utils import check_env_specs
 
 from swarmcast.core import keys
-from swarmcast.core.contracts import Channel, Controller, FusedPredictor, MessagePredictor, Predictor
+from swarmcast.core.contracts import (
+    Channel,
+    Controller,
+    FusedPredictor,
+    MessagePredictor,
+    Predictor,
+    check_fusion_inputs,
+    message_codec,
+)
 from swarmcast.core.registry import role_class
+from swarmcast.data.features import FeatureConfig, build_samples
+from swarmcast.data.simulate import simulate_shard
+from swarmcast.data.simulate_config import SimulateConfig
+from swarmcast.dmpc.problem import DMPCConfig
+from swarmcast.predictors.closed_loop_predictor import PRED_FALLBACK, ClosedLoopPredictor
+from swarmcast.sim.bezier import shift_plan
 from swarmcast.sim.comm import MessageChannel
+from swarmcast.sim.dynamics import ModelConfig
+from swarmcast.sim.rollout import build_controller, build_transforms, make_env, make_policy, run_episodes
+from swarmcast.sim.scenario import ScenarioConfig, sample_scenarios
 
 TINY_SEEDS = (0, 1)
 TINY_AGENTS = 8
@@ -46,7 +64,6 @@ class AlternateLinks(MessageChannel):
 
 
 def _scenarios(seeds: tuple[int, ...] = TINY_SEEDS):
-    from swarmcast.sim.scenario import ScenarioConfig, sample_scenarios
 
     return sample_scenarios(list(seeds), ScenarioConfig(n_agents_range=(6, TINY_AGENTS), max_agents=TINY_AGENTS))
 
@@ -54,7 +71,6 @@ def _scenarios(seeds: tuple[int, ...] = TINY_SEEDS):
 def tiny_env(transforms: list[Channel] | None = None, max_steps: int = 3, seeds: tuple[int, ...] = TINY_SEEDS):
     """A 2-scenario env (≤ 8 drones) with the sensing role (σ = 4 mm) and the given channels
     (default: the perfect-channel role)."""
-    from swarmcast.sim.rollout import build_transforms, make_env
 
     if transforms is None:
         transforms = build_transforms(0.004)
@@ -63,9 +79,6 @@ def tiny_env(transforms: list[Channel] | None = None, max_steps: int = 3, seeds:
 
 @functools.cache
 def _tiny_episodes() -> TensorDictBase:
-    from swarmcast.data.simulate import simulate_shard
-    from swarmcast.data.simulate_config import SimulateConfig
-    from swarmcast.sim.scenario import ScenarioConfig
 
     cfg = SimulateConfig()
     cfg.scenario = ScenarioConfig(n_agents_range=(6, TINY_AGENTS), max_agents=TINY_AGENTS)
@@ -75,7 +88,6 @@ def _tiny_episodes() -> TensorDictBase:
 
 def tiny_samples(n: int = 24) -> TensorDictBase:
     """``n`` per-sample feature TensorDicts ``[n]`` (docs/predictors.md §1 keys) from a tiny real rollout."""
-    from swarmcast.data.features import FeatureConfig, build_samples
 
     samples = build_samples(_tiny_episodes(), FeatureConfig(max_swarm=TINY_AGENTS - 1))
     return samples[torch.linspace(0, samples.batch_size[0] - 1, n).long()].clone()
@@ -83,7 +95,6 @@ def tiny_samples(n: int = 24) -> TensorDictBase:
 
 def _with_messages(samples: TensorDictBase, predictor: Any) -> TensorDictBase:
     """Received-message keys a channel would provide: every other sample has a fresh latent."""
-    from swarmcast.core.contracts import message_codec
 
     declared = set(predictor.in_keys)
     B = samples.batch_size[0]
@@ -202,7 +213,6 @@ def _check_training(cls: type, init_args: dict[str, Any] | None, source: TensorD
 def check_message_predictor(cls: type, init_args: dict[str, Any] | None = None) -> None:
     """The codec contract: ``latent_dim`` numbers per message, ``encode``/``decode`` shapes, re-alignment
     of a stale message by its age, and a closed loop over a lossy channel."""
-    from swarmcast.sim.bezier import shift_plan
 
     model = _build(cls, init_args)
     assert isinstance(model, MessagePredictor), f"{cls.__name__} must derive from MessagePredictor"
@@ -231,7 +241,6 @@ def check_message_predictor(cls: type, init_args: dict[str, Any] | None = None) 
 def check_fusion(cls: type, init_args: dict[str, Any] | None = None) -> None:
     """A fusion has a probabilistic prior with a positive std and a message predictor observation,
     and runs in the closed loop over a lossy channel (fresh messages fused, the prior elsewhere)."""
-    from swarmcast.core.contracts import check_fusion_inputs
 
     model = _build(cls, init_args)
     assert isinstance(model, FusedPredictor), f"{cls.__name__} must derive from FusedPredictor"
@@ -247,14 +256,10 @@ def check_fusion(cls: type, init_args: dict[str, Any] | None = None) -> None:
 
 
 def _run_closed_loop(predictor: Predictor, name: str, steps: int = 3) -> None:
-    from swarmcast.predictors.closed_loop_predictor import PRED_FALLBACK, ClosedLoopPredictor
-    from swarmcast.sim.rollout import build_controller, build_transforms, make_env, make_policy, run_episodes
 
     wrapped = ClosedLoopPredictor(predictor.eval(), _contract_features())
     transforms = build_transforms(0.004, channels=[AlternateLinks()])
     env = make_env(_scenarios(), transforms, max_steps=steps)
-    from swarmcast.dmpc.problem import DMPCConfig
-    from swarmcast.sim.dynamics import ModelConfig
 
     policy = make_policy(wrapped, build_controller(None, DMPCConfig(), ModelConfig(), "condensed"))
     torch.manual_seed(0)
@@ -271,16 +276,12 @@ def _run_closed_loop(predictor: Predictor, name: str, steps: int = 3) -> None:
 
 
 def _contract_features():
-    from swarmcast.data.features import FeatureConfig
 
     return FeatureConfig(max_swarm=TINY_AGENTS - 1)
 
 
 def check_controller(cls: type, init_args: dict[str, Any] | None = None) -> None:
     """A controller writes the env's action keys, finite for real drones, and the env accepts them."""
-    from swarmcast.dmpc.problem import DMPCConfig
-    from swarmcast.sim.dynamics import ModelConfig
-    from swarmcast.sim.rollout import build_controller
 
     assert issubclass(cls, Controller), f"{cls.__name__} must derive from swarmcast.core.contracts.Controller"
     try:
@@ -307,7 +308,6 @@ def check_controller(cls: type, init_args: dict[str, Any] | None = None) -> None
 
 def _hold(obs: TensorDictBase) -> TensorDictBase:
     """A boring action: every drone repeats its last plan shifted and keeps its reference."""
-    from swarmcast.sim.bezier import shift_plan
 
     action = obs.clone()
     action.set(keys.AGENT_PLAN, shift_plan(obs[keys.AGENT_PREV_PLAN]))
@@ -320,7 +320,6 @@ def _channel_trace(channel_factory: Any, seeds: tuple[int, ...], global_seed: in
     channel = channel_factory()
     transforms = [channel] if keys.MSG_RECEIVED in channel.out_keys else [channel, role_class("channel")()]
     if keys.AGENT_POS_MEASURED not in channel.out_keys:
-        from swarmcast.sim.rollout import build_transforms
 
         transforms = build_transforms(0.004)[:1] + transforms
     env = tiny_env(transforms, max_steps=steps + 1, seeds=seeds)
@@ -337,7 +336,6 @@ def check_channel(cls: type, init_args: dict[str, Any] | None = None) -> None:
     """A channel composes with the env (TorchRL spec check passes), writes its declared out_keys, and
     draws from per-scenario streams: scenario 0 sees the same outputs alone, second in a batch, and
     under another global torch seed."""
-    from torchrl.envs.utils import check_env_specs
 
     assert issubclass(cls, Channel), f"{cls.__name__} must derive from swarmcast.core.contracts.Channel"
     channel = _build(cls, init_args)

@@ -18,11 +18,14 @@ Example:
 from __future__ import annotations
 
 import contextlib
+import datetime as dt
 import hashlib
 import os
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
+
+import torch
 
 
 def temporary_sibling(path: str | Path) -> Path:
@@ -63,7 +66,6 @@ def atomic_save_figure(figure: Any, path: str | Path, **savefig_kwargs: Any) -> 
 
 def atomic_torch_save(obj: Any, path: str | Path) -> Path:
     """``torch.save(obj, path)`` atomically; returns ``path``."""
-    import torch
 
     with atomic_target(path) as tmp:
         torch.save(obj, tmp)
@@ -81,7 +83,6 @@ def set_aside(path: str | Path, tag: str = "damaged") -> Path:
     >>> moved.name.startswith("checkpoints.bak-"), folder.exists(), moved.is_dir()
     (True, False, True)
     """
-    import datetime as dt
 
     path = Path(path)
     when = dt.datetime.now(dt.UTC).strftime("%Y%m%dT%H%M%S")

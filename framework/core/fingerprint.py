@@ -30,6 +30,8 @@ from importlib import import_module
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
+from swarmcast.core.registry import plugin_versions
+
 #: Packages whose source files are hashed byte for byte.
 SOURCE_PACKAGES = ("swarmcast", "swarmcast_plugins")
 #: Libraries whose version is part of the digest (numbers may change with them).
@@ -39,7 +41,6 @@ LIBRARIES = ("torch", "tensordict", "torchrl")
 @functools.lru_cache(maxsize=1)
 def code_fingerprint() -> str:
     """16 hex digits identifying the code in this process (stable across processes and machines)."""
-    from swarmcast.core.registry import plugin_versions
 
     digest = hashlib.sha256()
     for package in SOURCE_PACKAGES:

@@ -13,14 +13,19 @@ Example:
 from __future__ import annotations
 
 import sys
+import tempfile
 import warnings
 from pathlib import Path
 from typing import Any
 
+import yaml
 from lightning.pytorch.cli import LightningArgumentParser, LightningCLI
 
 from swarmcast.core.contracts import Predictor
+from swarmcast.core.output import is_verbose, quiet_libraries
+from swarmcast.core.recipes import resolve_recipe
 from swarmcast.core.registry import check_spec, instantiate, registry
+from swarmcast.core.signals import lightning_interrupted
 from swarmcast.core.tracking import logger_spec
 
 
@@ -80,7 +85,6 @@ class SwarmcastLightningCLI(LightningCLI):
             parser.add_instantiator(build_predictor_hook, Predictor, subclasses=True)
 
     def _run_subcommand(self, subcommand: str) -> None:
-        from swarmcast.core.signals import lightning_interrupted
 
         try:
             super()._run_subcommand(subcommand)
@@ -93,11 +97,8 @@ class SwarmcastLightningCLI(LightningCLI):
 def merged_config_args(argv: list[str], scratch: Path | None = None) -> tuple[list[str], str | None]:
     """Replace every ``--config X`` by one file holding X with its ``__base__`` chain merged
     (:func:`swarmcast.core.recipes.resolve_recipe`); returns ``(argv, __task__)``."""
-    import tempfile
 
-    import yaml
 
-    from swarmcast.core.recipes import resolve_recipe
 
     out: list[str] = []
     task: str | None = None
@@ -152,7 +153,6 @@ def first_config(argv: list[str]) -> str | None:
 def lightning_args(argv: list[str] | None = None) -> tuple[list[str], str | None, str | None]:
     """``(argv for LightningCLI, the recipe's __task__, the recipe path)``: ``__base__`` chains merged,
     libraries quieted, and ``--verbose false`` for test/validate unless verbose (one result line)."""
-    from swarmcast.core.output import is_verbose, quiet_libraries
 
     # We pass the merged argv ourselves (``__base__`` chains), which LightningCLI warns about.
     warnings.filterwarnings("ignore", message=".*LightningCLI's args parameter.*")

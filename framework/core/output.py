@@ -26,6 +26,8 @@ import warnings
 from collections.abc import Iterator
 from typing import Any
 
+from tqdm.auto import tqdm
+
 VERBOSE_ENV = "SWARMCAST_VERBOSE"
 
 #: Library messages that carry no information for a swarmcast user (regular expressions).
@@ -70,7 +72,6 @@ def quiet_libraries() -> None:
 @contextlib.contextmanager
 def stage_bar(total: int, desc: str, unit: str = "step") -> Iterator[Any]:
     """One tqdm bar for one stage (dataset, a training row, a sweep cell); it stays on screen when done."""
-    from tqdm.auto import tqdm
 
     bar = tqdm(total=total, desc=desc, unit=unit, leave=True, dynamic_ncols=True, file=sys.stderr,
                disable=os.environ.get("SWARMCAST_NO_PROGRESS") == "1")

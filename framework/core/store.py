@@ -32,6 +32,8 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import mlflow
+
 HOST_TAG = "swarmcast.host"
 PID_TAG = "swarmcast.pid"
 _READY: set[str] = set()  # stores whose schema this process has already checked
@@ -67,7 +69,6 @@ def store_lock(uri: str) -> Iterator[None]:
 def prepare_store(uri: str, experiment: str | None = None, artifact_location: str | None = None) -> str | None:
     """Create the store's schema (once per process) and ``experiment`` if missing, under the store
     lock; returns the experiment id (``None`` without ``experiment``)."""
-    import mlflow
 
     if uri in _READY and experiment is None:
         return None
@@ -96,7 +97,6 @@ def _alive(pid: int) -> bool:
 def reap_orphans(uri: str, experiment_id: str, keep: str | None = None) -> list[str]:
     """Mark as ``KILLED`` the ``RUNNING`` runs of ``experiment_id`` opened on this host by a process
     that no longer exists (all but ``keep``); returns their run ids."""
-    import mlflow
 
     client = mlflow.tracking.MlflowClient(uri)
     host = socket.gethostname()

@@ -20,15 +20,28 @@ Example:
 from __future__ import annotations
 
 import contextlib
+import importlib.util
 import json
 import os
+import shutil
 import subprocess
+import time
+import urllib.error
+import urllib.request
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any, Literal
 
+import matplotlib.pyplot as plt
+import mlflow
+from lightning.pytorch.loggers import WandbLogger
+from mlflow.entities import Metric
+
 from swarmcast.core.config import ConfigError
 from swarmcast.core.files import atomic_save_figure, atomic_write_text
+from swarmcast.core.registry import instantiate
+from swarmcast.core.signals import was_interrupted
+from swarmcast.core.store import prepare_store, process_tags, reap_orphans
 
 Backend = Literal["mlflow", "wandb"]
 RunStatus = Literal["FINISHED", "FAILED", "KILLED"]
@@ -87,7 +100,6 @@ def tracker_backend(name: str | None = None) -> Backend:
         raise ConfigError(f"unknown tracker {chosen!r}; choose one of {', '.join(TRACKERS)} (--tracker or "
                           f"{TRACKER_ENV})")
     if chosen == "wandb":
-        import importlib.util
 
         if importlib.util.find_spec("wandb") is None:
             raise ConfigError("the wandb tracker is not installed; install it with: pip install 'swarmcast[wandb]'")
@@ -98,8 +110,6 @@ def check_tracking_uri(uri: str | None) -> None:
     """Fail before any work if an MLflow server URI does not answer (file and sqlite stores always do)."""
     if not uri or not uri.startswith(("http://", "https://")):
         return
-    import urllib.error
-    import urllib.request
 
     try:
         urllib.request.urlopen(uri.rstrip("/") + "/health", timeout=5)  # a user-given URI
@@ -138,9 +148,7 @@ class Run:
 
 class _MLflowRun(Run):
     def __init__(self, uri: str, runs_dir: Path, experiment: str, run_name: str | None, tags: dict[str, str]) -> None:
-        import mlflow
 
-        from swarmcast.core.store import prepare_store, process_tags, reap_orphans
 
         artifacts = (runs_dir / "artifacts").as_uri() if uri.startswith("sqlite") else None
         exp_id = prepare_store(uri, experiment, artifacts)
@@ -158,9 +166,7 @@ class _MLflowRun(Run):
             self.client.log_param(self.run_id, key, str(value)[:500])
 
     def log_metrics(self, metrics: dict[str, float], step: int | None = None) -> None:
-        import time
 
-        from mlflow.entities import Metric
 
         now = int(time.time() * 1000)
         batch = [Metric(k, v, now, step or 0) for k, v in _clean(metrics).items()]
@@ -221,7 +227,6 @@ class _WandbRun(Run):
         self.run.log({name.removesuffix(".png"): wandb.Image(figure)})
 
     def log_artifact(self, path: str | Path, folder: str | None = None) -> None:
-        import shutil
 
         target = Path(self.run.dir) / (folder or "") / Path(path).name
         target.parent.mkdir(parents=True, exist_ok=True)
@@ -249,8 +254,6 @@ def tracked_run(runs_dir: str | Path, experiment: str, run_name: str | None, tag
     try:
         yield run
     except BaseException as error:
-        from swarmcast.core.signals import was_interrupted
-
         run.finish("KILLED" if was_interrupted(error) else "FAILED")
         raise
     run.finish()
@@ -279,14 +282,11 @@ def lightning_logger(runs_dir: str | Path, experiment: str, run_name: str, tags:
     """A Lightning logger on the chosen backend, opened with ``tags`` (a sweep cell's)."""
     spec = logger_spec(runs_dir, experiment, run_name, backend)
     if spec["class_path"].endswith("WandbLogger"):
-        from lightning.pytorch.loggers import WandbLogger
 
         # Our own run (several may be open: the sweep's and a cell's), handed to Lightning's logger.
         run = _WandbRun(Path(runs_dir).resolve(), experiment, run_name, {"git_sha": git_sha(), **tags}, group,
                         job_type)
         return WandbLogger(experiment=run.run, save_dir=str(Path(runs_dir).resolve()))
-    from swarmcast.core.registry import instantiate
-    from swarmcast.core.store import process_tags
 
     prepare_logger_store(spec["init_args"])
     init_args = {**spec["init_args"], "tags": {**{k: str(v) for k, v in tags.items()}, **process_tags()}}
@@ -296,7 +296,6 @@ def lightning_logger(runs_dir: str | Path, experiment: str, run_name: str, tags:
 def prepare_logger_store(init_args: Any) -> None:
     """Before a Lightning ``MLFlowLogger`` opens its run: the store's schema and the experiment made
     race-free, and the experiment's orphaned runs marked ``KILLED`` (:mod:`swarmcast.core.store`)."""
-    from swarmcast.core.store import prepare_store, reap_orphans
 
     def get(key: str) -> Any:
         try:
@@ -352,7 +351,6 @@ def logger_text(logger: Any, text: str, name: str) -> None:
 
 def save_figure(run: Run, figure: Any, name: str, also_to: Path | None = None) -> None:
     """Log a matplotlib figure to a run (and save a copy under ``also_to``), then close it."""
-    import matplotlib.pyplot as plt
 
     run.log_figure(figure, name)
     if also_to is not None:

@@ -24,7 +24,7 @@ from typing import Any
 import lightning as L
 import torch
 from tensordict import TensorDict, TensorDictBase
-from torch.utils.data import DataLoader, Dataset, get_worker_info
+from torch.utils.data import DataLoader, Dataset, DistributedSampler, get_worker_info
 
 from swarmcast.core import keys
 from swarmcast.core.config import from_mapping
@@ -41,6 +41,8 @@ from swarmcast.data.features import (
 )
 from swarmcast.data.manifest import DatasetError, read_manifest
 from swarmcast.data.shards import load_episodes
+from swarmcast.dmpc.kkt import target_qp_inputs
+from swarmcast.dmpc.problem import DMPCConfig
 
 # What the KKT loss reads besides the features: j's state, pinned reference and start position.
 KKT_EPISODE_KEYS = (keys.AGENT_VEL, keys.AGENT_REFERENCE, keys.AGENT_POS)
@@ -108,8 +110,6 @@ def kkt_entries(episodes: TensorDictBase, index: torch.Tensor, config: FeatureCo
     - ``slot_valid``, ``slot_is_ego`` ``[b,K]`` bool; ``ego_plan`` ``[b,P,3]`` (i knows its own plan)
     - ``qp``: target j's DMPC QP inputs at k (``swarmcast.dmpc.kkt.target_qp_inputs``) without neighbour plans
     """
-    from swarmcast.core import keys
-    from swarmcast.dmpc.kkt import target_qp_inputs
 
     inputs, nbrs = target_qp_inputs(episodes, index)
     b, K = nbrs.shape
@@ -335,7 +335,6 @@ class PredictionDataModule(L.LightningDataModule):
         trainer = self.trainer
         world = trainer.world_size if trainer is not None else 1
         if world > 1:
-            from torch.utils.data import DistributedSampler
 
             rank = trainer.global_rank
             sampler = (DistributedSampler(dataset, num_replicas=world, rank=rank, shuffle=True, seed=self.seed)
@@ -394,8 +393,6 @@ class PredictionDataModule(L.LightningDataModule):
     def dmpc_config(self):
         """The dataset's DMPC problem (:class:`~swarmcast.dmpc.problem.DMPCConfig`): the KKT loss
         rebuilds the target's QP with the weights the data was simulated with."""
-        from swarmcast.core.config import from_mapping
-        from swarmcast.dmpc.problem import DMPCConfig
 
         manifest = self.manifest or read_manifest(self.dataset)
         return from_mapping(DMPCConfig, (manifest.get("config") or {}).get("dmpc") or {}, where="dmpc")

@@ -15,10 +15,12 @@ from __future__ import annotations
 
 import json
 import platform
+from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any
 
 from swarmcast.core.files import atomic_write_text
+from swarmcast.core.registry import plugin_versions
 
 FORMAT_NAME = "swarmcast-dataset"
 FORMAT_VERSION = 1
@@ -31,7 +33,6 @@ class DatasetError(ValueError):
 
 def package_versions() -> dict[str, str]:
     """Versions of the packages a dataset depends on, plus the registered plugins."""
-    from importlib.metadata import PackageNotFoundError, version
 
     out = {"python": platform.python_version()}
     for name in ("swarmcast", "torch", "tensordict", "torchrl", "numpy", "piqp", "clarabel", "qpth"):
@@ -39,7 +40,6 @@ def package_versions() -> dict[str, str]:
             out[name] = version(name)
         except PackageNotFoundError:
             out[name] = "not installed"
-    from swarmcast.core.registry import plugin_versions
 
     out.update({f"plugin:{k}": v for k, v in plugin_versions().items()})
     return out

@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any
 
 import lightning as L
+import matplotlib.pyplot as plt
 import torch
 import yaml
 from tensordict import TensorDict
@@ -33,6 +34,17 @@ from swarmcast.core import keys
 from swarmcast.core.config import ConfigError, to_mapping
 from swarmcast.core.files import atomic_save_figure, atomic_write_text
 from swarmcast.core.fingerprint import code_fingerprint
+from swarmcast.core.output import is_verbose, quiet_libraries, result_line, stage_bar
+from swarmcast.core.registry import instantiate, role_class
+from swarmcast.core.signals import lightning_interrupted
+from swarmcast.core.tracking import (
+    check_tracking_uri,
+    default_tracking_uri,
+    flatten,
+    save_figure,
+    tracked_run,
+    tracker_backend,
+)
 from swarmcast.data.manifest import (
     FORMAT_NAME,
     FORMAT_VERSION,
@@ -44,14 +56,16 @@ from swarmcast.data.manifest import (
 )
 from swarmcast.data.shards import damaged_shards, load_episodes, move_aside, shard_complete, write_shard
 from swarmcast.data.simulate_config import SimulateConfig, split_seeds
-from swarmcast.sim.scenario import sample_scenarios
+from swarmcast.sim.metrics import MetricsConfig, episode_metrics, summarise
+from swarmcast.sim.plotting import distance_over_time, top_view
+from swarmcast.sim.rollout import build_rollout, run_episodes, to_episodes
+from swarmcast.sim.scenario import sample_one, sample_scenarios
 
 
 def run_simulate(cfg: SimulateConfig, show_progress: bool = True,
                  source: str | Path | None = None) -> SimulateResult | None:
     """Run (or resume) the job. Returns the result on rank 0, ``None`` on other ranks. ``source``
     (the recipe file) is named in the error of a scenario that cannot be placed."""
-    from swarmcast.core.tracking import check_tracking_uri, tracker_backend
 
     if cfg.tracking.enabled:  # an unusable tracker fails before any simulation
         tracker_backend()
@@ -61,7 +75,6 @@ def run_simulate(cfg: SimulateConfig, show_progress: bool = True,
     if complete:
         metrics = {}
         return SimulateResult(root, manifest, metrics, None, root / "report", already_complete=True)
-    from swarmcast.core.output import is_verbose, quiet_libraries
 
     quiet_libraries()
     os.environ.setdefault("OMP_NUM_THREADS", str(cfg.trainer.threads_per_rank))
@@ -70,7 +83,6 @@ def run_simulate(cfg: SimulateConfig, show_progress: bool = True,
         strategy=cfg.trainer.strategy, logger=False, enable_checkpointing=False, enable_model_summary=False,
         use_distributed_sampler=False, enable_progress_bar=show_progress and is_verbose(),
     )
-    from swarmcast.core.signals import lightning_interrupted
 
     try:
         trainer.predict(SimulationModule(cfg, root, show_steps=show_progress), datamodule=ShardDataModule(cfg),
@@ -97,7 +109,6 @@ def check_scenarios(cfg: SimulateConfig, source: str | Path | None = None) -> No
     Traceback (most recent call last):
     swarmcast.core.config.ConfigError: crowded.yaml: scenario: train scenario 0 (seed 0) cannot be placed: ...
     """
-    from swarmcast.sim.scenario import sample_one
 
     where = f"{source}: scenario" if source is not None else "scenario"
     try:
@@ -130,8 +141,6 @@ def shard_jobs(cfg: SimulateConfig) -> list[dict[str, Any]]:
 def oracle_rollout(cfg: SimulateConfig, scenarios: TensorDict, steps: int,
                    device: Any = "cpu") -> tuple[Any, Any]:
     """``(env, policy)`` of the job's oracle, controller, sensing and channel over ``scenarios``."""
-    from swarmcast.core.registry import instantiate
-    from swarmcast.sim.rollout import build_rollout
 
     predictor = instantiate(cfg.predictor, "predictors", role="oracle", where="predictor")
     env, policy = build_rollout(
@@ -145,8 +154,6 @@ def simulate_shard(
     cfg: SimulateConfig, seeds: list[int], on_step: Callable[[int], None] | None = None
 ) -> TensorDict:
     """Simulate the scenarios ``seeds`` as one batch; returns episodes ``[len(seeds)]`` (dataset layout)."""
-    from swarmcast.sim.metrics import MetricsConfig
-    from swarmcast.sim.rollout import run_episodes, to_episodes
 
     scenarios = sample_scenarios(seeds, cfg.scenario)
     env, policy = oracle_rollout(cfg, scenarios, cfg.simulation.steps)
@@ -206,7 +213,6 @@ def prepare_dataset_dir(cfg: SimulateConfig) -> tuple[Path, dict[str, Any], bool
 def _repair(root: Path, manifest: dict[str, Any], damaged: dict[tuple[str, int], str]) -> None:
     """Move every damaged shard aside (one line each) and reopen the dataset, so the run simulates
     exactly those shards again and finalises the manifest anew."""
-    from swarmcast.core.output import result_line
 
     for (split, index), problem in sorted(damaged.items()):
         moved = move_aside(root, split, index)
@@ -233,7 +239,6 @@ def _episode_stats(split: str, episodes, metrics) -> list[dict[str, Any]]:
 
 def finalise(cfg: SimulateConfig, root: Path, manifest: dict[str, Any]) -> SimulateResult:
     """Compute the oracle metrics, log them (MLflow) with plots, then mark the dataset complete."""
-    from swarmcast.sim.metrics import MetricsConfig, episode_metrics, summarise
 
     missing = [j for j in shard_jobs(cfg) if not shard_complete(root, j["split"], j["index"])]
     if missing:
@@ -259,15 +264,12 @@ def finalise(cfg: SimulateConfig, root: Path, manifest: dict[str, Any]) -> Simul
     run_id, report_dir = _log_run(cfg, root, manifest, per_split, all_metrics, all_episodes)
     # The completion mark is the last thing written: a kill before it only repeats the finalising.
     write_manifest(root, manifest)
-    from swarmcast.core.tracking import default_tracking_uri
 
     uri = cfg.tracking.uri or default_tracking_uri(cfg.tracking.runs_dir)
     return SimulateResult(root, manifest, per_split, run_id, report_dir, tracking_uri=uri)
 
 
 def _log_run(cfg, root, manifest, per_split, all_metrics, all_episodes) -> tuple[str | None, Path | None]:
-    from swarmcast.core.tracking import flatten, save_figure, tracked_run
-    from swarmcast.sim.plotting import distance_over_time, top_view
 
     report_dir = root / "report"
     report_dir.mkdir(exist_ok=True)
@@ -278,13 +280,11 @@ def _log_run(cfg, root, manifest, per_split, all_metrics, all_episodes) -> tuple
                         f"plots/{split}_distance_over_time.png"))
         figures.append((top_view(all_episodes[split], 0, f"DMPC oracle ({split})"), f"plots/{split}_top_view.png"))
     if not cfg.tracking.enabled:
-        import matplotlib.pyplot as plt
 
         for fig, name in figures:
             atomic_save_figure(fig, report_dir / Path(name).name, dpi=120, bbox_inches="tight")
             plt.close(fig)
         return None, report_dir
-    from swarmcast.core.registry import role_class
 
     tags = {"job": "simulate", "predictor": cfg.predictor.class_path or role_class("oracle").__name__,
             "channel": cfg.channel.class_path or role_class("channel").__name__,
@@ -345,7 +345,6 @@ class SimulationModule(L.LightningModule):
         torch.set_num_threads(max(1, self.config.trainer.threads_per_rank))
         self._bar_context = None
         if self.show_steps and self.trainer.is_global_zero:
-            from swarmcast.core.output import stage_bar
 
             world = self.trainer.world_size
             mine = [j for i, j in enumerate(shard_jobs(self.config)) if i % world == self.trainer.global_rank]

@@ -14,6 +14,8 @@ Example:
 from __future__ import annotations
 
 import dataclasses
+import os
+import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -156,8 +158,6 @@ def check_output_dir(path: str | Path, where: str = "output_dir") -> None:
     """:class:`ConfigError` before any work if the dataset folder cannot be written: an existing
     regular file (or a file on the way to it), or a folder (or its nearest existing parent) in which
     a file cannot be created (read-only folder or file system)."""
-    import os
-    import tempfile
 
     target = Path(path)
     if target.exists() and not target.is_dir():

@@ -398,7 +398,6 @@ def midflight_inputs(batch: int, seed: int = 0) -> DMPCInputs:
     >>> tuple(inputs.pos.shape), tuple(inputs.neighbour_plans.shape), bool(inputs.neighbour_valid.all())
     ((8, 3), (8, 4, 16, 3), False)
     """
-    import dataclasses
 
     inputs = example_inputs(batch=batch, seed=seed)
     gen = torch.Generator().manual_seed(1000 + seed)

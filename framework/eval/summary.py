@@ -18,6 +18,10 @@ from pathlib import Path
 from typing import Any
 
 import torch
+from tensordict import TensorDict
+
+from swarmcast.sim.metrics import summarise
+from swarmcast.sim.plotting import distance_over_time, error_vs_horizon
 
 
 def format_summary(row: str, summary: dict[str, float], out_dir: Path) -> str:
@@ -44,9 +48,7 @@ def prediction_errors(records: list[dict[str, Any]]) -> tuple[torch.Tensor, torc
 
 def summarise_records(records: list[dict[str, Any]]) -> dict[str, float]:
     """The logged summary (see the module docstring) of per-episode records."""
-    from tensordict import TensorDict
 
-    from swarmcast.sim.metrics import summarise
 
     scalar = [k for k, v in records[0]["metrics"].items() if v.dim() == 0]
     metrics = TensorDict({k: torch.stack([r["metrics"][k] for r in records]) for k in scalar},
@@ -68,9 +70,7 @@ def summarise_records(records: list[dict[str, Any]]) -> dict[str, float]:
 
 def figures(records: list[dict[str, Any]], cfg: Any, row: str) -> list[tuple[Any, str]]:
     """``(figure, artifact name)`` of a cell: distances over time and the prediction error by horizon step."""
-    from tensordict import TensorDict
 
-    from swarmcast.sim.plotting import distance_over_time, error_vs_horizon
 
     series = {k: torch.stack([r["metrics"][k] for r in records]) for k in
               ("min_distance_t", "avg_distance_t", "max_distance_t", "min_obstacle_distance_t")}

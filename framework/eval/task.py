@@ -30,17 +30,30 @@ from pathlib import Path
 from typing import Any
 
 import lightning as L
+import matplotlib.pyplot as plt
 import torch
 from torch.utils.data import DataLoader
 
 from swarmcast.core import keys
 from swarmcast.core.config import ConfigError, config_hash, from_mapping, to_mapping
 from swarmcast.core.files import atomic_write_text, set_aside
-from swarmcast.core.output import HookBar
+from swarmcast.core.fingerprint import code_fingerprint
+from swarmcast.core.output import HookBar, is_verbose
+from swarmcast.core.recipes import load_recipe
+from swarmcast.core.registry import check_spec, instantiate
+from swarmcast.core.tracking import git_sha, logger_figure, tag_logger
+from swarmcast.data.features import FeatureConfig
 from swarmcast.data.manifest import DatasetError, read_manifest
+from swarmcast.data.simulate_config import SimulateConfig
 from swarmcast.eval.episodes import episode_done, jsonable, load_records, read_json_file, write_episode
 from swarmcast.eval.summary import figures, format_summary, summarise_records
+from swarmcast.predictors.closed_loop_predictor import PRED_FALLBACK, ClosedLoopPredictor, PredictionErrorProbe
+from swarmcast.predictors.weights import build_predictor, trained_predictor
 from swarmcast.qp.solve import Backend
+from swarmcast.sim.comm import regime
+from swarmcast.sim.metrics import MetricsConfig, episode_metrics
+from swarmcast.sim.rollout import build_rollout, build_transforms, run_episodes, to_episodes
+from swarmcast.sim.scenario import sample_scenarios
 
 
 class ScenarioDataModule(L.LightningDataModule):
@@ -64,8 +77,6 @@ class ScenarioDataModule(L.LightningDataModule):
         self.seeds: list[int] = []
 
     def setup(self, stage: str | None = None) -> None:
-        from swarmcast.data.manifest import read_manifest
-        from swarmcast.data.simulate_config import SimulateConfig
 
         manifest = read_manifest(self.dataset)
         if manifest.get("status") != "complete":
@@ -159,9 +170,6 @@ class ClosedLoopEval(L.LightningModule):
         """The predictor under test as the env runs it (cached)."""
         if self._predictor is not None:
             return self._predictor
-        from swarmcast.data.features import FeatureConfig
-        from swarmcast.predictors.closed_loop_predictor import ClosedLoopPredictor
-        from swarmcast.predictors.weights import build_predictor, trained_predictor
 
         if self.hparams.recipe is not None:
             self._check_dataset(self.hparams.recipe)
@@ -182,7 +190,6 @@ class ClosedLoopEval(L.LightningModule):
 
     def _check_dataset(self, recipe: str) -> None:
         """The model must have been trained on scenarios like these (same scenario/DMPC/model config)."""
-        from swarmcast.core.recipes import load_recipe
 
         trained_on = (load_recipe(recipe).get("data") or {}).get("dataset")
         if not trained_on or not Path(trained_on, "manifest.json").is_file():
@@ -199,7 +206,6 @@ class ClosedLoopEval(L.LightningModule):
     def channel_specs(self, cfg) -> list[dict[str, Any]]:
         """The cell's channel specs (default: the dataset's channel), each checked against the plugin
         (:func:`swarmcast.core.registry.check_spec`; a spec without class_path takes the ``channel`` role)."""
-        from swarmcast.core.registry import check_spec
 
         specs = self.hparams.channels or [to_mapping(cfg.channel)]
         for n, spec in enumerate(specs):
@@ -214,8 +220,6 @@ class ClosedLoopEval(L.LightningModule):
         """The communication regime the dataset was simulated in (its channel's neighbour count,
         range, rule and lookahead, :func:`swarmcast.sim.comm.regime`); its channel is built once, by the
         registry, and kept for this cell."""
-        from swarmcast.core.registry import instantiate
-        from swarmcast.sim.comm import regime
 
         if getattr(self, "_regime", None) is None:
             channel = instantiate(cfg.channel, "channels", role="channel", where="dataset channel",
@@ -226,8 +230,6 @@ class ClosedLoopEval(L.LightningModule):
         """Sensing and channel transforms of this cell (built once up front to fail early). Channel
         arguments the cell leaves out take the dataset's regime; a cell that sets another value is
         refused (mixing regimes), naming both values."""
-        from swarmcast.sim.comm import regime
-        from swarmcast.sim.rollout import build_transforms
 
         expected = self.dataset_regime(cfg)
         transforms = build_transforms(self.sigma(cfg), cfg.sensing.component(), self.channel_specs(cfg), expected)
@@ -249,8 +251,6 @@ class ClosedLoopEval(L.LightningModule):
         return self._cell_hash
 
     def _compute_cell_hash(self) -> str:
-        from swarmcast.core.fingerprint import code_fingerprint
-        from swarmcast.core.recipes import load_recipe
 
         hp = dict(self.hparams)
         hp.pop("output_dir", None)
@@ -289,7 +289,6 @@ class ClosedLoopEval(L.LightningModule):
         self.trainer.strategy.barrier()
 
     def on_test_start(self) -> None:
-        from swarmcast.core.output import HookBar, is_verbose
 
         self._bar = HookBar()
         if self.trainer.is_global_zero and not is_verbose():
@@ -320,10 +319,6 @@ class ClosedLoopEval(L.LightningModule):
 
     def run_episodes(self, seeds: list[int]) -> list[dict[str, Any]]:
         """Simulate ``seeds`` as one env batch with the predictor under test; one record per episode."""
-        from swarmcast.predictors.closed_loop_predictor import PRED_FALLBACK, PredictionErrorProbe
-        from swarmcast.sim.metrics import MetricsConfig, episode_metrics
-        from swarmcast.sim.rollout import build_rollout, run_episodes, to_episodes
-        from swarmcast.sim.scenario import sample_scenarios
 
         cfg = self._sim_config()
         scenarios = sample_scenarios(seeds, cfg.scenario)
@@ -373,9 +368,7 @@ class ClosedLoopEval(L.LightningModule):
         print(format_summary(self.row, summary, self.out_dir))
         logger = self.trainer.logger
         if logger is not None:
-            import matplotlib.pyplot as plt
 
-            from swarmcast.core.tracking import git_sha, logger_figure, tag_logger
 
             logger.log_metrics({k: v for k, v in summary.items() if v == v and abs(v) != float("inf")})
             tag_logger(logger, {**summary_tags, "job": "closed_loop_eval", "git_sha": git_sha(),

@@ -35,6 +35,12 @@ import torch
 
 from swarmcast.core.config import ConfigError
 from swarmcast.core.files import atomic_write_text
+from swarmcast.data.simulate import oracle_rollout
+from swarmcast.data.simulate_config import SimulateConfig, split_seeds
+from swarmcast.dmpc.kkt import KKTLayer
+from swarmcast.dmpc.problem import DMPCConfig, DMPCMatrices, build_dmpc_qp, midflight_inputs
+from swarmcast.qp.solve import solve_soft
+from swarmcast.sim.scenario import sample_scenarios
 
 Size = Literal["tiny", "full"]
 DeviceName = Literal["cpu", "cuda"]
@@ -78,8 +84,6 @@ def _to(obj: Any, device: torch.device) -> Any:
 
 def qp_cases(size: BenchSize, device: torch.device) -> dict[str, Callable[[], object]]:
     """The QP forward and forward+backward calls on ``size.qp_batch`` mid-flight DMPC QPs."""
-    from swarmcast.dmpc.problem import DMPCConfig, DMPCMatrices, build_dmpc_qp, midflight_inputs
-    from swarmcast.qp.solve import solve_soft
 
     qp, _ = build_dmpc_qp(midflight_inputs(size.qp_batch), DMPCMatrices.from_config(DMPCConfig()))
     qp = _to(qp, device)
@@ -96,8 +100,6 @@ def oracle_step(cfg: Any, seeds: list[int], device: torch.device | str = "cpu") 
     """One closed-loop env step (sensing, channel, oracle, QP build, batched solve, dynamics) of the
     scenarios ``seeds`` of a :class:`~swarmcast.data.simulate_config.SimulateConfig`, started mid-flight
     (three steps already flown); each call advances the swarm by one step."""
-    from swarmcast.data.simulate import oracle_rollout
-    from swarmcast.sim.scenario import sample_scenarios
 
     env, policy = oracle_rollout(cfg, sample_scenarios(seeds, cfg.scenario), 10_000, device)
     state = {"td": env.reset()}
@@ -112,7 +114,6 @@ def oracle_step(cfg: Any, seeds: list[int], device: torch.device | str = "cpu") 
 
 def closed_loop_case(size: BenchSize, device: torch.device) -> Callable[[], object]:
     """One closed-loop env step of ``size.scenarios`` paper-funnel scenarios with the DMPC oracle."""
-    from swarmcast.data.simulate_config import SimulateConfig, split_seeds
 
     cfg = SimulateConfig()
     cfg.simulation.splits = {"test": size.scenarios}
@@ -121,8 +122,6 @@ def closed_loop_case(size: BenchSize, device: torch.device) -> Callable[[], obje
 
 def kkt_case(size: BenchSize, device: torch.device) -> Callable[[], object]:
     """One Adam step through the KKT layer on ``size.qp_batch`` QPs (a linear plan correction)."""
-    from swarmcast.dmpc.kkt import KKTLayer
-    from swarmcast.dmpc.problem import midflight_inputs
 
     inputs = _to(midflight_inputs(size.qp_batch), device)
     layer = KKTLayer("condensed")

@@ -36,6 +36,14 @@ import yaml
 from swarmcast.core.config import ConfigError, config_hash
 from swarmcast.core.files import atomic_write_text, set_aside
 from swarmcast.core.fingerprint import code_fingerprint
+from swarmcast.core.recipes import checkpoint_dir, load_recipe
+from swarmcast.data.manifest import read_manifest
+from swarmcast.data.simulate import run_simulate
+from swarmcast.data.simulate_config import load_simulate_config
+from swarmcast.experiments.claims import message_rows_check
+from swarmcast.experiments.sweeps import load_sweep, run_sweep
+from swarmcast.experiments.tables import build_tables
+from swarmcast.train.cli import main as lightning_main
 
 Preset = Literal["tiny", "small", "paper"]
 #: Training rows in dependency order (KKT rows fine-tune from eg/vae; the L sweep's from vae_L*).
@@ -102,7 +110,6 @@ class Plan:
         return self.recipe_root / path.name
 
     def derive_training(self, path: Path) -> Path:
-        from swarmcast.core.recipes import load_recipe
 
         target = self.training_recipe(path)
         if target == path:
@@ -114,7 +121,6 @@ class Plan:
         return target
 
     def derive_sweep(self, path: Path) -> Path:
-        from swarmcast.core.recipes import load_recipe
 
         if not self.derived:
             return path
@@ -142,8 +148,6 @@ def training_recipes(preset: str, table1_only: bool = False) -> list[Path]:
 
 
 def _stamp(recipe: Path) -> str:
-    from swarmcast.core.recipes import load_recipe
-    from swarmcast.data.manifest import read_manifest
 
     merged = load_recipe(recipe)
     dataset = (merged.get("data") or {}).get("dataset")
@@ -158,8 +162,6 @@ def backup(folder: Path) -> Path:
 
 def train_row(recipe: Path, log: list[str]) -> None:
     """Fit one recipe unless its checkpoint is current; a stale checkpoint folder is moved to a backup."""
-    from swarmcast.core.recipes import checkpoint_dir, load_recipe
-    from swarmcast.train.cli import main as lightning_main
 
     merged = load_recipe(recipe)
     if int((merged.get("trainer") or {}).get("max_epochs", 1) or 0) == 0:
@@ -198,12 +200,6 @@ def reproduce(preset: Preset, sweeps: tuple[str, ...] = SWEEP_ORDER, runs_dir: s
     """Run the whole pipeline for ``preset`` (and variant, and training seeds); returns the printed
     report (Table I first) and whether the message rows of Table I passed
     :func:`~swarmcast.experiments.claims.message_rows_check`."""
-    from swarmcast.data.manifest import read_manifest
-    from swarmcast.data.simulate import run_simulate
-    from swarmcast.data.simulate_config import load_simulate_config
-    from swarmcast.experiments.claims import message_rows_check
-    from swarmcast.experiments.sweeps import load_sweep, run_sweep
-    from swarmcast.experiments.tables import build_tables
 
     if preset not in ("tiny", "small", "paper"):
         raise ConfigError(f"--preset must be tiny, small or paper, got {preset!r}")

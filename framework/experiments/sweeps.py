@@ -28,14 +28,33 @@ Example:
 from __future__ import annotations
 
 import dataclasses
+import datetime as dt
 import json
 import re
 from pathlib import Path
 from typing import Any, Literal
 
+import lightning as L
+
 from swarmcast.core.config import ConfigError, from_mapping
+from swarmcast.core.contracts import message_codec
 from swarmcast.core.files import atomic_write_text
-from swarmcast.core.recipes import load_recipe
+from swarmcast.core.fingerprint import code_fingerprint
+from swarmcast.core.output import is_verbose, quiet_libraries
+from swarmcast.core.recipes import deep_merge, load_recipe
+from swarmcast.core.tracking import (
+    git_commit,
+    git_sha,
+    lightning_logger,
+    save_figure,
+    set_tracker,
+    tracked_run,
+    tracker_backend,
+)
+from swarmcast.eval.episodes import read_json_file
+from swarmcast.eval.summary import prediction_errors
+from swarmcast.eval.task import ClosedLoopEval, ScenarioDataModule
+from swarmcast.sim.plotting import animate_episode, distance_comparison, distances_per_method, error_vs_horizon
 
 
 @dataclasses.dataclass
@@ -86,7 +105,6 @@ def slug(label: str) -> str:
 def cell_args(cfg: SweepConfig, cell: dict[str, Any]) -> dict[str, Any]:
     """The ``ClosedLoopEval`` arguments of one cell (``defaults`` ⊕ cell) with its tags; the output
     folder is set by :func:`run_sweep` from the cell hash."""
-    from swarmcast.core.recipes import deep_merge
 
     body = {k: v for k, v in cell.items() if k not in ("label", "reference")}
     args = deep_merge(cfg.defaults, body)
@@ -101,10 +119,6 @@ def cell_args(cfg: SweepConfig, cell: dict[str, Any]) -> dict[str, Any]:
 def _cell_tags(args: dict[str, Any], module: Any, dataset_hash: str, seed: int) -> dict[str, str]:
     """Run tags of one cell: the row, the predictor and its message size, the training loss, each
     channel by its own ``class_path`` and ``init_args`` (``channel.<arg>``), noise, seed, provenance."""
-    from swarmcast.core.contracts import message_codec
-    from swarmcast.core.fingerprint import code_fingerprint
-    from swarmcast.core.recipes import load_recipe
-    from swarmcast.core.tracking import git_sha
 
     channels = module.channel_specs(module._sim_config())
     predictor = module.build_predictor()
@@ -133,15 +147,9 @@ def _describe(spec: dict[str, Any]) -> str:
 
 def run_sweep(cfg: SweepConfig, show_progress: bool = True) -> list[dict[str, Any]]:
     """Run (or resume) every cell; returns ``[{"label", "metrics", "tags", "skipped"}]`` in cell order."""
-    import lightning as L
 
-    from swarmcast.core.output import is_verbose, quiet_libraries
-    from swarmcast.core.tracking import lightning_logger, tracked_run, tracker_backend
-    from swarmcast.eval.episodes import read_json_file
-    from swarmcast.eval.task import ClosedLoopEval, ScenarioDataModule
 
     quiet_libraries()
-    from swarmcast.core.tracking import set_tracker
 
     set_tracker(cfg.tracker)
     backend = tracker_backend()  # a tracker that is not installed fails here, before any work
@@ -219,13 +227,10 @@ RECORD_INDEX = "sweeps.jsonl"  # under runs_dir: one line per finished sweep rec
 def write_record(cfg: SweepConfig, results: list[dict[str, Any]], tags: dict[str, str]) -> Path:
     """The sweep's record, written atomically once every cell is done (tables read only these, so an
     unfinished or killed sweep never reaches a table), and its line in ``<runs_dir>/sweeps.jsonl``."""
-    import datetime as dt
 
     folder = Path(cfg.output_dir) / cfg.sweep
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / ("record.json" if cfg.train_seed == 0 else f"record-seed{cfg.train_seed}.json")
-    from swarmcast.core.fingerprint import code_fingerprint
-    from swarmcast.core.tracking import git_commit
 
     tags = {**tags, "commit": git_commit(), "code": code_fingerprint()}
     record = {"sweep": cfg.sweep, "preset": cfg.preset, "train_seed": cfg.train_seed,
@@ -246,9 +251,6 @@ def figures_for_sweep(run: Any, cfg: SweepConfig, modules: list[Any], results: l
     """Fig. 4 (distance comparison), Fig. 5 (distances over time, first scenario), error against
     horizon per cell and a GIF of the first scenario of the first and last cells, to the parent run
     and ``<output_dir>/<sweep>/report/``."""
-    from swarmcast.core.tracking import save_figure
-    from swarmcast.eval.summary import prediction_errors
-    from swarmcast.sim.plotting import animate_episode, distance_comparison, distances_per_method, error_vs_horizon
 
     report = Path(cfg.output_dir) / cfg.sweep / ("report" if cfg.train_seed == 0 else f"report-seed{cfg.train_seed}")
     report.mkdir(parents=True, exist_ok=True)

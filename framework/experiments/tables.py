@@ -17,13 +17,14 @@ Example:
 
 from __future__ import annotations
 
+import json
 import math
 import statistics
 from pathlib import Path
 from typing import Any, Literal
 
 from swarmcast.core.files import atomic_write_text
-from swarmcast.experiments.paper import COSTS, SAFETY, SWEEPS, TABLE_II, paper_reference_total
+from swarmcast.experiments.paper import COSTS, SAFETY, SWEEPS, TABLE_I, TABLE_II, paper_reference_total
 
 Format = Literal["markdown", "latex"]
 REGIMES: dict[tuple[str, str], list[str]] = {}  # (preset, sweep) -> the regimes its runs were simulated in
@@ -43,7 +44,6 @@ def format_value(values: list[float], digits: int = 3) -> str:
 def load_records(runs_dir: str | Path) -> list[dict[str, Any]]:
     """Every finished sweep record indexed in ``<runs_dir>/sweeps.jsonl`` (latest last; unreadable or
     missing records are skipped)."""
-    import json
 
     index = Path(runs_dir) / "sweeps.jsonl"
     if not index.is_file():
@@ -186,7 +186,6 @@ def accounting_table(cells: dict[str, list[dict[str, float]]], fmt: Format = "ma
     """Table I's costs under each accounting (docs/dmpc.md §5), beside the paper's migration, effort and
     cohesion: incurred per step (the headline), planned over the QP's 16-sample horizon, and two more
     effort accountings (the drone's own acceleration; the executed reference sampled every 0.01 s)."""
-    from swarmcast.experiments.paper import TABLE_I
 
     header = ["cell", "migration inc. / planned (paper)", "effort inc. / drone / 0.01 s / planned (paper)",
               "cohesion inc. / planned (paper)", "safe-agent inc. / planned", "total inc. / planned (paper)"]

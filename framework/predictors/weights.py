@@ -17,7 +17,11 @@ import pickle
 from pathlib import Path
 from typing import Any
 
+import torch
+
 from swarmcast.core.config import ConfigError
+from swarmcast.core.recipes import checkpoint_dir, load_recipe
+from swarmcast.core.registry import instantiate
 
 PREDICTOR_TAG = "swarmcast_predictor"  # the predictor class a checkpoint holds
 RUN_ID_TAG = "swarmcast_mlflow_run_id"  # resuming continues the same MLflow run
@@ -30,7 +34,6 @@ class CheckpointError(ConfigError):
 
 def load_checkpoint(path: str | Path, where: str = "checkpoint") -> dict[str, Any]:
     """The checkpoint dict at ``path``, loaded weights-only on the CPU."""
-    import torch
 
     path = Path(path)
     if not path.is_file():
@@ -71,7 +74,6 @@ def load_weights(target: Any, path: str | Path, where: str = "checkpoint") -> No
 
 def build_predictor(spec: Any, where: str = "model.predictor") -> Any:
     """A predictor from a ``{"class_path", "init_args"}`` spec (through the registry)."""
-    from swarmcast.core.registry import instantiate
 
     if not isinstance(spec, dict) or "class_path" not in spec:
         raise ConfigError(f"{where} needs class_path (and optional init_args), got {spec!r}")
@@ -91,7 +93,6 @@ def trained_predictor(recipe_path: str | Path, checkpoint: str | Path | None = N
     ``info`` = ``{"recipe", "checkpoint", "predictor", "features"}`` (features: the recipe's
     ``data.features`` mapping, so the closed loop builds the inputs the model was trained on).
     """
-    from swarmcast.core.recipes import checkpoint_dir, load_recipe
 
     recipe = load_recipe(recipe_path)
     model = recipe.get("model") or {}

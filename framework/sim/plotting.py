@@ -10,14 +10,17 @@ from __future__ import annotations
 
 from typing import Any
 
+import matplotlib
+import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.animation import FuncAnimation, PillowWriter
+from matplotlib.patches import Ellipse
 from tensordict import TensorDictBase
 
 from swarmcast.core import keys
 
 
 def use_agg() -> None:
-    import matplotlib
 
     matplotlib.use("Agg", force=True)
 
@@ -25,7 +28,6 @@ def use_agg() -> None:
 def distance_over_time(metrics: TensorDictBase, dt: float, r_min: float, title: str = "DMPC oracle") -> Any:
     """Min / average / max neighbour distance against time (scenario mean and range)."""
     use_agg()
-    import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(7, 3.6))
     for name, colour in (("min_distance_t", "tab:red"), ("avg_distance_t", "tab:blue"),
@@ -49,8 +51,6 @@ def distance_over_time(metrics: TensorDictBase, dt: float, r_min: float, title: 
 def top_view(episodes: TensorDictBase, index: int = 0, title: str = "DMPC oracle") -> Any:
     """x–y trajectories of one episode with the obstacles' cross-sections at z = 0."""
     use_agg()
-    import matplotlib.pyplot as plt
-    from matplotlib.patches import Ellipse
 
     ep = episodes[index]
     pos = ep[keys.AGENT_POS].double().numpy()  # [T+1,N,3]
@@ -83,7 +83,6 @@ def top_view(episodes: TensorDictBase, index: int = 0, title: str = "DMPC oracle
 def error_vs_horizon(errors: dict[str, Any], title: str = "prediction error") -> Any:
     """Mean Euclidean error (m) against horizon step, one line per method (``{name: [P] array}``)."""
     use_agg()
-    import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6.5, 3.6))
     for name, values in errors.items():
@@ -101,7 +100,6 @@ def error_vs_horizon(errors: dict[str, Any], title: str = "prediction error") ->
 def distance_comparison(rows: dict[str, dict[str, float]]) -> Any:
     """Paper Fig. 4: min/avg/max agent–agent and min agent–obstacle distance (m) per method."""
     use_agg()
-    import matplotlib.pyplot as plt
 
     names = list(rows)
     x = np.arange(len(names))
@@ -123,7 +121,6 @@ def distances_per_method(series: dict[str, dict[str, Any]], dt: float, r_min: fl
     """Paper Fig. 5: agent–agent (min/avg/max) and min agent–obstacle distance over time in one
     scenario, one panel per method (``{name: {"min_distance_t": [T], ...}}``)."""
     use_agg()
-    import matplotlib.pyplot as plt
 
     n = len(series)
     cols = 3
@@ -153,9 +150,6 @@ def animate_episode(pos: Any, mask: Any, centre: Any, axes_len: Any, goal: Any, 
     ``pos [T+1,N,3]``, ``mask [N]``, obstacles ``centre``/``axes_len [M,3]``, ``goal [3]`` (numpy or torch).
     """
     use_agg()
-    import matplotlib.pyplot as plt
-    from matplotlib.animation import FuncAnimation, PillowWriter
-    from matplotlib.patches import Ellipse
 
     pos, mask = np.asarray(pos, dtype=float), np.asarray(mask, dtype=bool)
     centre, axes_len, goal = (np.asarray(a, dtype=float) for a in (centre, axes_len, goal))

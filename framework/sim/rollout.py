@@ -26,7 +26,8 @@ from tensordict.nn import TensorDictModuleBase, TensorDictSequential
 from torchrl.envs import Compose, EnvBase, TransformedEnv
 
 from swarmcast.core import keys
-from swarmcast.core.contracts import Channel
+from swarmcast.core.contracts import Channel, controller_context
+from swarmcast.core.registry import instantiate
 from swarmcast.sim.env import SwarmEnv
 from swarmcast.sim.metrics import MetricsConfig, episode_metrics
 
@@ -65,7 +66,6 @@ def build_transforms(sigma: float, sensing: Any = None, channels: Sequence[Any] 
     """The env's transforms: the sensing model (role ``sensing`` unless ``sensing`` names one, built
     with ``sigma``), then the channels (role ``channel`` if none), with ``channel_defaults`` (e.g.
     ``n_neighbours``) filling arguments the specs leave out."""
-    from swarmcast.core.registry import instantiate
 
     sensing_spec = sensing if sensing is not None else {}
     transforms = [instantiate(sensing_spec, "channels", role="sensing", where="sensing",
@@ -79,8 +79,6 @@ def build_transforms(sigma: float, sensing: Any = None, channels: Sequence[Any] 
 def build_controller(spec: Any, config: Any, model: Any, backend: str,
                      solver_options: dict[str, Any] | None = None) -> TensorDictModuleBase:
     """The controller of ``spec`` (role ``controller`` if None) with the framework's construction context."""
-    from swarmcast.core.contracts import controller_context
-    from swarmcast.core.registry import instantiate
 
     return instantiate(spec, "controllers", role="controller", where="controller",
                        context=controller_context(config, model, backend, solver_options))

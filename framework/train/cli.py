@@ -18,13 +18,21 @@ from pathlib import Path
 from typing import Any
 
 import lightning as L
+import mlflow
 from lightning.pytorch.cli import SaveConfigCallback
 
+from swarmcast.core.config import ConfigError
+from swarmcast.core.contracts import Predictor, message_codec
 from swarmcast.core.lightning_cli import SwarmcastLightningCLI, default_logger, lightning_args, run_name
 from swarmcast.core.lightning_cli import config_get as _get
-from swarmcast.core.tracking import logger_text, tag_logger
+from swarmcast.core.output import is_verbose
+from swarmcast.core.registry import plugin_versions
+from swarmcast.core.store import process_tags
+from swarmcast.core.tracking import git_sha, logger_text, prepare_logger_store, tag_logger
 from swarmcast.data.datamodule import PredictionDataModule
+from swarmcast.data.manifest import DatasetError
 from swarmcast.predictors.weights import RUN_ID_TAG, TRAINED_IN_TAG, CheckpointError, load_checkpoint
+from swarmcast.train.progress import StageProgress
 from swarmcast.train.task import PredictionTask
 
 
@@ -53,8 +61,6 @@ class ConfigToTracking(SaveConfigCallback):
 
 def predictor_plugins(predictor: Any) -> dict[str, str]:
     """``{"plugin.<Class>": "dist==version"}`` for the predictor and every predictor inside it."""
-    from swarmcast.core.contracts import Predictor
-    from swarmcast.core.registry import plugin_versions
 
     versions = plugin_versions(["predictors"])
     names = {type(m).__name__ for m in predictor.modules() if isinstance(m, Predictor)}
@@ -72,8 +78,6 @@ class RunTags(L.Callback):
         logger = trainer.logger
         if not trainer.is_global_zero or logger is None or not hasattr(logger, "experiment"):
             return
-        from swarmcast.core.contracts import message_codec
-        from swarmcast.core.tracking import git_sha
 
         predictor = pl_module.predictor
         codec = message_codec(predictor)
@@ -87,7 +91,6 @@ class RunTags(L.Callback):
         dataset_hash = getattr(datamodule, "dataset_hash", None)
         if dataset_hash:
             tags["dataset_hash"] = str(dataset_hash)
-        from swarmcast.core.store import process_tags
 
         tag_logger(logger, {**tags, **process_tags()})
 
@@ -96,7 +99,6 @@ class SwarmcastCLI(SwarmcastLightningCLI):
     """The Lightning CLI of swarmcast (see the module docstring)."""
 
     def __init__(self, args: list[str] | None = None, runs_dir: str = "runs", recipe: str | None = None) -> None:
-        from swarmcast.core.output import is_verbose
 
         self.recipe = recipe
         logger = default_logger(runs_dir, run_name=run_name(recipe))
@@ -113,8 +115,6 @@ class SwarmcastCLI(SwarmcastLightningCLI):
         )
 
     def instantiate_trainer(self, **kwargs: Any):
-        from swarmcast.core.output import is_verbose
-        from swarmcast.train.progress import StageProgress
 
         self._refuse_untrained()  # the model just built, before the trainer exists
         trainer = super().instantiate_trainer(**kwargs)
@@ -129,8 +129,6 @@ class SwarmcastCLI(SwarmcastLightningCLI):
         """Build model, data and trainer; a constructor's ``ValueError`` (a rejected recipe value) is one
         :class:`ConfigError` naming the recipe, and a learned predictor evaluated without weights is refused
         before the trainer is made (:meth:`instantiate_trainer`), so before any data is read."""
-        from swarmcast.core.config import ConfigError
-        from swarmcast.data.manifest import DatasetError
 
         try:
             super().instantiate_classes()
@@ -171,7 +169,6 @@ class SwarmcastCLI(SwarmcastLightningCLI):
         logger = _get(_get(sub, "trainer"), "logger")
         if "MLFlowLogger" not in str(_get(logger, "class_path") or ""):
             return
-        from swarmcast.core.tracking import prepare_logger_store
 
         init_args = _get(logger, "init_args")
         if init_args is not None:
@@ -201,9 +198,7 @@ def _reopen_run(uri: str | None, run_id: str) -> None:
     """Mark a resumed run ``RUNNING`` again (it ends ``FINISHED`` or ``FAILED`` with this process)."""
     if not uri:
         return
-    import mlflow
 
-    from swarmcast.core.store import process_tags
 
     client = mlflow.tracking.MlflowClient(str(uri))
     try:
@@ -244,7 +239,6 @@ def _refuse_unmonitored_checkpoint(sub: Any, recipe: str) -> None:
     for n, init_args in _checkpoint_callbacks(_get(trainer, "callbacks")):
         monitor = str(_get(init_args, "monitor") or "")
         if monitor.startswith("val/"):
-            from swarmcast.core.config import ConfigError
 
             raise ConfigError(
                 f"{recipe}: {field} is 0, so no validation runs, but trainer.callbacks[{n}] (ModelCheckpoint) "

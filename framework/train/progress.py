@@ -17,7 +17,7 @@ from typing import Any
 
 import lightning as L
 
-from swarmcast.core.output import HookBar
+from swarmcast.core.output import HookBar, result_line
 
 
 def _metric(trainer: L.Trainer, name: str) -> float:
@@ -50,7 +50,6 @@ class StageProgress(L.Callback):
     def on_fit_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         self._close()
         if trainer.is_global_zero:
-            from swarmcast.core.output import result_line
 
             best = getattr(trainer.checkpoint_callback, "best_model_path", "") or "no checkpoint"
             loss, ade = _metric(trainer, "val/loss"), _metric(trainer, "val/ade")
@@ -68,7 +67,6 @@ class StageProgress(L.Callback):
     def on_test_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         self._close()
         if trainer.is_global_zero:
-            from swarmcast.core.output import result_line
 
             first, last = _metric(trainer, "test/error_step_1"), _metric(trainer, "test/error_step_16")
             result_line(f"test {self.name}: ADE {_metric(trainer, 'test/ade'):.3f} m (step 1 {first:.3f}, step 16 "

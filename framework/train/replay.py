@@ -26,6 +26,8 @@ import functools
 
 import lightning as L
 
+from swarmcast.predictors.replay import replay_previous_predictions
+
 
 class ReplayPreviousPredictions(L.Callback):
     """Replay the predictor's own previous predictions into the training inputs (see the module docstring)."""
@@ -38,7 +40,6 @@ class ReplayPreviousPredictions(L.Callback):
 
     @staticmethod
     def _replay(trainer: L.Trainer, pl_module: L.LightningModule, splits: tuple[str, ...]) -> None:
-        from swarmcast.predictors.replay import replay_previous_predictions
 
         dm = trainer.datamodule
         if not hasattr(dm, "replay_previous_predictions"):

@@ -28,14 +28,20 @@ from __future__ import annotations
 from typing import Any
 
 import lightning as L
+import matplotlib.pyplot as plt
 import torch
 from tensordict import TensorDict, TensorDictBase
 
 from swarmcast.core import keys
 from swarmcast.core.contracts import Predictor
+from swarmcast.core.files import atomic_save_figure
+from swarmcast.core.tracking import logger_figure
+from swarmcast.dmpc.kkt import KKTLayer
+from swarmcast.dmpc.problem import DMPCInputs
 from swarmcast.nn.losses import horizon_errors, kkt_loss, l2
-from swarmcast.qp.solve import Backend
 from swarmcast.predictors.weights import PREDICTOR_TAG, RUN_ID_TAG, CheckpointError, load_weights
+from swarmcast.qp.solve import Backend
+from swarmcast.sim.plotting import use_agg
 
 
 class PredictionTask(L.LightningModule):
@@ -153,8 +159,6 @@ class PredictionTask(L.LightningModule):
         return terms
 
     def _kkt_plan(self, batch: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
-        from swarmcast.dmpc.kkt import KKTLayer
-        from swarmcast.dmpc.problem import DMPCInputs
 
         if ("kkt", "slots") not in batch.keys(include_nested=True):
             raise ValueError("kkt_beta > 0 needs batches with ('kkt', ...) entries: set data.kkt: true in the recipe")
@@ -255,10 +259,8 @@ class PredictionTask(L.LightningModule):
         self._end_epoch("test")
 
     def _log_error_plot(self, mean: torch.Tensor, rmse: torch.Tensor) -> None:
-        from swarmcast.sim.plotting import use_agg
 
         use_agg()
-        import matplotlib.pyplot as plt
 
         fig, ax = plt.subplots(figsize=(6, 3.5))
         steps = range(1, mean.shape[0] + 1)
@@ -269,8 +271,6 @@ class PredictionTask(L.LightningModule):
         ax.set_title(f"{type(self.predictor).__name__}: prediction error against horizon step")
         ax.legend()
         fig.tight_layout()
-        from swarmcast.core.files import atomic_save_figure
-        from swarmcast.core.tracking import logger_figure
 
         logger = self.logger
         experiment = getattr(logger, "experiment", None)

@@ -125,8 +125,8 @@ def test_a_truncated_checkpoint_in_init_from_or_a_sweep_cell_is_named(capsys, tm
     assert rc == 2 and f"{bad} is not a readable checkpoint" in err and "may be truncated" in err
     assert len(err.strip().splitlines()) == 1
     from swarmcast.core.registry import instantiate
-    from swarmcast.train.task import PredictionTask
     from swarmcast.predictors.weights import CheckpointError
+    from swarmcast.train.task import PredictionTask
 
     vae = instantiate({"class_path": "VAE", "init_args": {"hidden": 128}}, "predictors")
     with pytest.raises(CheckpointError, match=rf"model\.init_from: {bad} is not a readable checkpoint"):

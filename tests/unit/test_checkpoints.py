@@ -32,8 +32,8 @@ def hostile(tmp_path: Path) -> tuple[Path, Path]:
 
 def test_every_reader_refuses_a_hostile_pickle(tmp_path: Path):
     from swarmcast.core.registry import instantiate
-    from swarmcast.train.task import PredictionTask
     from swarmcast.predictors.weights import CheckpointError, load_checkpoint, trained_predictor
+    from swarmcast.train.task import PredictionTask
 
     path, marker = hostile(tmp_path)
     with pytest.raises(CheckpointError, match="weights-only"):
@@ -59,8 +59,8 @@ def test_a_truncated_checkpoint_is_named(tmp_path: Path):
 
 def test_an_untrained_learned_predictor_is_refused(tmp_path: Path):
     from swarmcast.core.registry import instantiate
-    from swarmcast.train.task import PredictionTask
     from swarmcast.predictors.weights import CheckpointError, trained_predictor
+    from swarmcast.train.task import PredictionTask
 
     recipe = yaml.safe_load((REPO / "recipes/tiny/eg.yaml").read_text())
     recipe["__base__"] = str(REPO / "recipes/tiny/train_base.yaml")

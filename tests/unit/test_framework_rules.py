@@ -142,6 +142,8 @@ def test_citations_stay_inside_the_repository(path: Path):
         assert outside not in text, f"{path.relative_to(REPO)} cites {outside}, outside the repository"
     for cited in re.findall(r"docs/[A-Za-z0-9_-]+\.md", text):
         assert (REPO / cited).is_file(), f"{path.relative_to(REPO)} cites {cited}, which does not exist"
+    for cited in re.findall(r"(?<![\w/.-])(?:framework|plugins)/[\w/]+\.py", text):
+        assert (REPO / cited).is_file(), f"{path.relative_to(REPO)} cites {cited}, which does not exist"
 
 
 def _functions_over(tree: ast.AST, limit: int) -> list[tuple[str, int]]:
@@ -165,7 +167,8 @@ PLUGIN_FILES = [p for p in SOURCES if PLUGINS in p.parents]
 
 
 def _imports_of_train(tree: ast.AST) -> list[tuple[int, str]]:
-    return [(line, name) for line, name in _imports(tree) if name == "swarmcast.train" or name.startswith("swarmcast.train.")]
+    return [(line, name) for line, name in _imports(tree)
+            if name == "swarmcast.train" or name.startswith("swarmcast.train.")]
 
 
 @pytest.mark.parametrize("path", PLUGIN_FILES, ids=lambda p: str(p.relative_to(REPO)))
