@@ -36,7 +36,7 @@ from swarmcast.core.contracts import (
     check_fusion_inputs,
     message_codec,
 )
-from swarmcast.core.registry import role_class
+from swarmcast.core.registry import instantiate
 from swarmcast.data.features import FeatureConfig, build_samples
 from swarmcast.data.simulate import simulate_shard
 from swarmcast.data.simulate_config import SimulateConfig
@@ -110,7 +110,7 @@ def _with_messages(samples: TensorDictBase, predictor: Any) -> TensorDictBase:
 
 def tiny_observation() -> TensorDictBase:
     """A reset observation of :func:`tiny_env`, with the oracle's predictions filled in."""
-    return role_class("oracle")()(tiny_env().reset())
+    return instantiate(None, "predictors", role="oracle")(tiny_env().reset())
 
 
 def _build(cls: type, init_args: dict[str, Any] | None) -> Any:
@@ -290,7 +290,7 @@ def check_controller(cls: type, init_args: dict[str, Any] | None = None) -> None
     except Exception as err:
         raise AssertionError(f"{cls.__name__} cannot be built the way the framework builds controllers: {err}") from err
     env = tiny_env()
-    obs = role_class("oracle")()(env.reset())
+    obs = instantiate(None, "predictors", role="oracle")(env.reset())
     declared = list(controller.in_keys)
     missing = [k for k in declared if k not in obs.keys(include_nested=True)]
     assert not missing, f"{cls.__name__} declares in_keys the env does not provide: {missing}"
@@ -318,7 +318,7 @@ def _hold(obs: TensorDictBase) -> TensorDictBase:
 def _channel_trace(channel_factory: Any, seeds: tuple[int, ...], global_seed: int, steps: int = 4) -> list[dict]:
     """Per step, per scenario: what the channel wrote, with the env batch ``seeds``."""
     channel = channel_factory()
-    transforms = [channel] if keys.MSG_RECEIVED in channel.out_keys else [channel, role_class("channel")()]
+    transforms = [channel] if keys.MSG_RECEIVED in channel.out_keys else [channel, _perfect_channel()]
     if keys.AGENT_POS_MEASURED not in channel.out_keys:
 
         transforms = build_transforms(0.004)[:1] + transforms
@@ -339,7 +339,7 @@ def check_channel(cls: type, init_args: dict[str, Any] | None = None) -> None:
 
     assert issubclass(cls, Channel), f"{cls.__name__} must derive from swarmcast.core.contracts.Channel"
     channel = _build(cls, init_args)
-    transforms = [channel] if keys.MSG_RECEIVED in channel.out_keys else [channel, role_class("channel")()]
+    transforms = [channel] if keys.MSG_RECEIVED in channel.out_keys else [channel, _perfect_channel()]
     env = tiny_env(transforms)
     check_env_specs(env, seed=0)
     td = env.reset()
@@ -357,3 +357,8 @@ def check_channel(cls: type, init_args: dict[str, Any] | None = None) -> None:
 
 
 CHECKS = {"predictors": check_predictor, "controllers": check_controller, "channels": check_channel}
+
+
+def _perfect_channel() -> Any:
+    """The ``channel`` role's component (delivers every message), for a channel that only senses."""
+    return instantiate(None, "channels", role="channel")
