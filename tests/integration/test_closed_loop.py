@@ -67,7 +67,7 @@ def test_finished_episodes_are_not_simulated_again(workdir, monkeypatch):
 
 
 def test_a_cell_of_other_code_is_simulated_again(workdir, monkeypatch):
-    from swarmcast.core import fingerprint
+    from swarmcast.eval import task
     from swarmcast.eval.task import ClosedLoopEval
 
     cv = {"class_path": "ConstantVelocity"}
@@ -80,7 +80,8 @@ def test_a_cell_of_other_code_is_simulated_again(workdir, monkeypatch):
         return original(self, seeds)
 
     monkeypatch.setattr(ClosedLoopEval, "run_episodes", counting)
-    monkeypatch.setattr(fingerprint, "code_fingerprint", lambda: "0" * 16)  # as if the sources had changed
+    # As if the sources had changed: the cell hash reads the fingerprint the eval task imported.
+    monkeypatch.setattr(task, "code_fingerprint", lambda: "0" * 16)
     again = _evaluate(workdir, row="CV other code", predictor=cv)
     assert again.cell_hash() != first.cell_hash()
     assert simulated, "the episodes of other code were reused"
