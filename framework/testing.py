@@ -64,7 +64,6 @@ class AlternateLinks(MessageChannel):
 
 
 def _scenarios(seeds: tuple[int, ...] = TINY_SEEDS):
-
     return sample_scenarios(list(seeds), ScenarioConfig(n_agents_range=(6, TINY_AGENTS), max_agents=TINY_AGENTS))
 
 
@@ -79,7 +78,6 @@ def tiny_env(transforms: list[Channel] | None = None, max_steps: int = 3, seeds:
 
 @functools.cache
 def _tiny_episodes() -> TensorDictBase:
-
     cfg = SimulateConfig()
     cfg.scenario = ScenarioConfig(n_agents_range=(6, TINY_AGENTS), max_agents=TINY_AGENTS)
     cfg.simulation.steps = 4
@@ -256,7 +254,6 @@ def check_fusion(cls: type, init_args: dict[str, Any] | None = None) -> None:
 
 
 def _run_closed_loop(predictor: Predictor, name: str, steps: int = 3) -> None:
-
     wrapped = ClosedLoopPredictor(predictor.eval(), _contract_features())
     transforms = build_transforms(0.004, channels=[AlternateLinks()])
     env = make_env(_scenarios(), transforms, max_steps=steps)
@@ -276,7 +273,6 @@ def _run_closed_loop(predictor: Predictor, name: str, steps: int = 3) -> None:
 
 
 def _contract_features():
-
     return FeatureConfig(max_swarm=TINY_AGENTS - 1)
 
 

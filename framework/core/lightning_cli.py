@@ -85,7 +85,6 @@ class SwarmcastLightningCLI(LightningCLI):
             parser.add_instantiator(build_predictor_hook, Predictor, subclasses=True)
 
     def _run_subcommand(self, subcommand: str) -> None:
-
         try:
             super()._run_subcommand(subcommand)
         except SystemExit:

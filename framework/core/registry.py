@@ -39,9 +39,7 @@ import warnings
 from collections.abc import Iterable
 from typing import Any, Literal, get_args
 
-from swarmcast.core import contracts
 from swarmcast.core.config import ConfigError
-from swarmcast.core.contracts import ROLES
 
 Kind = Literal["predictors", "controllers", "channels"]
 Status = Literal["ok", "error", "not loaded"]
@@ -396,6 +394,8 @@ ROLE_GROUP = f"{GROUP_PREFIX}.roles"
 
 
 def _kind_base(kind: Kind) -> type:
+    # Lazy: `swarmcast plugins list` reads the registry without importing torch (the contracts do).
+    from swarmcast.core import contracts
 
     return {"predictors": contracts.Predictor, "controllers": contracts.Controller,
             "channels": contracts.Channel}[kind]
@@ -407,6 +407,7 @@ def role_class(role: str) -> type:
     ``oracle``; :data:`swarmcast.core.contracts.ROLES`), declared under the entry-point group
     ``swarmcast.roles`` by whichever distribution provides it. The class must also be a registered
     plugin of its kind, under its own name. Raises :class:`PluginError`."""
+    from swarmcast.core.contracts import ROLES  # lazy, as in _kind_base
 
     if role not in ROLES:
         raise PluginError(f"unknown role {role!r}; roles are {', '.join(ROLES)}")

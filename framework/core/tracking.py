@@ -148,8 +148,6 @@ class Run:
 
 class _MLflowRun(Run):
     def __init__(self, uri: str, runs_dir: Path, experiment: str, run_name: str | None, tags: dict[str, str]) -> None:
-
-
         artifacts = (runs_dir / "artifacts").as_uri() if uri.startswith("sqlite") else None
         exp_id = prepare_store(uri, experiment, artifacts)
         self.client = mlflow.tracking.MlflowClient(uri)
@@ -166,8 +164,6 @@ class _MLflowRun(Run):
             self.client.log_param(self.run_id, key, str(value)[:500])
 
     def log_metrics(self, metrics: dict[str, float], step: int | None = None) -> None:
-
-
         now = int(time.time() * 1000)
         batch = [Metric(k, v, now, step or 0) for k, v in _clean(metrics).items()]
         if batch:
@@ -227,7 +223,6 @@ class _WandbRun(Run):
         self.run.log({name.removesuffix(".png"): wandb.Image(figure)})
 
     def log_artifact(self, path: str | Path, folder: str | None = None) -> None:
-
         target = Path(self.run.dir) / (folder or "") / Path(path).name
         target.parent.mkdir(parents=True, exist_ok=True)
         shutil.copy2(path, target)

@@ -270,7 +270,6 @@ def finalise(cfg: SimulateConfig, root: Path, manifest: dict[str, Any]) -> Simul
 
 
 def _log_run(cfg, root, manifest, per_split, all_metrics, all_episodes) -> tuple[str | None, Path | None]:
-
     report_dir = root / "report"
     report_dir.mkdir(exist_ok=True)
     atomic_write_text(report_dir / "config.yaml", yaml.safe_dump(to_mapping(cfg), sort_keys=False))

@@ -77,7 +77,6 @@ class ScenarioDataModule(L.LightningDataModule):
         self.seeds: list[int] = []
 
     def setup(self, stage: str | None = None) -> None:
-
         manifest = read_manifest(self.dataset)
         if manifest.get("status") != "complete":
             raise DatasetError(f"{self.dataset} is not complete; finish it with swarmcast simulate first")
@@ -251,7 +250,6 @@ class ClosedLoopEval(L.LightningModule):
         return self._cell_hash
 
     def _compute_cell_hash(self) -> str:
-
         hp = dict(self.hparams)
         hp.pop("output_dir", None)
         hp.pop("tags", None)
@@ -289,7 +287,6 @@ class ClosedLoopEval(L.LightningModule):
         self.trainer.strategy.barrier()
 
     def on_test_start(self) -> None:
-
         self._bar = HookBar()
         if self.trainer.is_global_zero and not is_verbose():
             batches = sum(int(n) for n in self.trainer.num_test_batches)

@@ -110,7 +110,6 @@ class Plan:
         return self.recipe_root / path.name
 
     def derive_training(self, path: Path) -> Path:
-
         target = self.training_recipe(path)
         if target == path:
             return path
@@ -121,7 +120,6 @@ class Plan:
         return target
 
     def derive_sweep(self, path: Path) -> Path:
-
         if not self.derived:
             return path
         merged = self.rewrite(load_recipe(path))
@@ -148,7 +146,6 @@ def training_recipes(preset: str, table1_only: bool = False) -> list[Path]:
 
 
 def _stamp(recipe: Path) -> str:
-
     merged = load_recipe(recipe)
     dataset = (merged.get("data") or {}).get("dataset")
     digest = read_manifest(dataset).get("config_hash") if dataset and Path(dataset, "manifest.json").is_file() else ""

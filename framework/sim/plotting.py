@@ -21,7 +21,6 @@ from swarmcast.core import keys
 
 
 def use_agg() -> None:
-
     matplotlib.use("Agg", force=True)
 
 

@@ -99,7 +99,6 @@ class SwarmcastCLI(SwarmcastLightningCLI):
     """The Lightning CLI of swarmcast (see the module docstring)."""
 
     def __init__(self, args: list[str] | None = None, runs_dir: str = "runs", recipe: str | None = None) -> None:
-
         self.recipe = recipe
         logger = default_logger(runs_dir, run_name=run_name(recipe))
         # The data module shards over ranks itself (evaluation without padding: exact gathered metrics).
@@ -115,7 +114,6 @@ class SwarmcastCLI(SwarmcastLightningCLI):
         )
 
     def instantiate_trainer(self, **kwargs: Any):
-
         self._refuse_untrained()  # the model just built, before the trainer exists
         trainer = super().instantiate_trainer(**kwargs)
         sub = self.config.get(self.subcommand, self.config) if self.subcommand else self.config

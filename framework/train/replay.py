@@ -40,7 +40,6 @@ class ReplayPreviousPredictions(L.Callback):
 
     @staticmethod
     def _replay(trainer: L.Trainer, pl_module: L.LightningModule, splits: tuple[str, ...]) -> None:
-
         dm = trainer.datamodule
         if not hasattr(dm, "replay_previous_predictions"):
             raise TypeError("ReplayPreviousPredictions needs a PredictionDataModule (replay_previous_predictions)")

@@ -159,7 +159,6 @@ class PredictionTask(L.LightningModule):
         return terms
 
     def _kkt_plan(self, batch: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
-
         if ("kkt", "slots") not in batch.keys(include_nested=True):
             raise ValueError("kkt_beta > 0 needs batches with ('kkt', ...) entries: set data.kkt: true in the recipe")
         if self._kkt_layer is None:
@@ -259,7 +258,6 @@ class PredictionTask(L.LightningModule):
         self._end_epoch("test")
 
     def _log_error_plot(self, mean: torch.Tensor, rmse: torch.Tensor) -> None:
-
         use_agg()
 
         fig, ax = plt.subplots(figsize=(6, 3.5))
