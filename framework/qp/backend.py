@@ -46,7 +46,9 @@ class Capabilities:
     - ``duals``: it returns ``ineq_dual`` and ``eq_dual`` (else ``None`` and a NaN dual residual);
     - ``iterations``: it counts iterations (else ``-1`` per sample);
     - ``output_dtype``: ``"input"`` (``x`` in the dtype of ``q``) or ``"float64"`` (always float64);
-      every backend computes in float64 and accepts any floating dtype.
+      every backend computes in float64 and accepts any floating dtype;
+    - ``warm_start``: ``solve_structured`` takes ``warm_start=`` (a
+      :class:`~swarmcast.qp.condensed.warm.WarmStart`) and reports ``QPSolution.warm``.
     """
 
     name: str
@@ -57,6 +59,7 @@ class Capabilities:
     duals: bool
     iterations: bool
     output_dtype: Literal["input", "float64"]
+    warm_start: bool = False
 
 
 @runtime_checkable

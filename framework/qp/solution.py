@@ -43,6 +43,9 @@ class QPSolution:
     - ``primal_residual``: ``[B]`` float64, ``max(‖(Gx-h)₊‖∞, ‖Ax-b‖∞)``
     - ``dual_residual``: ``[B]`` float64, ``‖Qx+q+Gᵀλ+Aᵀν‖∞`` (NaN when duals are unknown)
     - ``objective``: ``[B]`` float64, ``½ xᵀQx + qᵀx``
+    - ``warm``: ``[B]`` bool, True where the answer is a verified warm start (the guessed active set
+      solved and checked; no interior-point iteration), False where it came from the cold path;
+      ``None`` when no warm start was offered (every backend but ``condensed``, and cold calls)
     """
 
     x: torch.Tensor
@@ -54,6 +57,7 @@ class QPSolution:
     ineq_dual: torch.Tensor | None = None
     eq_dual: torch.Tensor | None = None
     message: list[str] = dataclasses.field(default_factory=list)
+    warm: torch.Tensor | None = None
 
     @property
     def ok(self) -> torch.Tensor:

@@ -145,8 +145,7 @@ def interior_point(
     one Newton step (:func:`_newton_step`). ``start`` warm-starts from an interior iterate.
     """
     x = _starting_point(sys, opts.regularisation, start)
-    hscale = 1.0 + torch.maximum(amax(sys.hh), amax(sys.gg))
-    qscale = 1.0 + torch.maximum(amax(sys.qN), amax(sys.c1s))
+    hscale, qscale, kappa = problem_scales(sys)
     pr = _Progress.start(sys, x, status < 0, hscale, qscale)
     for it in range(max_iter + 1):
         res = _residuals_at(pr.cur, x, pr.hscale, pr.qscale)
@@ -166,8 +165,14 @@ def interior_point(
     y, s, T, L = pr.out
     return IPMResult(y=y, s=s, T=T, L=L, converged=pr.converged, infeasible=pr.infeasible,
                       failed=pr.failed, stalled=pr.stalled, iterations=pr.iterations,
-                      kappa=torch.maximum(amax(sys.qN), amax(sys.c1s)).clamp_min(1.0),
-                      hscale=hscale, qscale=qscale)
+                      kappa=kappa, hscale=hscale, qscale=qscale)
+
+
+def problem_scales(sys: ReducedSystem) -> tuple[Tensor, Tensor, Tensor]:
+    """``[B]`` ``(hscale, qscale, κ)``: the merit's row and cost scales, ``1 + max(‖h'‖∞, ‖g'‖∞)`` and
+    ``1 + max(‖q_N‖∞, ‖c₁'‖∞)``, and the polish's active-row threshold ``max(‖q_N‖∞, ‖c₁'‖∞, 1)``."""
+    cost = torch.maximum(amax(sys.qN), amax(sys.c1s))
+    return 1.0 + torch.maximum(amax(sys.hh), amax(sys.gg)), 1.0 + cost, cost.clamp_min(1.0)
 
 
 def _starting_point(

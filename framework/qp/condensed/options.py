@@ -34,6 +34,8 @@ class CondensedOptions:
     - ``infeasible_tol``: tolerance of the Farkas certificate for infeasible hard rows.
     - ``rank_tol``: relative pivot below which the equalities count as rank-deficient.
     - ``backward_damping``: ``δ`` in ``D = λ / (t + δ)`` of the backward's complementarity block.
+    - ``warm_rounds``: solves of a warm start's guessed active set (the first on the guess, each
+      further one after a primal–dual active-set correction); 1 takes the guess or falls back.
     """
 
     tol: float = 1e-9
@@ -49,3 +51,4 @@ class CondensedOptions:
     infeasible_tol: float = 1e-9
     rank_tol: float = 1e-10
     backward_damping: float = 1e-8
+    warm_rounds: int = 3

@@ -44,21 +44,23 @@ import torch
 from swarmcast.qp.backend import Capabilities
 from swarmcast.qp.condensed.adjoint import dense_gradients, kkt_adjoint, structured_gradients
 from swarmcast.qp.condensed.detect import DenseStructure, detect_structure, from_dense
-from swarmcast.qp.condensed.interior_point import IPMResult, interior_point, merit
+from swarmcast.qp.condensed.interior_point import IPMResult, interior_point, merit, problem_scales
 from swarmcast.qp.condensed.options import CondensedOptions
 from swarmcast.qp.condensed.reduction import reduce_softqp
 from swarmcast.qp.condensed.system import ReducedSystem, amax, batched_mv, batched_rmv, polish, where_rows
+from swarmcast.qp.condensed.warm import WarmStart, warm_solve
 from swarmcast.qp.inputs import check_soft, prepare_dense
 from swarmcast.qp.residuals import dual_residual, objective, primal_residual
 from swarmcast.qp.solution import QPSolution, QPStatus
 from swarmcast.qp.structured import SoftQP
 
-__all__ = ["CAPABILITIES", "CondensedOptions", "from_dense", "solve_dense", "solve_structured"]
+__all__ = ["CAPABILITIES", "CondensedOptions", "WarmStart", "from_dense", "solve_dense", "solve_structured"]
 
 Tensor = torch.Tensor
 _F64 = torch.float64
 CAPABILITIES = Capabilities(name="condensed", differentiable=True, devices=("cpu", "cuda"), batched=True,
-                            structured=True, duals=True, iterations=True, output_dtype="float64")
+                            structured=True, duals=True, iterations=True, output_dtype="float64",
+                            warm_start=True)
 
 @dataclasses.dataclass
 class _Core:
@@ -77,6 +79,7 @@ class _Core:
     T: Tensor
     L: Tensor
     polished: Tensor
+    warm: Tensor | None = None
 
 
 _STATUS_WHY = {
@@ -131,22 +134,61 @@ def _solve_reduced(
     return y, s_sc, T, L, polished, ipm
 
 
-def _solve_core(fields: tuple[Tensor, ...], opts: CondensedOptions) -> _Core:
-    """Forward solve on detached float64 SoftQP fields ``(Q, q, G, h, F, g, c1, c2, A, b)``."""
+def _solve_cold(
+    sys: ReducedSystem, status: Tensor, opts: CondensedOptions
+) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor, IPMResult]:
+    """:func:`_solve_reduced` in cache-sized chunks of the batch (``opts.chunk_size``)."""
+    B = sys.batch
+    chunk = 96 * torch.get_num_threads() if opts.chunk_size is None else opts.chunk_size
+    if not (chunk and B > chunk):
+        return _solve_reduced(sys, status, opts)
+    # Chunks keep each iteration's vectors and rows in cache (~30 % faster at batch 1400 here).
+    parts = [_solve_reduced(sys.subset(torch.arange(i, min(B, i + chunk), device=status.device)),
+                            status[i : i + chunk], opts) for i in range(0, B, chunk)]
+    y, s_sc, T, L, polished = (torch.cat([p[j] for p in parts]) for j in range(5))
+    ipm = IPMResult(*(torch.cat([getattr(p[5], f.name) for p in parts]) for f in dataclasses.fields(IPMResult)))
+    return y, s_sc, T, L, polished, ipm
+
+
+def _solve_warm(
+    sys: ReducedSystem, status: Tensor, opts: CondensedOptions, warm: WarmStart
+) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor, IPMResult, Tensor]:
+    """The verified warm start where it is accepted, the cold path on the other samples only.
+
+    Returns what :func:`_solve_cold` does plus ``[B]`` accepted; accepted samples count 0 iterations
+    and are ``polished`` (their backward is the active-set KKT system, as for a cold polished one).
+    """
+    wy, ws, wT, wL, accepted = warm_solve(sys, warm, status < 0, opts)
+    hscale, qscale, kappa = problem_scales(sys)
+    flag = torch.zeros_like(accepted)
+    ipm = IPMResult(y=wy, s=ws, T=wT, L=wL, converged=accepted.clone(), infeasible=flag.clone(),
+                    failed=flag.clone(), stalled=flag.clone(),
+                    iterations=torch.zeros(sys.batch, dtype=torch.int64, device=flag.device),
+                    kappa=kappa, hscale=hscale, qscale=qscale)
+    y, s_sc, T, L, polished = wy, ws, wT, wL, accepted.clone()
+    rows = torch.nonzero(~accepted).flatten()
+    if len(rows):
+        cy, cs, cT, cL, cpol, cold = _solve_cold(sys.subset(rows), status[rows], opts)
+        y, s_sc, T, L = (t.clone() for t in (y, s_sc, T, L))
+        y[rows], s_sc[rows], T[rows], L[rows], polished[rows] = cy, cs, cT, cL, cpol
+        for f in dataclasses.fields(IPMResult):
+            getattr(ipm, f.name)[rows] = getattr(cold, f.name)
+    return y, s_sc, T, L, polished, ipm, accepted
+
+
+def _solve_core(fields: tuple[Tensor, ...], opts: CondensedOptions, warm: WarmStart | None = None) -> _Core:
+    """Forward solve on detached float64 SoftQP fields ``(Q, q, G, h, F, g, c1, c2, A, b)``, warm-started
+    where ``warm`` fits the problem's shapes (else cold, as without one)."""
     qp = SoftQP(*(t.detach() for t in fields))
     sys, status, messages = reduce_softqp(qp, opts.rank_tol)
     undecided = status < 0
-    B = sys.batch
-    chunk = 96 * torch.get_num_threads() if opts.chunk_size is None else opts.chunk_size
-    if chunk and B > chunk:
-        # Chunks keep each iteration's vectors and rows in cache (~30 % faster at batch 1400 here).
-        parts = [_solve_reduced(sys.subset(torch.arange(i, min(B, i + chunk), device=qp.q.device)),
-                                status[i : i + chunk], opts) for i in range(0, B, chunk)]
-        y, s_sc, T, L, polished = (torch.cat([p[j] for p in parts]) for j in range(5))
-        ipm = IPMResult(*(torch.cat([getattr(p[5], f.name) for p in parts])
-                           for f in dataclasses.fields(IPMResult)))
+    accepted = None
+    if warm is not None and warm.fits(qp.batch, qp.n_plan, qp.n_hard, qp.n_soft):
+        y, s_sc, T, L, polished, ipm, accepted = _solve_warm(sys, status, opts, warm)
     else:
-        y, s_sc, T, L, polished, ipm = _solve_reduced(sys, status, opts)
+        y, s_sc, T, L, polished, ipm = _solve_cold(sys, status, opts)
+        if warm is not None:
+            accepted = torch.zeros_like(undecided)
 
     # The loop judged convergence on cached residuals, so every returned iterate gets an exact check
     # (a polished one was validated with unclamped multipliers, hence the margin).
@@ -171,8 +213,11 @@ def _solve_core(fields: tuple[Tensor, ...], opts: CondensedOptions) -> _Core:
     # Unusable samples return zeros (QPSolution promises a NaN-free x).
     keep = (code != int(QPStatus.INVALID_INPUT)) & (code != int(QPStatus.NUMERICAL)) & finite
     w, s, lam_h, lam_1, lam_2, nu = (where_rows(keep, t, 0.0) for t in (w, s, lam_h, lam_1, lam_2, nu))
+    if accepted is not None:
+        accepted = accepted & (code == int(QPStatus.SOLVED))
     return _Core(w=w, s=s, lam_h=lam_h, lam_1=lam_1, lam_2=lam_2, nu=nu, status=code,
-                 iterations=ipm.iterations, messages=messages, sys=sys, T=T, L=L, polished=polished)
+                 iterations=ipm.iterations, messages=messages, sys=sys, T=T, L=L, polished=polished,
+                 warm=accepted)
 
 
 def _residuals(core: _Core, qp: SoftQP) -> tuple[Tensor, Tensor]:
@@ -191,8 +236,9 @@ class _StructuredFn(torch.autograd.Function):
     """``z = [w; s]`` of a SoftQP with the implicit KKT backward."""
 
     @staticmethod
-    def forward(ctx: Any, holder: dict[str, _Core], opts: CondensedOptions, *fields: Tensor) -> Tensor:
-        core = _solve_core(fields, opts)
+    def forward(ctx: Any, holder: dict[str, _Core], opts: CondensedOptions, warm: WarmStart | None,
+                *fields: Tensor) -> Tensor:
+        core = _solve_core(fields, opts, warm)
         holder["core"] = core
         ctx.core, ctx.damping = core, opts.backward_damping
         return torch.cat([core.w, core.s], -1)
@@ -204,9 +250,9 @@ class _StructuredFn(torch.autograd.Function):
         adj = kkt_adjoint(core.sys, core.T, core.L, core.polished, grad_z[:, :n], grad_z[:, n:], ctx.damping)
         adj = adj.masked(core.status == int(QPStatus.SOLVED))
         names = [f.name for f in dataclasses.fields(SoftQP)]
-        needed = {nm for i, nm in enumerate(names) if ctx.needs_input_grad[i + 2]}
+        needed = {nm for i, nm in enumerate(names) if ctx.needs_input_grad[i + 3]}
         grads = structured_gradients(adj, core.w, core.s, core.lam_h, core.lam_1, core.nu, needed)
-        return (None, None, *(grads.get(nm) for nm in names))
+        return (None, None, None, *(grads.get(nm) for nm in names))
 
 
 def _options(options: dict[str, Any]) -> CondensedOptions:
@@ -217,24 +263,26 @@ def _options(options: dict[str, Any]) -> CondensedOptions:
     return CondensedOptions(**options)
 
 
-def solve_structured(qp: SoftQP, **options: Any) -> QPSolution:
+def solve_structured(qp: SoftQP, warm_start: WarmStart | None = None, **options: Any) -> QPSolution:
     """Solve a batched :class:`SoftQP`; differentiable w.r.t. every field when inputs require grad.
 
     Shapes: see :class:`SoftQP`. Returns ``x = [w; s] [B, n+ms]`` (the layout of
     :meth:`SoftQP.to_dense`), ``ineq_dual [B, mh+2ms]`` ordered ``[hard; soft; s ≥ 0]``,
     ``eq_dual [B, p]``, per-sample status, iterations, dense-form residuals and objective.
     Options: the fields of :class:`CondensedOptions`. Shapes and dtypes are checked first
-    (:func:`swarmcast.qp.inputs.check_soft`).
+    (:func:`swarmcast.qp.inputs.check_soft`). ``warm_start`` (:class:`~swarmcast.qp.condensed.warm.WarmStart`)
+    is tried first where it fits the problem's shapes; ``QPSolution.warm`` then tells the verified
+    warm answers (0 iterations) from the cold ones.
     """
     check_soft(qp)
     opts = _options(options)
     fields = tuple(getattr(qp, f.name).to(_F64) for f in dataclasses.fields(SoftQP))
     holder: dict[str, _Core] = {}
     if torch.is_grad_enabled() and any(t.requires_grad for t in fields):
-        z = _StructuredFn.apply(holder, opts, *fields)
+        z = _StructuredFn.apply(holder, opts, warm_start, *fields)
         core = holder["core"]
     else:
-        core = _solve_core(fields, opts)
+        core = _solve_core(fields, opts, warm_start)
         z = torch.cat([core.w, core.s], -1)
     pres, dres = _residuals(core, SoftQP(*(t.detach() for t in fields)))
     return QPSolution(
@@ -247,6 +295,7 @@ def solve_structured(qp: SoftQP, **options: Any) -> QPSolution:
         ineq_dual=torch.cat([core.lam_h, core.lam_1, core.lam_2], -1),
         eq_dual=core.nu,
         message=core.messages,
+        warm=core.warm,
     )
 
 

@@ -431,11 +431,12 @@ def _active_weight(sys: ReducedSystem) -> Tensor:
 
 def polish(
     sys: ReducedSystem, y: Tensor, s: Tensor, T: Tensor, L: Tensor, kappa: Tensor, tol: Tensor,
-    rounds: int = 3, refine: int = 3,
+    rounds: int = 3, refine: int = 3, active: Tensor | None = None,
 ) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
     """Solve the equality QP of the active set guessed from an interior iterate (OSQP-style polish).
 
-    Row ``i`` starts active when ``λ_i > κ t_i``. The regularised KKT system (``a_i - h_i = δλ_i`` on
+    Row ``i`` starts active when ``λ_i > κ t_i``, or where ``active [B, m]`` (bool) says so when it
+    is given (a warm start's guess: then ``T`` is not read). The regularised KKT system (``a_i - h_i = δλ_i`` on
     active rows, ``λ_i = 0`` on the others) is the reduced ``H`` with ``D = 1/δ`` on active rows;
     ``refine`` steps of iterative refinement against the unregularised system remove the ``δ`` bias.
     A sample is accepted when its primal violation, negative multipliers and stationarity residual
@@ -444,21 +445,22 @@ def polish(
     Returns ``y, s, T, L`` (``T = t₊``, ``L = λ₊`` where accepted, the inputs elsewhere) and ``[B]``
     accepted.
     """
-    act = L > T * kappa[:, None]
+    act = L > T * kappa[:, None] if active is None else active
     lam = torch.where(act, L, 0.0)
-    weight = _active_weight(sys)[:, None]
     accepted = torch.zeros(y.shape[0], dtype=torch.bool, device=y.device)
-    out = (y, s, T, L)
+    out = [t.clone() for t in (y, s, T, L)]
+    # Each round works on the samples not yet accepted only (their data gathered once per round).
+    idx, cur = torch.arange(y.shape[0], device=y.device), sys
     for rnd in range(rounds):
-        D = torch.where(act, weight, 0.0)
-        fac = sys.factor(D)
+        D = torch.where(act, _active_weight(cur)[:, None], 0.0)
+        fac = cur.factor(D)
         zero = torch.zeros_like(D)
         for it in range(refine + 1):
-            ry, rs, r = kkt_residuals(sys, y, s, lam)
+            ry, rs, r = kkt_residuals(cur, y, s, lam)
             if it == refine:
                 break
             r = torch.where(act, r, 0.0)
-            st = eliminate(sys, fac, r, zero, ry, rs)
+            st = eliminate(cur, fac, r, zero, ry, rs)
             y, s, lam = y + st.dy, s + st.ds, lam + D * (st.da + r)
         t = -r
         ok = (
@@ -469,14 +471,17 @@ def polish(
             & torch.isfinite(y).all(-1)
             & torch.isfinite(lam).all(-1)
         )
-        new = ok & ~accepted
-        out = tuple(where_rows(new, a, b) for a, b in zip((y, s, t.clamp_min(0.0), lam.clamp_min(0.0)), out,
-                                                           strict=True))
-        accepted |= ok
-        if rnd == rounds - 1 or bool(accepted.all()):
+        done = idx[ok]
+        for buf, val in zip(out, (y, s, t.clamp_min(0.0), lam.clamp_min(0.0)), strict=True):
+            buf[done] = val[ok]
+        accepted[done] = True
+        if rnd == rounds - 1 or bool(ok.all()):
             break
         act = (lam - kappa[:, None] * t) > 0
         lam = torch.where(act, lam.clamp_min(0.0), 0.0)
+        keep = torch.nonzero(~ok).flatten()
+        idx, cur = idx[keep], cur.subset(keep)
+        y, s, lam, act, kappa, tol = y[keep], s[keep], lam[keep], act[keep], kappa[keep], tol[keep]
     return (*out, accepted)
 
 
