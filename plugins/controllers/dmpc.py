@@ -2,7 +2,14 @@
 
 Synchronous Jacobi DMPC: all QPs of all scenarios are built and solved as one batch. A failed
 solve never raises: the drone repeats its previous plan shifted (and, after 3 consecutive
-failures, hovers), and the failure is recorded in ``("agents","qp_status")``::
+failures, hovers), and the failure is recorded in ``("agents","qp_status")``.
+
+With ``warm_start=True`` (the default) and a backend that takes warm starts (``condensed``), each
+drone's previous solution is kept in the controller and carried into its next QP
+(:func:`swarmcast.dmpc.warm.carry_warm_start`): the guessed active set is solved and verified, and the
+drones whose guess fails are solved cold (docs/dmpc.md §8.4). A drone's warm state is used only while
+the env hands back the plan this controller returned for it (a reset, a new swarm or another batch
+shape starts it cold); ``warm_start=False`` solves every QP cold::
 
     reads   ("agents","pos_measured"|"vel") [S,N,3], ("agents","reference") [S,N,3,3],
             ("agents","prev_plan") [S,N,P,3], ("agents","control_points") [S,N,54],
@@ -40,7 +47,11 @@ from swarmcast.dmpc.problem import (
     planned_terms,
     reference_at,
 )
-from swarmcast.qp import Backend, QPStatus, solve_soft
+from swarmcast.dmpc.warm import carry_warm_start
+from swarmcast.qp import Backend, QPSolution, QPStatus, solve_soft
+from swarmcast.qp.condensed.warm import WarmStart
+from swarmcast.qp.solve import get_backend
+from swarmcast.qp.structured import SoftQP
 from swarmcast.sim.bezier import shift_plan
 from swarmcast.sim.comm import gather_neighbour_states
 from swarmcast.sim.dynamics import ModelConfig
@@ -56,6 +67,8 @@ class DMPC(Controller):
         backend: QP backend name; ``solver_options`` are passed to it.
         config: QP weights and options (:class:`swarmcast.dmpc.problem.DMPCConfig`), or a dict of them.
         model: drone model (:class:`swarmcast.sim.dynamics.ModelConfig`), or a dict of its fields.
+        warm_start: carry each drone's previous solution into its next QP (only for a backend whose
+            capabilities declare ``warm_start``); ``False`` solves every step cold.
     """
 
     in_keys = [
@@ -71,6 +84,7 @@ class DMPC(Controller):
         config: DMPCConfig | dict[str, Any] | None = None,
         model: ModelConfig | dict[str, Any] | None = None,
         solver_options: dict[str, Any] | None = None,
+        warm_start: bool = True,
     ) -> None:
         super().__init__()
         self.backend = backend
@@ -81,6 +95,42 @@ class DMPC(Controller):
         self.solver_options = dict(solver_options or {})
         self.matrices = DMPCMatrices.from_config(self.config, self.model)
         self.failures = 0  # QPs failed since construction (also per step in qp_status)
+        self.warm_start = bool(warm_start) and get_backend(backend).CAPABILITIES.warm_start
+        self.warm_solves = 0  # QPs answered by their verified warm start since construction
+        self.solves = 0
+        self._warm: dict[str, torch.Tensor] | None = None
+
+    def reset_warm_start(self) -> None:
+        """Forget every drone's previous solution (the next step is solved cold)."""
+        self._warm = None
+
+    def _warm_guess(self, td: TensorDictBase, sel: tuple[torch.Tensor, ...], qp: SoftQP) -> WarmStart | None:
+        """The carried warm start of the drones ``sel``, or ``None`` (no state, or another shape)."""
+        st = self._warm
+        ids = td[keys.AGENT_NEIGHBOURS]
+        if st is None or st["plan"].shape != td[keys.AGENT_PREV_PLAN].shape or st["ids"].shape != ids.shape \
+                or st["x"].shape[-1] != qp.n_variables or st["lam"].shape[-1] != qp.n_inequalities:
+            return None
+        # A drone continues its own flight only if the env hands back the plan we returned for it.
+        same = (td[keys.AGENT_PREV_PLAN][sel] == st["plan"][sel]).flatten(1).all(-1)
+        prev = WarmStart(x=st["x"][sel], ineq_dual=st["lam"][sel], active=st["active"][sel],
+                         usable=st["ok"][sel] & same)
+        return carry_warm_start(prev, st["ids"][sel], ids[sel], n_plan=qp.n_plan, n_hard=qp.n_hard,
+                                horizon=self.matrices.layout.horizon)
+
+    def _keep_warm(self, td: TensorDictBase, sel: tuple[torch.Tensor, ...], sol: QPSolution,
+                   out_plan: torch.Tensor) -> None:
+        """Store every drone's solution ``[S, N, …]`` for the next step's warm start."""
+        S, N = td[keys.AGENT_MASK].shape
+        new = WarmStart.from_solution(sol)
+        st = {"x": new.x, "lam": new.ineq_dual, "active": new.active, "ok": new.usable}
+        full = {}
+        for name, v in st.items():
+            full[name] = v.new_zeros(S, N, *v.shape[1:])
+            full[name][sel] = v
+        full["ids"] = td[keys.AGENT_NEIGHBOURS].clone()
+        full["plan"] = out_plan.clone()
+        self._warm = full
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         td = tensordict
@@ -108,7 +158,11 @@ class DMPC(Controller):
         inputs.check()
         mats = self.matrices if self.matrices.Q.device == inputs.pos.device else self.matrices.to(inputs.pos.device)
         qp, info = build_dmpc_qp(inputs, mats)
-        sol = solve_soft(qp, backend=self.backend, **self.solver_options)
+        guess = self._warm_guess(td, sel, qp) if self.warm_start else None
+        extra = {"warm_start": guess} if guess is not None else {}
+        sol = solve_soft(qp, backend=self.backend, **self.solver_options, **extra)
+        self.solves += sol.batch_size
+        self.warm_solves += int(sol.warm.sum()) if sol.warm is not None else 0
         w, plan, next_ref = plan_from_solution(sol.x.detach(), info.origin, mats)
         ok = sol.ok
 
@@ -129,6 +183,8 @@ class DMPC(Controller):
 
         out_plan = td[keys.AGENT_POS_MEASURED][:, :, None, :].expand(S, N, mats.layout.horizon, 3).clone()
         out_plan[sel] = plan.to(out_plan.dtype)
+        if self.warm_start:
+            self._keep_warm(td, sel, sol, out_plan)
         out_ref = td[keys.AGENT_REFERENCE].clone()
         out_ref[sel] = next_ref.to(out_ref.dtype)
         out_w = td[keys.AGENT_CONTROL_POINTS].clone().double()
@@ -157,7 +213,8 @@ class DMPC(Controller):
     def describe(self) -> dict[str, Any]:
         """Resolved configuration (for run configs and manifests)."""
         return {"backend": self.backend, "config": dataclasses.asdict(self.config),
-                "model": dataclasses.asdict(self.model), "solver_options": self.solver_options}
+                "model": dataclasses.asdict(self.model), "solver_options": self.solver_options,
+                "warm_start": self.warm_start}
 
 
 __all__ = ["DMPC", "HOVER_AFTER_FAILURES", "PLANNED_COST", "QPStatus"]

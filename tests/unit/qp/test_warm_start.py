@@ -1,0 +1,196 @@
+"""Warm starts of the condensed solver (:mod:`swarmcast.qp.condensed.warm`): agreement with cold solves on a
+recorded closed-loop DMPC QP sequence, gradients of warm-accepted solves (against cold and finite
+differences), the fallback on a wrong active set, injected bad warm points, and shape changes."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+import torch
+
+from swarmcast.qp import SoftQP
+from swarmcast.qp.condensed import warm as warm_module
+from swarmcast.qp.condensed.solver import solve_structured
+from swarmcast.qp.condensed.warm import WarmStart
+
+FIELDS = [f.name for f in dataclasses.fields(SoftQP)]
+MH = 96  # hard rows of the DMPC QP
+
+
+def take(qp: SoftQP, idx: list[int] | slice) -> SoftQP:
+    return SoftQP(*(getattr(qp, f)[idx] for f in FIELDS))
+
+
+def take_warm(ws: WarmStart, idx: list[int] | slice) -> WarmStart:
+    return WarmStart(ws.x[idx], ws.ineq_dual[idx], ws.active[idx], ws.usable[idx])
+
+
+@pytest.fixture(scope="module")
+def sequence(one_thread):
+    """``[(qp, cold solution)]`` of 14 consecutive closed-loop steps of two tiny-preset oracle scenarios
+    (every drone's DMPC QP, solved cold), starting at step 4."""
+    from swarmcast.data.simulate import oracle_rollout
+    from swarmcast.data.simulate_config import SimulateConfig
+    from swarmcast.sim.scenario import sample_scenarios
+    from swarmcast_plugins.controllers import dmpc as dmpc_module
+
+    cfg = SimulateConfig()
+    cfg.scenario = type(cfg.scenario)(n_agents_range=(6, 8))
+    env, policy = oracle_rollout(cfg, sample_scenarios([11, 12], cfg.scenario), 100)
+    ctl = next(m for m in policy.modules() if isinstance(m, dmpc_module.DMPC))
+    ctl.warm_start = False
+    recorded = []
+    real = dmpc_module.solve_soft
+
+    def recording(qp, **kw):
+        sol = real(qp, **kw)
+        recorded.append((qp, sol))
+        return sol
+
+    td = env.reset()
+    mp = pytest.MonkeyPatch()
+    mp.setattr(dmpc_module, "solve_soft", recording)
+    try:
+        with torch.no_grad():
+            for _ in range(18):
+                _, td = env.step_and_maybe_reset(policy(td))
+    finally:
+        mp.undo()
+    return recorded[4:]
+
+
+def soft_active(sol) -> torch.Tensor:
+    """``[B]`` True where some soft row of the solution is active (its slack's bound is not)."""
+    ms = (sol.ineq_dual.shape[-1] - MH) // 2
+    return (sol.ineq_dual[:, MH : MH + ms] > 1e-7).any(-1)
+
+
+def test_warm_agrees_with_cold_on_a_recorded_closed_loop(sequence):
+    accepted = soft_on = soft_off = 0
+    total = 0
+    for (_, prev), (qp, cold) in zip(sequence[:-1], sequence[1:], strict=True):
+        warm = solve_structured(qp, warm_start=WarmStart.from_solution(prev))
+        assert warm.ok.all() and cold.ok.all()
+        assert warm.warm is not None and warm.warm.dtype == torch.bool
+        scale = 1.0 + cold.objective.abs()
+        # The solver's tolerance: relative gap 100·tol on the polished answers (objective), and the
+        # plan itself (x) to 1e-4 m in the worst, weakly curved direction.
+        assert ((warm.objective - cold.objective).abs() <= 1e-7 * scale).all()
+        assert (warm.x - cold.x).abs().max() <= 1e-4
+        assert (warm.iterations[warm.warm] == 0).all()
+        assert (warm.primal_residual[warm.warm] <= 1e-8).all()
+        act = soft_active(cold)
+        accepted += int(warm.warm.sum())
+        soft_on += int((warm.warm & act).sum())
+        soft_off += int((warm.warm & ~act).sum())
+        total += qp.batch
+    assert accepted >= 0.5 * total
+    assert soft_on > 0 and soft_off > 0  # both kinds of QP were answered warm
+
+
+def _with_grad(qp: SoftQP, names: tuple[str, ...]) -> tuple[SoftQP, dict[str, torch.Tensor]]:
+    leaves = {n: getattr(qp, n).detach().clone().requires_grad_(True) for n in names}
+    return dataclasses.replace(qp, **leaves), leaves
+
+
+def test_gradients_of_a_warm_accepted_solve_match_cold_and_finite_differences(sequence):
+    qp, cold = sequence[6]
+    idx = torch.nonzero(soft_active(cold)).flatten()[:3].tolist() or [0, 1, 2]
+    qp, cold_sol = take(qp, idx), None
+    ws = WarmStart.from_solution(solve_structured(qp))
+    weights = torch.randn(qp.batch, qp.n_variables, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+    grads = {}
+    for mode in ("cold", "warm"):
+        qpg, leaves = _with_grad(qp, ("q", "g", "h"))
+        sol = solve_structured(qpg, warm_start=ws if mode == "warm" else None)
+        if mode == "warm":
+            assert sol.warm.all()
+        else:
+            cold_sol = sol
+        (sol.x * weights).sum().backward()
+        grads[mode] = {n: t.grad.clone() for n, t in leaves.items()}
+    for n in ("q", "g", "h"):
+        assert torch.allclose(grads["warm"][n], grads["cold"][n], atol=1e-7, rtol=1e-6), n
+    # Central finite differences of the warm-started solve on a few entries of q and g.
+    eps = 1e-6
+    for name, (b, j) in (("q", (0, 5)), ("q", (1, 30)), ("g", (0, 0)), ("g", (2, 70))):
+        vals = []
+        for sign in (1.0, -1.0):
+            t = getattr(qp, name).clone()
+            t[b, j] += sign * eps
+            sol = solve_structured(dataclasses.replace(qp, **{name: t}), warm_start=ws)
+            assert sol.warm.all()
+            vals.append(float((sol.x * weights).sum()))
+        fd = (vals[0] - vals[1]) / (2 * eps)
+        assert fd == pytest.approx(float(grads["warm"][name][b, j]), rel=1e-4, abs=1e-6), (name, b, j)
+    assert cold_sol is not None and cold_sol.ok.all()
+
+
+def test_a_changed_active_set_falls_back_to_the_interior_point(sequence):
+    qp, cold = sequence[5]
+    ws = WarmStart.from_solution(cold)
+    # Every soft row forced active (most are inactive: their slack's bound is the active one).
+    wrong = ws.active.clone()
+    ms = qp.n_soft
+    wrong[:, MH : MH + ms] = True
+    wrong[:, MH + ms :] = False
+    bad = dataclasses.replace(ws, active=wrong)
+    sol = solve_structured(qp, warm_start=bad, warm_rounds=1)
+    assert not sol.warm.any()
+    assert sol.ok.all() and (sol.iterations > 0).all()
+    assert (sol.x - cold.x).abs().max() <= 1e-4
+    # The correct guess on the same problem is accepted.
+    assert solve_structured(qp, warm_start=ws).warm.all()
+
+
+def test_an_injected_infeasible_or_non_optimal_warm_point_is_caught(sequence, monkeypatch):
+    qp, cold = sequence[5]
+    ws = WarmStart.from_solution(cold)
+    # Infeasible: no row active (the unconstrained minimiser violates the hard and soft rows).
+    empty = dataclasses.replace(ws, active=torch.zeros_like(ws.active))
+    sol = solve_structured(qp, warm_start=empty, warm_rounds=1)
+    assert not sol.warm.any() and sol.ok.all()
+    # NaN in the carried point: that sample is solved cold.
+    nan = dataclasses.replace(ws, x=ws.x.clone())
+    nan.x[0, 3] = float("nan")
+    sol = solve_structured(qp, warm_start=nan)
+    assert not bool(sol.warm[0]) and bool(sol.warm[1:].all()) and bool(sol.ok.all())
+    # A point the active-set solve claims but which is not optimal (moved off the solution): the
+    # exact residual check rejects it, and the cold answer is returned.
+    real = warm_module.polish
+
+    def lying_polish(*args, **kwargs):
+        y, s, T, L, ok = real(*args, **kwargs)
+        return y + 1e-3, s, T, L, torch.ones_like(ok)
+
+    monkeypatch.setattr(warm_module, "polish", lying_polish)
+    sol = solve_structured(qp, warm_start=ws)
+    assert not sol.warm.any() and sol.ok.all()
+    assert ((sol.objective - cold.objective).abs() <= 1e-7 * (1 + cold.objective.abs())).all()
+
+
+def test_a_warm_start_of_another_shape_falls_back_to_cold(sequence):
+    qp, cold = sequence[5]
+    ws = WarmStart.from_solution(cold)
+    # Another batch size (a drone left the swarm).
+    sol = solve_structured(take(qp, slice(1, None)), warm_start=ws)
+    assert not sol.warm.any() and sol.ok.all()
+    assert (sol.x - cold.x[1:]).abs().max() <= 1e-4
+    # Another number of soft rows (a neighbour slot fewer): the rows of the last soft rows dropped.
+    ms = qp.n_soft
+    fewer = dataclasses.replace(qp, F=qp.F[:, :-16], g=qp.g[:, :-16], slack_linear=qp.slack_linear[:, :-16],
+                                slack_quadratic=qp.slack_quadratic[:, :-16])
+    sol = solve_structured(fewer, warm_start=ws)
+    assert not sol.warm.any() and sol.ok.all()
+    assert fewer.n_soft == ms - 16
+
+
+def test_from_solution_marks_failed_samples_unusable(sequence):
+    _, cold = sequence[0]
+    failed = dataclasses.replace(cold, status=cold.status.clone())
+    failed.status[0] = 1
+    ws = WarmStart.from_solution(failed)
+    assert not bool(ws.usable[0]) and bool(ws.usable[1:].all())
+    with pytest.raises(ValueError, match="ineq_dual"):
+        WarmStart.from_solution(dataclasses.replace(cold, ineq_dual=None))
