@@ -7,7 +7,11 @@ Rows (``--size full``; ``--size tiny`` in brackets, the CI smoke size):
   (:func:`swarmcast.dmpc.problem.midflight_inputs`; n = 54 variables, 96 hard and 130 soft rows).
 - **QP forward + backward**: the same solve with gradients of ``x.sum()`` to ``q`` and ``h``.
 - **closed-loop step**: one env step (sensing, channel, oracle prediction, QP build, batched solve,
-  dynamics) of S = 50 (2) scenarios of the paper's funnel (6-14 drones each).
+  dynamics) of S = 50 (2) scenarios of the paper's funnel (6-14 drones each), every QP solved cold.
+- **closed-loop step, warm start**: the same with each drone's previous solution carried into its
+  next QP (the DMPC controller's ``warm_start``; docs/dmpc.md §8.4); its JSON row also holds the
+  fraction of QPs answered by their verified warm start (``warm_accepted``) and the mean interior-point
+  iterations per QP (``iterations``) over the timed steps.
 - **KKT training step**: one Adam step of a linear correction of noisy neighbour plans, trained
   through the KKT layer (the neighbour's own DMPC QP, solved and differentiated) on B QPs.
 
@@ -33,6 +37,7 @@ from typing import Any, Literal
 
 import torch
 
+from swarmcast.core import keys
 from swarmcast.core.config import ConfigError
 from swarmcast.core.files import atomic_write_text
 from swarmcast.data.simulate import oracle_rollout
@@ -96,28 +101,51 @@ def qp_cases(size: BenchSize, device: torch.device) -> dict[str, Callable[[], ob
             f"QP forward + backward, batch {size.qp_batch}": forward_backward}
 
 
-def oracle_step(cfg: Any, seeds: list[int], device: torch.device | str = "cpu") -> Callable[[], None]:
+def oracle_step(cfg: Any, seeds: list[int], device: torch.device | str = "cpu",
+                warm_start: bool | None = None) -> Callable[[], None]:
     """One closed-loop env step (sensing, channel, oracle, QP build, batched solve, dynamics) of the
     scenarios ``seeds`` of a :class:`~swarmcast.data.simulate_config.SimulateConfig`, started mid-flight
-    (three steps already flown); each call advances the swarm by one step."""
+    (three steps already flown); each call advances the swarm by one step. ``warm_start`` switches the
+    controller's warm starts on or off (``None``: its default). The returned function's ``stats()``
+    gives ``(warm-accepted fraction, mean iterations per QP)`` of the steps since the last call."""
 
     env, policy = oracle_rollout(cfg, sample_scenarios(seeds, cfg.scenario), 10_000, device)
+    controller = next((m for m in policy.modules() if hasattr(m, "warm_start")), None)
+    if controller is not None and warm_start is not None:
+        controller.warm_start = warm_start and controller.warm_start
     state = {"td": env.reset()}
+    counts = {"solves": 0, "warm": 0, "iterations": 0}
 
     def step() -> None:
-        _, state["td"] = env.step_and_maybe_reset(policy(state["td"]))
+        before = getattr(controller, "warm_solves", 0)
+        td = policy(state["td"])
+        counts["warm"] += getattr(controller, "warm_solves", 0) - before
+        mask = td[keys.AGENT_MASK]
+        counts["solves"] += int(mask.sum())
+        counts["iterations"] += int(td[keys.QP_ITERATIONS][mask].sum())
+        _, state["td"] = env.step_and_maybe_reset(td)
+
+    def stats() -> tuple[float, float]:
+        n = max(counts["solves"], 1)
+        out = counts["warm"] / n, counts["iterations"] / n
+        counts.update(solves=0, warm=0, iterations=0)
+        return out
+
+    step.stats = stats  # type: ignore[attr-defined]
 
     for _ in range(3):  # leave the hover start: mid-flight QPs
         step()
+    stats()
     return step
 
 
-def closed_loop_case(size: BenchSize, device: torch.device) -> Callable[[], object]:
-    """One closed-loop env step of ``size.scenarios`` paper-funnel scenarios with the DMPC oracle."""
+def closed_loop_case(size: BenchSize, device: torch.device, warm_start: bool = False) -> Callable[[], object]:
+    """One closed-loop env step of ``size.scenarios`` paper-funnel scenarios with the DMPC oracle,
+    cold or warm-started."""
 
     cfg = SimulateConfig()
     cfg.simulation.splits = {"test": size.scenarios}
-    return oracle_step(cfg, split_seeds(cfg)["test"], device)
+    return oracle_step(cfg, split_seeds(cfg)["test"], device, warm_start=warm_start)
 
 
 def kkt_case(size: BenchSize, device: torch.device) -> Callable[[], object]:
@@ -159,13 +187,18 @@ def run_bench(device: DeviceName = "cpu", size: Size = "full", out: str | Path |
     builders: list[tuple[str, Callable[[torch.device], Callable[[], object]]]] = [
         (name, (lambda d, n=name: qp_cases(spec, d)[n])) for name in qp_cases(spec, torch.device("cpu"))]
     builders += [(f"closed-loop step, {spec.scenarios} scenarios", lambda d: closed_loop_case(spec, d)),
+                 (f"closed-loop step, {spec.scenarios} scenarios, warm start",
+                  lambda d: closed_loop_case(spec, d, warm_start=True)),
                  (f"KKT training step, batch {spec.qp_batch}", lambda d: kkt_case(spec, d))]
     table: dict[str, dict[str, float | str]] = {}
     for name, build in builders:
         row: dict[str, float | str] = {}
         for dev in devices:
             try:
-                row[f"{dev.type}_ms"] = 1e3 * fastest(build(dev), dev, spec.rounds)
+                fn = build(dev)
+                row[f"{dev.type}_ms"] = 1e3 * fastest(fn, dev, spec.rounds)
+                if name.endswith("warm start"):
+                    row["warm_accepted"], row["iterations"] = fn.stats()  # type: ignore[attr-defined]
             except (RuntimeError, NotImplementedError, torch.OutOfMemoryError) as err:
                 row[f"{dev.type}_ms"] = f"failed: {str(err).splitlines()[0][:120]}"
         table[name] = row

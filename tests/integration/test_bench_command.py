@@ -11,7 +11,7 @@ import torch
 
 CLI = [sys.executable, "-m", "swarmcast.cli.main", "bench"]
 STAGES = ("QP forward, batch 28", "QP forward + backward, batch 28", "closed-loop step, 2 scenarios",
-          "KKT training step, batch 28")
+          "closed-loop step, 2 scenarios, warm start", "KKT training step, batch 28")
 
 
 @pytest.mark.slow
@@ -25,6 +25,9 @@ def test_bench_runs_every_stage_on_the_cpu_at_the_tiny_size(tmp_path):
     for stage, row in rows.items():
         assert isinstance(row["cpu_ms"], float) and row["cpu_ms"] > 0, (stage, row)
         assert f"| {stage} | {row['cpu_ms']:.3f} |" in res.stdout, res.stdout
+    warm = rows["closed-loop step, 2 scenarios, warm start"]
+    assert 0.0 < warm["warm_accepted"] <= 1.0 and warm["iterations"] >= 0.0, warm
+    assert "warm_accepted" not in rows["closed-loop step, 2 scenarios"]
 
 
 @pytest.mark.skipif(torch.cuda.is_available(), reason="this machine has CUDA")
