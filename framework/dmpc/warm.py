@@ -1,4 +1,4 @@
-"""Carry a drone's DMPC solution into its next closed-loop QP as a warm start (docs/dmpc.md §8.4).
+"""Carry a drone's DMPC solution into its next closed-loop QP as a warm start (docs/dmpc.md §8.2).
 
 The DMPC QP's soft rows are ``[saf (K,P) | coh (K,P) | obs (M…)]`` and each has a slack, so a
 neighbour slot's rows and slacks follow the neighbour: when the nearest-K list reorders, gains or loses

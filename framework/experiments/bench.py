@@ -9,7 +9,7 @@ Rows (``--size full``; ``--size tiny`` in brackets, the CI smoke size):
 - **closed-loop step**: one env step (sensing, channel, oracle prediction, QP build, batched solve,
   dynamics) of S = 50 (2) scenarios of the paper's funnel (6-14 drones each), every QP solved cold.
 - **closed-loop step, warm start**: the same with each drone's previous solution carried into its
-  next QP (the DMPC controller's ``warm_start``; docs/dmpc.md §8.4); its JSON row also holds the
+  next QP (the DMPC controller's ``warm_start``; docs/dmpc.md §8.2); its JSON row also holds the
   fraction of QPs answered by their verified warm start (``warm_accepted``) and the mean interior-point
   iterations per QP (``iterations``) over the timed steps.
 - **KKT training step**: one Adam step of a linear correction of noisy neighbour plans, trained

@@ -7,7 +7,7 @@ failures, hovers), and the failure is recorded in ``("agents","qp_status")``.
 With ``warm_start=True`` (the default) and a backend that takes warm starts (``condensed``), each
 drone's previous solution is kept in the controller and carried into its next QP
 (:func:`swarmcast.dmpc.warm.carry_warm_start`): the guessed active set is solved and verified, and the
-drones whose guess fails are solved cold (docs/dmpc.md §8.4). A drone's warm state is used only while
+drones whose guess fails are solved cold (docs/dmpc.md §8.2). A drone's warm state is used only while
 the env hands back the plan this controller returned for it (a reset, a new swarm or another batch
 shape starts it cold); ``warm_start=False`` solves every QP cold::
 
