@@ -3,7 +3,8 @@
 Each drone's QP is centred on its own measured position ``p̂_i`` (so data are translation
 invariant and O(1–10)). Decision ``z = [w' (54) | ε (K·P) | δ (K·P) | ζ (M or M·P)]`` where
 ``w' = w - 1₁₈ ⊗ p̂_i`` are the centred Bézier control points. Rows: hard dynamic bounds (96,
-pre-normalised), soft inter-agent safety (K·P), cohesion (K·P), obstacle (M or M·P), slacks ≥ 0.
+pre-normalised), soft inter-agent safety (K·P), cohesion (K·P), obstacle (M or M·P), then, with
+``collision_neighbours: sensed`` only, safety against the sensed drones (K_s·P); slacks ≥ 0.
 
 Neighbour plans enter through one tensor, ``DMPCInputs.neighbour_plans [B, K, P, 3]`` (world
 frame, the predicted ``Ũ_j``), so a predictor can replace the oracle without touching the builder.
@@ -39,6 +40,13 @@ class DMPCConfig(CostWeights):
     ``‖Θ⁻¹ d‖`` (downwash ellipsoid). ``dyn_samples``: ``odd`` constrains samples h = 1, 3, …, 15;
     ``all`` h = 1..15. ``obstacle_rows``: ``kcoll`` one row per obstacle at the first predicted
     violation; ``all_steps`` one row per obstacle and step.
+
+    ``collision_neighbours`` (an extension, not the paper's; docs/dmpc.md §6.1): ``comm`` (default,
+    the paper) constrains only the ``n_neighbours`` communication neighbours; ``sensed`` adds safety
+    rows (no cohesion rows) against up to ``n_sensed`` more drones sensed within ``sensing_range`` m
+    that are not communication neighbours, ranked by constant-velocity closest approach over the
+    horizon. They send no plan: their positions are predicted at constant velocity from the sensed
+    position and velocity. Messages keep the paper's rule (nearest ``n_neighbours`` in comm range).
     """
 
     v_max: float = 1.5
@@ -49,6 +57,14 @@ class DMPCConfig(CostWeights):
     v_des: float = 0.5
     neighbour_positions: Literal["model", "reference"] = "model"
     n_obstacles: int = 2
+    collision_neighbours: Literal["comm", "sensed"] = "comm"
+    n_sensed: int = 8
+    sensing_range: float = 3.0
+
+    @property
+    def sensed_slots(self) -> int:
+        """``K_s``: the sensed-drone slots of every QP (0 unless ``collision_neighbours`` is ``sensed``)."""
+        return self.n_sensed if self.collision_neighbours == "sensed" else 0
 
     def validate(self) -> None:
         positive = ("q_mig", "q_saf", "q_coh", "q_eft", "r_min", "r_coh", "v_max", "a_max", "v_des")
@@ -64,9 +80,13 @@ class DMPCConfig(CostWeights):
             raise ValueError(f"dmpc.collision_scaling must be 3 positive numbers, got {self.collision_scaling}")
         for name, allowed in (("dyn_samples", ("odd", "all")), ("obstacle_rows", ("kcoll", "all_steps")),
                               ("migration", ("literal", "carrot")),
-                              ("neighbour_positions", ("model", "reference"))):
+                              ("neighbour_positions", ("model", "reference")),
+                              ("collision_neighbours", ("comm", "sensed"))):
             if getattr(self, name) not in allowed:
                 raise ValueError(f"dmpc.{name} must be one of {allowed}, got {getattr(self, name)!r}")
+        if self.collision_neighbours == "sensed" and not (self.n_sensed >= 1 and self.sensing_range > 0):
+            raise ValueError(f"dmpc.collision_neighbours: sensed needs n_sensed >= 1 and sensing_range > 0, got "
+                             f"{self.n_sensed} and {self.sensing_range}")
 
 
 @dataclasses.dataclass
@@ -78,6 +98,8 @@ class DMPCInputs:
     - ``own_plan [B,P,3]`` ``shift(U_i^{k-1})`` (linearisation of own motion)
     - ``neighbour_plans [B,K,P,3]`` predicted ``Ũ_j``; ``neighbour_pos/vel [B,K,3]``; ``neighbour_valid [B,K]``
     - ``obstacle_center/axes [B,M,3]``; ``goal [B,3]``
+    - ``sensed_pos/vel [B,K_s,3]``, ``sensed_valid [B,K_s]``: the sensed drones that are not
+      neighbours (``collision_neighbours: sensed``); ``None`` = every slot empty
     """
 
     pos: torch.Tensor
@@ -91,12 +113,15 @@ class DMPCInputs:
     obstacle_center: torch.Tensor
     obstacle_axes: torch.Tensor
     goal: torch.Tensor
+    sensed_pos: torch.Tensor | None = None
+    sensed_vel: torch.Tensor | None = None
+    sensed_valid: torch.Tensor | None = None
 
     def check(self) -> None:
         """Raise ``ValueError`` naming the field on NaN/inf (the env catches NaN states earlier)."""
         for f in dataclasses.fields(self):
             t = getattr(self, f.name)
-            if t.is_floating_point() and not torch.isfinite(t).all():
+            if t is not None and t.is_floating_point() and not torch.isfinite(t).all():
                 raise ValueError(f"DMPC input {f.name!r} contains NaN or inf; check the state and the predictor")
 
 
@@ -163,7 +188,7 @@ class DMPCMatrices:
     def n_soft(self) -> int:
         c, P = self.config, self.layout.horizon
         n_obs = c.n_obstacles * (P if c.obstacle_rows == "all_steps" else 1)
-        return 2 * c.n_neighbours * P + n_obs
+        return 2 * c.n_neighbours * P + n_obs + c.sensed_slots * P
 
     def to(self, device: torch.device | str) -> DMPCMatrices:
         moved = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
@@ -183,8 +208,9 @@ def _predicted_positions(mats: DMPCMatrices, pos_c: torch.Tensor, vel: torch.Ten
 def build_dmpc_qp(inputs: DMPCInputs, mats: DMPCMatrices) -> tuple[SoftQP, BuildInfo]:
     """Build all ``B`` DMPC QPs at once. Returns the centred ``SoftQP`` and :class:`BuildInfo`.
 
-    Soft rows are ordered ``[saf (K,P) | coh (K,P) | obs (M[,P])]`` and so are the slacks. Every
-    position is centred on the drone's own measured position (float64).
+    Soft rows are ordered ``[saf (K,P) | coh (K,P) | obs (M[,P]) | sensed saf (K_s,P)]`` and so are
+    the slacks (the last block only with ``collision_neighbours: sensed``). Every position is centred
+    on the drone's own measured position (float64).
     """
     B, P = inputs.pos.shape[0], mats.layout.horizon
     dt = torch.float64
@@ -198,10 +224,12 @@ def build_dmpc_qp(inputs: DMPCInputs, mats: DMPCMatrices) -> tuple[SoftQP, Build
     q, constant, resid = _migration_cost(inputs, mats, origin, free)
     F_nb, g_nb = _neighbour_rows(inputs, mats, origin, p_bar, free)
     F_obs, g_obs, k_coll = _obstacle_rows(inputs, mats, origin, p_bar, free)
-    slack_linear, slack_quadratic = _slack_weights(mats.config, B, F_nb.shape[1] // 2, F_obs.shape[1], origin)
+    F_sen, g_sen = _sensed_rows(inputs, mats, origin, p_bar, free)
+    slack_linear, slack_quadratic = _slack_weights(mats.config, B, F_nb.shape[1] // 2,
+                                                   F_obs.shape[1] + F_sen.shape[1], origin)
     qp = SoftQP(
         Q=mats.Q.expand(B, -1, -1), q=q, G=mats.G_dyn.expand(B, -1, -1), h=mats.h_dyn.expand(B, -1),
-        F=torch.cat([F_nb, F_obs], dim=1), g=torch.cat([g_nb, g_obs], dim=1),
+        F=torch.cat([F_nb, F_obs, F_sen], dim=1), g=torch.cat([g_nb, g_obs, g_sen], dim=1),
         slack_linear=slack_linear, slack_quadratic=slack_quadratic,
         A=mats.Aeq.expand(B, -1, -1), b=_equality_rhs(inputs, mats, origin),
     )
@@ -230,7 +258,7 @@ def _neighbour_rows(inputs: DMPCInputs, mats: DMPCMatrices, origin: torch.Tensor
     """Linearised safety (ε) then cohesion (δ) rows against the K neighbours: ``F [B,2KP,54]``,
     ``g [B,2KP]``; empty slots are 0 on w with h = 1 (trivially satisfied, shapes fixed)."""
     c = mats.config
-    dt, dev = origin.dtype, origin.device
+    dt = origin.dtype
     P = mats.layout.horizon
     Phi_t = mats.Phi.unflatten(0, (P, 3))  # [P,3,54]
     nb_pos_c = inputs.neighbour_pos.to(dt) - origin[:, None, :]
@@ -239,28 +267,63 @@ def _neighbour_rows(inputs: DMPCInputs, mats: DMPCMatrices, origin: torch.Tensor
         p_tilde = _predicted_positions(mats, nb_pos_c, inputs.neighbour_vel.to(dt), nb_plan_c)
     else:
         p_tilde = shift_plan(nb_plan_c, 1)
-    d_bar = p_bar[:, None] - p_tilde  # [B,K,P,3]
-    theta_inv = 1.0 / torch.tensor(c.collision_scaling, dtype=dt, device=dev)
-    # Degenerate linearisation point: fall back to the measured offset, then to straight up.
-    fallback = (-nb_pos_c)[:, :, None, :].expand_as(d_bar)
-    up = torch.tensor([0.0, 0.0, 1e-3], dtype=dt, device=dev).expand_as(d_bar)
-    fallback = torch.where((fallback * theta_inv).norm(dim=-1, keepdim=True) < 1e-6, up, fallback)
-    d_bar = torch.where((d_bar * theta_inv).norm(dim=-1, keepdim=True) < 1e-6, fallback, d_bar)
-    xi = (d_bar * theta_inv).norm(dim=-1, keepdim=True)
-    n_saf = d_bar * theta_inv**2 / xi  # ∇‖Θ⁻¹d‖
+    d_bar = _linearisation_point(p_bar[:, None] - p_tilde, nb_pos_c, c)  # [B,K,P,3]
+    valid = inputs.neighbour_valid.to(torch.bool)[:, :, None]  # [B,K,1]
+    F_saf, g_saf = _safety_rows(d_bar, free[:, None] - p_tilde, valid, mats)
     m_coh = d_bar / d_bar.norm(dim=-1, keepdim=True)
     offset = free[:, None] - p_tilde  # S_τ A0 x̂_i - p̃_j(τ)
-    valid = inputs.neighbour_valid.to(torch.bool)[:, :, None]  # [B,K,1]
-    F_saf = -torch.einsum("bkpa,pan->bkpn", n_saf, Phi_t)
-    g_saf = -c.r_min + (n_saf * offset).sum(-1)
     F_coh = torch.einsum("bkpa,pan->bkpn", m_coh, Phi_t)
     g_coh = c.r_coh - (m_coh * offset).sum(-1)
-    F_saf = torch.where(valid[..., None], F_saf, 0.0)
     F_coh = torch.where(valid[..., None], F_coh, 0.0)
-    g_saf = torch.where(valid, g_saf, 1.0)
     g_coh = torch.where(valid, g_coh, 1.0)
     return (torch.cat([F_saf.flatten(1, 2), F_coh.flatten(1, 2)], dim=1),
             torch.cat([g_saf.flatten(1, 2), g_coh.flatten(1, 2)], dim=1))
+
+
+def _linearisation_point(d_bar: torch.Tensor, other_pos_c: torch.Tensor, c: DMPCConfig) -> torch.Tensor:
+    """``d_bar [B,K,P,3]`` with degenerate points replaced by the measured offset, then by straight up."""
+    theta_inv = 1.0 / torch.tensor(c.collision_scaling, dtype=d_bar.dtype, device=d_bar.device)
+    fallback = (-other_pos_c)[:, :, None, :].expand_as(d_bar)
+    up = torch.tensor([0.0, 0.0, 1e-3], dtype=d_bar.dtype, device=d_bar.device).expand_as(d_bar)
+    fallback = torch.where((fallback * theta_inv).norm(dim=-1, keepdim=True) < 1e-6, up, fallback)
+    return torch.where((d_bar * theta_inv).norm(dim=-1, keepdim=True) < 1e-6, fallback, d_bar)
+
+
+def _safety_rows(d_bar: torch.Tensor, offset: torch.Tensor, valid: torch.Tensor, mats: DMPCMatrices
+                 ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Linearised E-norm safety rows ``F [B,K,P,54]``, ``g [B,K,P]`` at ``d_bar`` with ``offset`` =
+    free response minus the other drone's predicted position; invalid slots 0 on w with h = 1."""
+    c, P = mats.config, mats.layout.horizon
+    theta_inv = 1.0 / torch.tensor(c.collision_scaling, dtype=d_bar.dtype, device=d_bar.device)
+    xi = (d_bar * theta_inv).norm(dim=-1, keepdim=True)
+    n_saf = d_bar * theta_inv**2 / xi  # ∇‖Θ⁻¹d‖
+    F_saf = -torch.einsum("bkpa,pan->bkpn", n_saf, mats.Phi.unflatten(0, (P, 3)))
+    g_saf = -c.r_min + (n_saf * offset).sum(-1)
+    return torch.where(valid[..., None], F_saf, 0.0), torch.where(valid, g_saf, 1.0)
+
+
+def _sensed_rows(inputs: DMPCInputs, mats: DMPCMatrices, origin: torch.Tensor, p_bar: torch.Tensor,
+                 free: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Safety rows against the ``K_s`` sensed drones: ``F [B,K_s·P,54]``, ``g [B,K_s·P]`` (``K_s = 0``
+    unless ``collision_neighbours: sensed``). A sensed drone's position is predicted at constant
+    velocity, ``p̃(τ) = p̂ + τ ΔT v̂``; empty slots (and absent ``sensed_*`` inputs) are padded."""
+    B, P, Ks = origin.shape[0], mats.layout.horizon, mats.config.sensed_slots
+    dt, dev = origin.dtype, origin.device
+    if Ks == 0:
+        return origin.new_zeros(B, 0, mats.layout.n_control), origin.new_zeros(B, 0)
+    if inputs.sensed_pos is None:
+        pos_c, vel = origin.new_zeros(B, Ks, 3), origin.new_zeros(B, Ks, 3)
+        valid = torch.zeros(B, Ks, 1, dtype=torch.bool, device=dev)
+    else:
+        pos_c, vel = inputs.sensed_pos.to(dt) - origin[:, None, :], inputs.sensed_vel.to(dt)
+        valid = inputs.sensed_valid.to(torch.bool)[:, :, None]
+    if pos_c.shape[1] != Ks:
+        raise ValueError(f"sensed_pos has {pos_c.shape[1]} slots, the config's n_sensed is {Ks}")
+    tau = torch.arange(1, P + 1, dtype=dt, device=dev)[:, None] * mats.layout.dt  # [P,1]
+    p_tilde = pos_c[:, :, None, :] + tau * vel[:, :, None, :]  # [B,K_s,P,3]
+    d_bar = _linearisation_point(p_bar[:, None] - p_tilde, pos_c, mats.config)
+    F, g = _safety_rows(d_bar, free[:, None] - p_tilde, valid, mats)
+    return F.flatten(1, 2), g.flatten(1, 2)
 
 
 def _obstacle_rows(inputs: DMPCInputs, mats: DMPCMatrices, origin: torch.Tensor, p_bar: torch.Tensor,
@@ -330,7 +393,10 @@ def planned_terms(z: torch.Tensor, info: BuildInfo, mats: DMPCMatrices) -> torch
     w = z[:, :n_w]
     slack = z[:, n_w:]
     n_pair = c.n_neighbours * mats.layout.horizon
-    eps, delta, zeta = slack[:, :n_pair], slack[:, n_pair:2 * n_pair], slack[:, 2 * n_pair:]
+    n_sensed = c.sensed_slots * mats.layout.horizon
+    eps, delta = slack[:, :n_pair], slack[:, n_pair:2 * n_pair]
+    zeta = slack[:, 2 * n_pair:slack.shape[1] - n_sensed]
+    eps = torch.cat([eps, slack[:, slack.shape[1] - n_sensed:]], dim=1)  # sensed safety counts as safe-agent
     migration = c.q_mig * (info.migration_offset + w @ mats.Phi.T).square().sum(-1)
     effort = c.q_eft * (w @ mats.G2.T).square().sum(-1)
 

@@ -1,4 +1,5 @@
-"""The dynamic communication graph: each drone's up to K nearest neighbours by sensed position.
+"""The dynamic communication graph (each drone's up to K nearest neighbours by sensed position) and
+the sensed set: the drones within reach that are not among them (:func:`sensed_neighbours`).
 
 Example:
     >>> import torch
@@ -22,6 +23,7 @@ def nearest_neighbours(
     comm_range: float = math.inf,
     vel: torch.Tensor | None = None,
     lookahead: float = 0.0,
+    exclude: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """``[S, N, k]`` int64 ids of each drone's nearest real drones (ascending distance), ``-1`` padded.
 
@@ -30,6 +32,7 @@ def nearest_neighbours(
     within the lookahead under constant velocity, ``min_{t∈[0,T]} ‖Δp + Δv t‖``, so that a fast
     closing drone is a neighbour before it is among the nearest (the range test stays on distance).
     Ties break by the lower id (``torch.topk`` on distance plus a tiny id-proportional term).
+    ``exclude [S, N, N]`` bool (optional) marks pairs that are never picked.
     """
     S, N, _ = pos.shape
     p64 = pos.to(torch.float64)
@@ -42,6 +45,8 @@ def nearest_neighbours(
         rank = (dp + dv * t_star[..., None]).norm(dim=-1)
     eye = torch.eye(N, dtype=torch.bool, device=pos.device)
     invalid = eye | ~mask[:, None, :] | ~mask[:, :, None] | (d > comm_range)
+    if exclude is not None:
+        invalid = invalid | exclude
     rank = torch.where(invalid, math.inf, rank + torch.arange(N, device=pos.device) * 1e-12)
     kk = min(k, max(N - 1, 0))
     dist, idx = torch.topk(rank, kk, dim=-1, largest=False)
@@ -49,6 +54,35 @@ def nearest_neighbours(
     if kk < k:
         idx = torch.cat([idx, idx.new_full((S, N, k - kk), -1)], dim=-1)
     return idx
+
+
+def sensed_neighbours(
+    pos: torch.Tensor,
+    vel: torch.Tensor,
+    mask: torch.Tensor,
+    exclude: torch.Tensor,
+    k: int,
+    reach: float,
+    lookahead: float,
+) -> torch.Tensor:
+    """``[S, N, k]`` int64 ids of the drones each drone senses within ``reach`` (m) that are not in
+    ``exclude [S, N, K]`` (its communication neighbours, ``-1`` padded), ``-1`` padded.
+
+    Ranked by the constant-velocity closest approach within ``lookahead`` (s) from the sensed
+    ``pos``/``vel [S, N, 3]``, like the ``closest_approach`` rule; the range test is on the current
+    distance. The sensed set is for collision avoidance only (no message is exchanged with it).
+
+    >>> pos = torch.tensor([[[0.0, 0, 0], [1.0, 0, 0], [2.0, 0, 0], [9.0, 0, 0]]])
+    >>> exclude = torch.tensor([[[1], [0], [1], [2]]])
+    >>> sensed_neighbours(pos, torch.zeros_like(pos), torch.ones(1, 4, dtype=torch.bool), exclude, 2,
+    ...                   reach=3.0, lookahead=3.2).tolist()
+    [[[2, -1], [2, -1], [0, -1], [-1, -1]]]
+    """
+    S, N, _ = pos.shape
+    taken = torch.zeros(S, N, N + 1, dtype=torch.bool, device=pos.device)
+    taken.scatter_(2, torch.where(exclude >= 0, exclude, N), True)
+    return nearest_neighbours(pos, mask, k, reach, vel=vel, lookahead=lookahead,
+                              exclude=taken[..., :N])
 
 
 def gather_agents(values: torch.Tensor, ids: torch.Tensor) -> torch.Tensor:

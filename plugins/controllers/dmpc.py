@@ -44,6 +44,7 @@ from swarmcast.qp import Backend, QPStatus, solve_soft
 from swarmcast.sim.bezier import shift_plan
 from swarmcast.sim.comm import gather_neighbour_states
 from swarmcast.sim.dynamics import ModelConfig
+from swarmcast.sim.neighbours import gather_agents, sensed_neighbours
 
 HOVER_AFTER_FAILURES = 3
 PLANNED_COST = keys.QP_PLANNED_COST
@@ -104,6 +105,7 @@ class DMPC(Controller):
             obstacle_center=td[keys.OBSTACLE_CENTER][scen].double(),
             obstacle_axes=td[keys.OBSTACLE_AXES][scen].double(),
             goal=td[keys.SCENARIO_GOAL][scen].double(),
+            **self._sensed(td, ids, sel),
         )
         inputs.check()
         mats = self.matrices if self.matrices.Q.device == inputs.pos.device else self.matrices.to(inputs.pos.device)
@@ -153,6 +155,18 @@ class DMPC(Controller):
                 value = full
             td.set(key, value)
         return td
+
+    def _sensed(self, td: TensorDictBase, ids: torch.Tensor, sel: tuple[torch.Tensor, ...]) -> dict[str, Any]:
+        """``sensed_pos/vel/valid`` of the real drones (``collision_neighbours: sensed``; else nothing):
+        the drones sensed within ``sensing_range`` that are not communication neighbours."""
+        c = self.config
+        if c.sensed_slots == 0:
+            return {}
+        pos, vel = td[keys.AGENT_POS_MEASURED], td[keys.AGENT_VEL]
+        lookahead = self.matrices.layout.horizon * self.matrices.layout.dt
+        sensed = sensed_neighbours(pos, vel, td[keys.AGENT_MASK], ids, c.n_sensed, c.sensing_range, lookahead)
+        return {"sensed_pos": gather_agents(pos, sensed)[sel].double(),
+                "sensed_vel": gather_agents(vel, sensed)[sel].double(), "sensed_valid": sensed[sel] >= 0}
 
     def describe(self) -> dict[str, Any]:
         """Resolved configuration (for run configs and manifests)."""
