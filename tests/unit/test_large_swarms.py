@@ -92,3 +92,5 @@ def test_the_large_recipes_place_every_scenario(recipe):
     cfg = load_simulate_config(REPO / recipe)
     check_scenarios(cfg, recipe)  # raises, naming the seed, if a scenario cannot be placed
     assert cfg.scenario.max_agents == 150 and cfg.dmpc.n_neighbours == (12 if "k12" in recipe else 4)
+    # the family's collision fix (docs/dmpc.md §6.1); the k12 comparison keeps the paper's comm-only rows
+    assert cfg.dmpc.collision_neighbours == ("comm" if "k12" in recipe else "sensed")
