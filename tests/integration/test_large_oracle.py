@@ -12,7 +12,7 @@ from swarmcast.data.simulate_config import load_simulate_config, split_seeds
 from swarmcast.sim.metrics import MetricsConfig, episode_metrics
 
 LARGE = Path(__file__).resolve().parents[2] / "recipes/large/simulate.yaml"
-STEPS = 90  # the last drone is past the funnel's narrowest section by then (asserted below)
+STEPS = 60  # the last drone is past the funnel's narrowest section by then (about step 55; asserted below)
 
 
 @pytest.mark.slow
