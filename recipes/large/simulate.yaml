@@ -7,7 +7,8 @@
 # safety rows against up to 8 drones it senses within 3 m that are not among its 4 communication
 # neighbours (constant-velocity prediction); messages keep the paper's nearest-4-within-5-m rule. In
 # a crowd of 50+ drones the pairs that collide under the paper's rule enter each other's nearest 4
-# only 1-3 steps before contact, too late for the 1 m/s^2 bound:
+# only 1-3 steps before contact, too late for the 1 m/s^2 bound. Not yet collision-free: crowding at the
+# gap and past the goal remains (measured counts in docs/dmpc.md §6.1):
 #   swarmcast simulate --config recipes/large/simulate.yaml --devices 2 --strategy ddp
 simulation:
   seed: 0
