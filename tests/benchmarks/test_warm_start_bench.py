@@ -19,7 +19,8 @@ RESULTS: dict[int, dict[str, float]] = {}
 def report():
     yield
     if RESULTS:
-        print("\nclosed-loop oracle (paper-funnel scenarios, SimulateConfig defaults; DMPC condensed), cold vs warm start:")
+        print("\nclosed-loop oracle (paper-funnel scenarios, SimulateConfig defaults; DMPC condensed),"
+              " cold vs warm start:")
         for scenarios, r in RESULTS.items():
             print(f"  {scenarios:3d} scenarios: cold {r['cold']:8.1f} drone-steps/s ({r['cold_iterations']:.2f} it/QP)"
                   f"  warm {r['warm']:8.1f} drone-steps/s ({r['warm_iterations']:.2f} it/QP, "

@@ -5,6 +5,7 @@ differences), the fallback on a wrong active set, injected bad warm points, and 
 from __future__ import annotations
 
 import dataclasses
+import itertools
 
 import pytest
 import torch
@@ -69,7 +70,7 @@ def soft_active(sol) -> torch.Tensor:
 def test_warm_agrees_with_cold_on_a_recorded_closed_loop(sequence):
     accepted = soft_on = soft_off = 0
     total = 0
-    for (_, prev), (qp, cold) in zip(sequence[:-1], sequence[1:], strict=True):
+    for (_, prev), (qp, cold) in itertools.pairwise(sequence):
         warm = solve_structured(qp, warm_start=WarmStart.from_solution(prev))
         assert warm.ok.all() and cold.ok.all()
         assert warm.warm is not None and warm.warm.dtype == torch.bool
