@@ -42,6 +42,7 @@ from swarmcast.core.files import atomic_write_text
 from swarmcast.core.fingerprint import code_fingerprint
 from swarmcast.core.output import is_verbose, quiet_libraries
 from swarmcast.core.recipes import deep_merge, load_recipe
+from swarmcast.core.registry import instantiate
 from swarmcast.core.tracking import (
     git_commit,
     git_sha,
@@ -54,7 +55,9 @@ from swarmcast.core.tracking import (
 from swarmcast.eval.episodes import read_json_file
 from swarmcast.eval.summary import prediction_errors
 from swarmcast.eval.task import ClosedLoopEval, ScenarioDataModule
+from swarmcast.sim.bezier import PlanLayout
 from swarmcast.sim.plotting import animate_episode, distance_comparison, distances_per_method, error_vs_horizon
+from swarmcast.sim.quantize import bits_per_second
 
 
 @dataclasses.dataclass
@@ -76,8 +79,22 @@ class SweepConfig:
     strategy: str = "auto"
     train_seed: int = 0  # the training seed of the recipes' weights (tables group runs by it)
     tracker: Literal["mlflow", "wandb"] | None = None  # None: --tracker / SWARMCAST_TRACKER / mlflow
+    rows: list[dict[str, Any]] = dataclasses.field(default_factory=list)  # a grid: rows × points
+    points: list[dict[str, Any]] = dataclasses.field(default_factory=list)
+    axis: str = ""  # the grid's axis (rate, loss, burst, delay, bits), tagged on its cells
+    control: str | None = None  # the grid row every other row is paired with, point by point
+
+    def __post_init__(self) -> None:
+        if self.rows or self.points:
+            self.cells = [*self.cells, *grid_cells(self)]
 
     def validate(self) -> None:
+        if bool(self.rows) != bool(self.points):
+            raise ValueError(f"sweep {self.sweep}: a grid needs both rows and points (got {len(self.rows)} rows, "
+                             f"{len(self.points)} points)")
+        if self.control is not None and self.control not in [str(r.get("label")) for r in self.rows]:
+            raise ValueError(f"sweep {self.sweep}: control {self.control!r} is not the label of one of its rows "
+                             f"{[r.get('label') for r in self.rows]}")
         if not self.cells:
             raise ValueError(f"sweep {self.sweep}: cells must list at least one cell")
         labels = [str(c.get("label", "")) for c in self.cells]
@@ -85,6 +102,52 @@ class SweepConfig:
             raise ValueError(f"sweep {self.sweep}: every cell needs a label (the table's row name)")
         if len(set(labels)) != len(labels):
             raise ValueError(f"sweep {self.sweep}: cell labels must be unique, got {labels}")
+
+
+#: The separator of a grid cell's label: ``"<row> @ <point>"``.
+GRID_SEPARATOR = " @ "
+
+
+def grid_cells(cfg: SweepConfig) -> list[dict[str, Any]]:
+    """The cells of a grid sweep: every row at every point, point by point.
+
+    A row (``{label, control?, recipe | predictor, ...}``) and a point (``{label, channels?, noise?,
+    bits?, reference?, tags?}``) are ``ClosedLoopEval`` arguments; the cell is their deep merge
+    (the row wins), labelled ``"<row> @ <point>"`` and tagged ``row``, ``point``, ``axis``, and
+    ``control: "true"`` for the control row or ``control_of: "<control> @ <point>"`` for the others
+    (the cell its paired differences are taken against). A point marked ``reference`` is the sweep's
+    ideal channel: its cells are tagged ``ideal: "true"``.
+
+    >>> cfg = SweepConfig(sweep="rate", dataset="d", axis="rate", control="Oracle",
+    ...                   rows=[{"label": "Oracle", "predictor": {"class_path": "Oracle"}},
+    ...                         {"label": "EG", "recipe": "eg.yaml"}],
+    ...                   points=[{"label": "1", "reference": True},
+    ...                           {"label": "4", "channels": [{"class_path": "Periodic"}]}])
+    >>> [c["label"] for c in cfg.cells]
+    ['Oracle @ 1', 'EG @ 1', 'Oracle @ 4', 'EG @ 4']
+    >>> cfg.cells[3]["tags"]["control_of"], cfg.cells[2]["tags"]["control"]
+    ('Oracle @ 4', 'true')
+    """
+    cells = []
+    for point in cfg.points:
+        p_label = str(point.get("label", ""))
+        p_body = {k: v for k, v in point.items() if k not in ("label", "reference")}
+        for row in cfg.rows:
+            r_label = str(row.get("label", ""))
+            r_body = {k: v for k, v in row.items() if k not in ("label", "control")}
+            cell = deep_merge(p_body, r_body)
+            tags = {**(p_body.get("tags") or {}), **(r_body.get("tags") or {}), "row": r_label, "point": p_label,
+                    "axis": cfg.axis or cfg.sweep}
+            if point.get("reference"):
+                tags["ideal"] = "true"
+            if cfg.control is not None:
+                if r_label == cfg.control:
+                    tags["control"] = "true"
+                else:
+                    tags["control_of"] = f"{cfg.control}{GRID_SEPARATOR}{p_label}"
+            cell.update(label=f"{r_label}{GRID_SEPARATOR}{p_label}", row=r_label, tags=tags)
+            cells.append(cell)
+    return cells
 
 
 def load_sweep(path: str | Path) -> SweepConfig:
@@ -137,7 +200,30 @@ def _cell_tags(args: dict[str, Any], module: Any, dataset_hash: str, seed: int) 
     for spec in channels:
         for name, value in (spec.get("init_args") or {}).items():
             tags.setdefault(f"channel.{name}", str(value))
+    tags.setdefault("bits_per_second", f"{link_bits_per_second(module, predictor, channels):g}")
     return tags
+
+
+def link_bits_per_second(module: Any, predictor: Any, channels: list[dict[str, Any]]) -> float:
+    """Bits per second on one directed link of a cell: numbers per message × bits per number ×
+    transmissions per second (the frontier's x-axis, :func:`swarmcast.sim.quantize.bits_per_second`).
+
+    A codec's message is its ``latent_dim`` numbers at the cell's ``bits`` (float32 when unset); a
+    plan message (no codec) is the ``P × 3`` plan numbers at its channel's ``bits``, plus the 3 float32
+    numbers of the sender's position when quantized. Transmissions per second: ``1/dt`` × each
+    channel's ``transmissions_per_step`` (Periodic: ``1/period``)."""
+    inner = getattr(predictor, "predictor", predictor)
+    codec = message_codec(inner)
+    built = [instantiate(spec, "channels", where="channels") for spec in channels if spec.get("class_path")]
+    rate = 1.0 / float(module._sim_config().model.dt)
+    for channel in built:
+        rate *= float(getattr(channel, "transmissions_per_step", 1.0))
+    if codec is not None:
+        return bits_per_second(int(codec.latent_dim), getattr(module.hparams, "bits", None), rate)
+    horizon = PlanLayout().horizon
+    bits = next((getattr(c, "bits", None) for c in built if getattr(c, "bits", None) is not None), None)
+    extra = 0.0 if bits is None else bits_per_second(3, None, rate)  # the float32 sender position
+    return bits_per_second(3 * horizon, bits, rate) + extra
 
 
 def _describe(spec: dict[str, Any]) -> str:

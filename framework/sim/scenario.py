@@ -59,6 +59,10 @@ class ScenarioConfig:
         gap_range: accepted ellipsoid–ellipsoid distance ``[low, high]``, m; overlap (0) is always rejected.
         max_gap_tries: obstacle pairs drawn before giving up on ``gap_range``.
         n_agents_range: swarm size ``n ~ U{low..high}``.
+        n_agents_draw: ``uniform`` (default: each scenario draws its size from its own stream) or
+            ``stratified`` (the benchmark's test sets: scenario ``i`` of a split, ``i = seed mod 100000``,
+            gets size ``low + i mod (high - low + 1)``, so every size is equally represented and the
+            first ``k (high - low + 1)`` scenarios hold ``k`` of each).
         max_agents: padded drone count ``N`` of every scenario (``>= n_agents_range[1]``).
         start_box: ``(low, high)`` box of the initial positions, m.
         min_spacing: Poisson-disk spacing of the initial positions, m.
@@ -82,6 +86,7 @@ class ScenarioConfig:
     gap_range: tuple[float, float] = (0.6, 1.2)
     max_gap_tries: int = 200
     n_agents_range: tuple[int, int] = (6, 14)
+    n_agents_draw: Literal["uniform", "stratified"] = "uniform"
     max_agents: int = 14
     start_box: Box = ((0.0, -4.0, -1.0), (3.0, 4.0, 1.0))
     min_spacing: float = 0.7
@@ -95,6 +100,9 @@ class ScenarioConfig:
 
     def validate(self) -> ScenarioConfig:
         """Raise ``ValueError`` naming the field and the fix if no scenario could be drawn; return self."""
+        if self.n_agents_draw not in ("uniform", "stratified"):
+            _fail("n_agents_draw", f"must be uniform or stratified, got {self.n_agents_draw!r}",
+                  "use n_agents_draw: uniform (each scenario draws its size) or stratified (sizes in turn)")
         if len(self.obstacle_center_boxes) != N_OBSTACLES:
             _fail(
                 "obstacle_center_boxes",
@@ -292,7 +300,10 @@ def _stream(seed: int, stream: int) -> np.random.Generator:
 def _sample_arrays(seed: int, config: ScenarioConfig) -> _Scenario:
     obstacles = _sample_obstacles(_stream(seed, GEOMETRY_STREAM), config)
     starts = _stream(seed, STARTS_STREAM)
-    n_agents = int(starts.integers(config.n_agents_range[0], config.n_agents_range[1] + 1))
+    low, high = config.n_agents_range
+    n_agents = int(starts.integers(low, high + 1))  # drawn in both modes: the starts stream stays aligned
+    if config.n_agents_draw == "stratified":
+        n_agents = low + (seed % 100_000) % (high - low + 1)
     sampler = _bridson_compact if config.init == "bridson_compact" else _dart
     real = sampler(starts, n_agents, obstacles, config)
     n_pad = config.max_agents - n_agents
