@@ -108,15 +108,21 @@ class SweepConfig:
 GRID_SEPARATOR = " @ "
 
 
+def grid_label(row: str, point: str) -> str:
+    """A grid cell's label: ``"<row> @ <point>"``, or the row alone for a point labelled ``""``."""
+    return f"{row}{GRID_SEPARATOR}{point}" if point else row
+
+
 def grid_cells(cfg: SweepConfig) -> list[dict[str, Any]]:
     """The cells of a grid sweep: every row at every point, point by point.
 
     A row (``{label, control?, recipe | predictor, ...}``) and a point (``{label, channels?, noise?,
     bits?, reference?, tags?}``) are ``ClosedLoopEval`` arguments; the cell is their deep merge
-    (the row wins), labelled ``"<row> @ <point>"`` and tagged ``row``, ``point``, ``axis``, and
+    (the row wins), labelled ``"<row> @ <point>"`` (:func:`grid_label`) and tagged ``row``, ``point``, ``axis``, and
     ``control: "true"`` for the control row or ``control_of: "<control> @ <point>"`` for the others
     (the cell its paired differences are taken against). A point marked ``reference`` is the sweep's
-    ideal channel: its cells are tagged ``ideal: "true"``.
+    ideal channel: its cells are tagged ``ideal: "true"`` and its control cell is the sweep's reference.
+    A row may list ``only_points`` (point labels): e.g. a sensing-only row, the same at every point.
 
     >>> cfg = SweepConfig(sweep="rate", dataset="d", axis="rate", control="Oracle",
     ...                   rows=[{"label": "Oracle", "predictor": {"class_path": "Oracle"}},
@@ -134,7 +140,9 @@ def grid_cells(cfg: SweepConfig) -> list[dict[str, Any]]:
         p_body = {k: v for k, v in point.items() if k not in ("label", "reference")}
         for row in cfg.rows:
             r_label = str(row.get("label", ""))
-            r_body = {k: v for k, v in row.items() if k not in ("label", "control")}
+            if "only_points" in row and p_label not in [str(x) for x in row["only_points"]]:
+                continue
+            r_body = {k: v for k, v in row.items() if k not in ("label", "control", "only_points")}
             cell = deep_merge(p_body, r_body)
             tags = {**(p_body.get("tags") or {}), **(r_body.get("tags") or {}), "row": r_label, "point": p_label,
                     "axis": cfg.axis or cfg.sweep}
@@ -144,8 +152,10 @@ def grid_cells(cfg: SweepConfig) -> list[dict[str, Any]]:
                 if r_label == cfg.control:
                     tags["control"] = "true"
                 else:
-                    tags["control_of"] = f"{cfg.control}{GRID_SEPARATOR}{p_label}"
-            cell.update(label=f"{r_label}{GRID_SEPARATOR}{p_label}", row=r_label, tags=tags)
+                    tags["control_of"] = grid_label(cfg.control, p_label)
+            if point.get("reference") and r_label == cfg.control:
+                cell["reference"] = True  # the tables' oracle: totals are divided by this cell's
+            cell.update(label=grid_label(r_label, p_label), row=r_label, tags=tags)
             cells.append(cell)
     return cells
 

@@ -1,0 +1,62 @@
+# Message rate down to every 16th step (5 Hz ... 0.31 Hz), past the breaking point of the control row:
+# the oracle keeping the last received plan, re-aligned by its age (no learning). Rows: that control, the
+# VAE decoding and holding its last message, the paper's VAE + EG + KKT, and EG (no messages: flown once).
+sweep: rate
+preset: benchmark
+dataset: datasets/benchmark
+split: test
+scenarios_per_batch: 32
+output_dir: runs/eval/benchmark
+axis: rate
+control: Oracle (stale)
+rows:
+- label: Oracle (stale)
+  predictor:
+    class_path: Oracle
+- label: VAE (hold)
+  recipe: recipes/small/vae.yaml
+  message_policy: hold
+- label: VAE + EG + KKT
+  recipe: recipes/small/vae_eg_kkt.yaml
+- label: EG
+  recipe: recipes/small/eg.yaml
+  only_points:
+  - '1'
+points:
+- label: '1'
+  reference: true
+- label: '2'
+  tags:
+    period: '2'
+  channels:
+  - class_path: Periodic
+    init_args:
+      period: 2
+- label: '4'
+  tags:
+    period: '4'
+  channels:
+  - class_path: Periodic
+    init_args:
+      period: 4
+- label: '8'
+  tags:
+    period: '8'
+  channels:
+  - class_path: Periodic
+    init_args:
+      period: 8
+- label: '12'
+  tags:
+    period: '12'
+  channels:
+  - class_path: Periodic
+    init_args:
+      period: 12
+- label: '16'
+  tags:
+    period: '16'
+  channels:
+  - class_path: Periodic
+    init_args:
+      period: 16
