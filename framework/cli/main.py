@@ -62,8 +62,11 @@ def build_parser() -> argparse.ArgumentParser:
     tables.add_argument("--out", help="folder for tables.md and tables.tex (default runs/report/<preset>)")
     rep = sub.add_parser("reproduce", help="dataset → training of every row → closed loop → sweeps → tables",
                          description="The whole paper pipeline for one preset, skipping work already done.")
-    rep.add_argument("--preset", choices=["tiny", "small", "paper"], default="tiny")
-    rep.add_argument("--sweeps", help="comma-separated subset of table1,latent,frequency,packet_loss,noise")
+    rep.add_argument("--preset", choices=["tiny", "small", "paper", "benchmark"], default="tiny",
+                     help="benchmark: the small preset's weights on 64 stratified test scenarios, the sweeps past "
+                          "the breaking point with their control rows, the frontier")
+    rep.add_argument("--sweeps", help="comma-separated subset of table1,latent,frequency,packet_loss,noise "
+                                      "(benchmark: table1,rate,loss,burst,delay,bits)")
     rep.add_argument("--runs", default="runs", help="runs folder holding mlflow.db")
     rep.add_argument("--seeds", type=int, nargs="+", default=[0],
                      help="training seeds: every Table I row is trained with each (the other sweeps use the first)")
@@ -198,12 +201,14 @@ def _tables(args: argparse.Namespace) -> int:
 
 
 def _reproduce(args: argparse.Namespace) -> int:
-    from swarmcast.experiments.reproduce import SWEEP_ORDER, reproduce
+    from swarmcast.experiments.reproduce import reproduce, sweep_order
 
-    sweeps = tuple(s.strip() for s in args.sweeps.split(",")) if args.sweeps else SWEEP_ORDER
-    unknown = [s for s in sweeps if s not in SWEEP_ORDER]
+    known = sweep_order(args.preset)
+    sweeps = tuple(s.strip() for s in args.sweeps.split(",")) if args.sweeps else known
+    unknown = [s for s in sweeps if s not in known]
     if unknown:
-        print(f"swarmcast reproduce: unknown sweeps {unknown}; known: {', '.join(SWEEP_ORDER)}", file=sys.stderr)
+        print(f"swarmcast reproduce: unknown sweeps {unknown} for --preset {args.preset}; known: {', '.join(known)}",
+              file=sys.stderr)
         return 2
     try:
         report, claim_holds = reproduce(args.preset, sweeps, args.runs, seeds=tuple(args.seeds),

@@ -29,7 +29,7 @@ AGENT_MASK: NestedKey = ("agents", "mask")  # [S, N] bool, True for real drones
 AGENT_POS: NestedKey = ("agents", "pos")  # [S, N, 3] m, true position p_i(k)
 AGENT_VEL: NestedKey = ("agents", "vel")  # [S, N, 3] m/s, true velocity v_i(k)
 AGENT_POS_MEASURED: NestedKey = ("agents", "pos_measured")  # [S, N, 3] m, sensed p_hat_i(k)
-AGENT_POS_OBSERVED: NestedKey = ("agents", "pos_observed")  # [S, N(observer), N, 3] m, what observer i senses of j (diagonal = pos_measured)
+AGENT_POS_OBSERVED: NestedKey = ("agents", "pos_observed")  # [S, N(obs), N, 3] m, i senses j (diag: pos_measured)
 AGENT_REFERENCE: NestedKey = ("agents", "reference")  # [S, N, 3, 3] (rho_0, rho_1, rho_2): m, m/s, m/s^2
 AGENT_PLAN: NestedKey = ("agents", "plan")  # [S, N, P, 3] m, current plan U_i^k (reference positions)
 AGENT_NEXT_REFERENCE: NestedKey = ("agents", "next_reference")  # [S, N, 3, 3] pinned reference of step k+1

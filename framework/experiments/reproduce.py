@@ -45,10 +45,21 @@ from swarmcast.experiments.sweeps import load_sweep, run_sweep
 from swarmcast.experiments.tables import build_tables
 from swarmcast.train.cli import main as lightning_main
 
-Preset = Literal["tiny", "small", "paper"]
+Preset = Literal["tiny", "small", "paper", "benchmark"]
 #: Training rows in dependency order (KKT rows fine-tune from eg/vae; the L sweep's from vae_L*).
 TRAIN_ORDER = ("lia", "ynet", "eg", "vae", "vae_eg", "eg_kkt", "vae_kkt", "vae_eg_kkt")
 SWEEP_ORDER = ("table1", "latent", "frequency", "packet_loss", "noise")
+#: The benchmark's sweeps (recipes/benchmark/sweeps): Table I on 64 scenarios and five axes past the
+#: breaking point, each with the no-learning control row.
+BENCHMARK_SWEEPS = ("table1", "rate", "loss", "burst", "delay", "bits")
+#: A preset flown with another preset's weights: the benchmark is the small preset's training rows
+#: evaluated on its own, larger test set.
+TRAINS_WITH = {"benchmark": "small"}
+
+
+def sweep_order(preset: str) -> tuple[str, ...]:
+    """The sweeps ``reproduce`` runs for ``preset`` by default, in order."""
+    return BENCHMARK_SWEEPS if preset in TRAINS_WITH else SWEEP_ORDER
 
 
 def recipes_dir(preset: str) -> Path:
@@ -130,6 +141,19 @@ class Plan:
         return target
 
 
+def derive_evaluation_sweep(plan: Plan, preset: str, path: Path) -> Path:
+    """A sweep of ``preset`` (flown with ``plan``'s weights, e.g. the benchmark with the small preset's
+    seed-``s`` rows): its recipe paths moved to the plan's, its preset kept, under ``runs/recipes/<preset>``."""
+    if not plan.derived:
+        return path
+    merged = plan.rewrite(load_recipe(path))
+    merged["preset"] = preset
+    merged["train_seed"] = plan.seed
+    target = Path("runs") / "recipes" / preset / f"seed{plan.seed}" / "sweeps" / path.name
+    _write_yaml(target, merged)
+    return target
+
+
 def _write_yaml(path: Path, data: dict[str, Any]) -> None:
     atomic_write_text(path, yaml.safe_dump(data, sort_keys=False))
 
@@ -192,22 +216,9 @@ def _say(log: list[str], line: str) -> None:
     print(line, flush=True)
 
 
-def reproduce(preset: Preset, sweeps: tuple[str, ...] = SWEEP_ORDER, runs_dir: str = "runs",
-              seeds: tuple[int, ...] = (0,), variant: str | None = None) -> tuple[str, bool]:
-    """Run the whole pipeline for ``preset`` (and variant, and training seeds); returns the printed
-    report (Table I first) and whether the message rows of Table I passed
-    :func:`~swarmcast.experiments.claims.message_rows_check`."""
-
-    if preset not in ("tiny", "small", "paper"):
-        raise ConfigError(f"--preset must be tiny, small or paper, got {preset!r}")
-    if not seeds or any(s < 0 for s in seeds) or len(set(seeds)) != len(seeds):
-        raise ConfigError(f"--seeds must be distinct integers >= 0, got {list(seeds)}")
-    timings: dict[str, float] = {}
-    log: list[str] = []
-    t0 = time.time()
-    claim = ("message rows: not checked (no Table I sweep)", False)
-    first = Plan(preset, variant, seeds[0])
-    cfg = load_simulate_config(first.simulate_recipe())
+def _simulate(recipe: Path, runs_dir: str, log: list[str]) -> None:
+    """Simulate (or resume, or skip) the dataset of ``recipe``."""
+    cfg = load_simulate_config(recipe)
     cfg.tracking.runs_dir = runs_dir
     result = run_simulate(cfg)
     _say(log, f"dataset {result.dataset}: " + ("already complete" if result.already_complete else "simulated"))
@@ -215,13 +226,38 @@ def reproduce(preset: Preset, sweeps: tuple[str, ...] = SWEEP_ORDER, runs_dir: s
     if result.already_complete and simulated_by != code_fingerprint():
         _say(log, f"dataset {result.dataset}: simulated by other code ({simulated_by or 'unrecorded'}, now "
                   f"{code_fingerprint()}); reused — move the folder aside to resimulate it")
+
+
+def reproduce(preset: Preset, sweeps: tuple[str, ...] | None = None, runs_dir: str = "runs",
+              seeds: tuple[int, ...] = (0,), variant: str | None = None) -> tuple[str, bool]:
+    """Run the whole pipeline for ``preset`` (and variant, and training seeds); returns the printed
+    report (Table I first) and whether the message rows of Table I passed
+    :func:`~swarmcast.experiments.claims.message_rows_check`."""
+
+    if preset not in ("tiny", "small", "paper", "benchmark"):
+        raise ConfigError(f"--preset must be tiny, small, paper or benchmark, got {preset!r}")
+    if preset in TRAINS_WITH and variant is not None:
+        raise ConfigError(f"--variant: the {preset} preset has no variants (it flies the {TRAINS_WITH[preset]} "
+                          "preset's weights in that preset's regime)")
+    if not seeds or any(s < 0 for s in seeds) or len(set(seeds)) != len(seeds):
+        raise ConfigError(f"--seeds must be distinct integers >= 0, got {list(seeds)}")
+    sweeps = sweep_order(preset) if sweeps is None else sweeps
+    timings: dict[str, float] = {}
+    log: list[str] = []
+    t0 = time.time()
+    claim = ("message rows: not checked (no Table I sweep)", False)
+    trains_with = TRAINS_WITH.get(preset, preset)
+    first = Plan(preset, variant, seeds[0])
+    datasets = [Plan(trains_with, variant, seeds[0]).simulate_recipe()] if trains_with != preset else []
+    for recipe in [*datasets, first.simulate_recipe()]:
+        _simulate(recipe, runs_dir, log)
     timings["dataset"] = time.time() - t0
     for n, seed in enumerate(seeds):
-        plan = Plan(preset, variant, seed)
+        plan = Plan(trains_with, variant, seed)
         t1 = time.time()
         # The L-sweep rows serve only the latent sweep, which runs for the first seed alone.
         table1_only = n > 0 or "latent" not in sweeps
-        for recipe in training_recipes(preset, table1_only=table1_only):
+        for recipe in training_recipes(trains_with, table1_only=table1_only):
             train_row(plan.derive_training(recipe), log)
         timings[f"training seed {seed}"] = time.time() - t1
         t2 = time.time()
@@ -230,7 +266,8 @@ def reproduce(preset: Preset, sweeps: tuple[str, ...] = SWEEP_ORDER, runs_dir: s
             if not path.is_file():
                 _say(log, f"sweep {name}: no recipe {path}, skipped")
                 continue
-            sweep = load_sweep(plan.derive_sweep(path))
+            sweep = load_sweep(plan.derive_sweep(path) if trains_with == preset
+                               else derive_evaluation_sweep(plan, preset, path))
             sweep.runs_dir = runs_dir
             _say(log, f"sweep {name} (training seed {seed}): {len(sweep.cells)} cells")
             results = run_sweep(sweep)
@@ -244,7 +281,7 @@ def reproduce(preset: Preset, sweeps: tuple[str, ...] = SWEEP_ORDER, runs_dir: s
         folder = Path("runs/eval") / first.name / name / "report"
         if folder.is_dir():
             shutil.copytree(folder, report / name, dirs_exist_ok=True)
-    skipped = [s for s in SWEEP_ORDER if s not in sweeps]
+    skipped = [s for s in sweep_order(preset) if s not in sweeps]
     lines = ["", tables, "", claim[0], f"all tables: {report / 'tables.md'} (LaTeX: {report / 'tables.tex'})"]
     if skipped:
         lines.append(f"not run: the sweeps {', '.join(skipped)} (Tables III–X): swarmcast reproduce --preset {preset}")

@@ -44,10 +44,10 @@ def bits_per_number(budget: int, numbers: int, where: str = "bits_per_message") 
 
     >>> bits_per_number(200, 24)
     8
-    >>> bits_per_number(20, 24)
+    >>> bits_per_number(20, 24)  # doctest: +ELLIPSIS
     Traceback (most recent call last):
     ...
-    ValueError: bits_per_message = 20 is too small for a message of 24 numbers: the smallest budget that works is 24 bits (1 bit per number)
+    ValueError: bits_per_message = 20 is too small ...: the smallest budget that works is 24 bits (1 bit per number)
     """
     if numbers < 1:
         raise ValueError(f"a message needs at least one number, got {numbers}")
