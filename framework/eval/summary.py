@@ -2,6 +2,7 @@
 figures::
 
     cost/{migration,effort,safe_agent,safe_obstacle,cohesion,total} (units of 1e5, scenario mean),
+    cost/cohesion_after_15 (cohesion accrued from step 15 on, the same units),
     cost_std/·, distance/{min,avg,max}_distance, distance/min_obstacle_distance (m), safety/collisions,
     episode/success_rate, qp/failures, pred/fallbacks, pred/through_obstacle, pred/error_step_{1..16},
     pred/rmse_step_{h} (m), pred/ade
@@ -50,7 +51,8 @@ def summarise_records(records: list[dict[str, Any]]) -> dict[str, float]:
     """The logged summary (see the module docstring) of per-episode records."""
 
 
-    scalar = [k for k, v in records[0]["metrics"].items() if v.dim() == 0]
+    # keys every record has (a cell resumed across a new metric mixes older episode files in)
+    scalar = [k for k, v in records[0]["metrics"].items() if v.dim() == 0 and all(k in r["metrics"] for r in records)]
     metrics = TensorDict({k: torch.stack([r["metrics"][k] for r in records]) for k in scalar},
                          batch_size=[len(records)])
     out = summarise(metrics)
@@ -62,7 +64,9 @@ def summarise_records(records: list[dict[str, Any]]) -> dict[str, float]:
         out[f"pred/error_step_{h + 1}"] = float(mean[h])
         out[f"pred/rmse_step_{h + 1}"] = float(rmse[h])
     out["pred/ade"] = float(mean.mean())
-    for k in ("total", "migration", "effort", "safe_agent", "safe_obstacle", "cohesion"):
+    for k in ("total", "migration", "effort", "safe_agent", "safe_obstacle", "cohesion", "cohesion_after_15"):
+        if k not in metrics.keys():  # episodes recorded before the metric existed
+            continue
         values = metrics[k].double() / 1e5
         out[f"cost_std/{k}"] = float(values.std()) if len(records) > 1 else 0.0
     return out

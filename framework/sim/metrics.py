@@ -17,6 +17,8 @@ Two more effort accountings are reported to compare magnitudes with the paper: `
 (the drone's own acceleration Δv/ΔT) and ``effort_fine`` (the executed reference acceleration sampled
 every ``effort_substep`` s inside each step, as a simulator integrating at a finer rate would add it
 up). Distances follow Swarmlab: min / mean / max over the directed neighbour pairs.
+``cohesion_after_15`` is the incurred cohesion accrued from step :data:`COHESION_FROM_STEP` (15) on,
+after the start transient that sets most of the whole-episode value (same units as ``cohesion``).
 
 Example:
     >>> from swarmcast.sim.metrics import MetricsConfig
@@ -36,6 +38,10 @@ from swarmcast.sim.bezier import PlanLayout, evaluate
 from swarmcast.sim.costs import COST_NAMES, CostWeights
 from swarmcast.sim.geometry import ellipsoid_closest_point
 from swarmcast.sim.neighbours import nearest_neighbours
+
+
+#: The first step k whose cohesion ``cohesion_after_15`` counts (steps 1..14 are the start transient).
+COHESION_FROM_STEP = 15
 
 
 @dataclasses.dataclass(frozen=True)
@@ -74,7 +80,8 @@ def pair_distances(pos: torch.Tensor, mask: torch.Tensor, scaling: tuple[float, 
 def episode_metrics(episodes: TensorDictBase, config: MetricsConfig | None = None) -> TensorDict:
     """Per-episode metrics ``[S]`` (costs in raw units; divide by 1e5 for the paper's tables).
 
-    Keys: the five incurred costs and ``total``; ``planned_total`` (when the episodes carry it);
+    Keys: the five incurred costs and ``total``; ``cohesion_after_15`` (cohesion from step 15 on,
+    not part of ``total``); ``planned_total`` (when the episodes carry it);
     ``min_distance``, ``avg_distance``, ``max_distance`` (m, neighbour pairs), ``min_distance_e``
     (E-norm, all pairs), ``min_obstacle_distance`` (m), ``collisions`` (pairs·steps below r_coll
     plus drone·steps with obstacle distance below r_coll), ``goal_distance`` (min over time of the
@@ -100,7 +107,9 @@ def episode_metrics(episodes: TensorDictBase, config: MetricsConfig | None = Non
     d_nb = torch.gather(eucl, 3, nbr.clamp_min(0))
     e_nb = torch.gather(enorm, 3, nbr.clamp_min(0))
     safe_agent = torch.where(nvalid, _penalty(c.r_min - e_nb, c.l_saf, c.q_saf), 0.0).sum((1, 2, 3))
-    cohesion = torch.where(nvalid, _penalty(d_nb - c.r_coh, c.l_coh, c.q_coh), 0.0).sum((1, 2, 3))
+    cohesion_t = torch.where(nvalid, _penalty(d_nb - c.r_coh, c.l_coh, c.q_coh), 0.0).sum((2, 3))  # [S,T]
+    cohesion = cohesion_t.sum(1)
+    cohesion_after_15 = cohesion_t[:, COHESION_FROM_STEP - 1:].sum(1)  # column t is step k = t + 1
 
     centre = episodes[keys.OBSTACLE_CENTER].to(torch.float64)
     axes = episodes[keys.OBSTACLE_AXES].to(torch.float64)
@@ -124,7 +133,7 @@ def episode_metrics(episodes: TensorDictBase, config: MetricsConfig | None = Non
     reached = goal_distance <= c.goal_tolerance
     out = {
         "migration": migration, "effort": effort, "safe_agent": safe_agent,
-        "safe_obstacle": safe_obstacle, "cohesion": cohesion,
+        "safe_obstacle": safe_obstacle, "cohesion": cohesion, "cohesion_after_15": cohesion_after_15,
         "total": migration + effort + safe_agent + safe_obstacle + cohesion,
         "min_distance": d_min_t.amin(-1), "avg_distance": d_avg_t.mean(-1), "max_distance": d_max_t.amax(-1),
         "min_distance_e": enorm.amin((1, 2, 3)), "min_obstacle_distance": obs_min_t.amin(-1),
@@ -170,7 +179,7 @@ def _effort_accountings(episodes: TensorDictBase, c: MetricsConfig, m: torch.Ten
 def summarise(metrics: TensorDictBase) -> dict[str, float]:
     """Scenario means (and worst cases) of the per-episode metrics, as plain floats for logging."""
     out: dict[str, float] = {}
-    names = (*COST_NAMES, "total", "planned_total", *(f"planned_{n}" for n in COST_NAMES), "effort_drone",
+    names = (*COST_NAMES, "total", "cohesion_after_15", "planned_total", *(f"planned_{n}" for n in COST_NAMES), "effort_drone",
              "effort_fine")
     for name in names:
         if name in metrics.keys():
