@@ -91,3 +91,38 @@ def paper_reference_total(sweep: str) -> float:
     costs = SWEEPS[sweep][2]
     row = REFERENCE_ROWS.get(sweep, "DMPC")
     return (costs.get(row) or TABLE_I["DMPC"])["total"]
+
+
+#: One comparison of an ordering: in ``sweep``, ``better`` has a lower ``metric`` than ``worse`` (per
+#: episode: a cost in 1e5, ``ade`` in m), judged by the paired difference ``better − worse``; a label
+#: ``"<sweep>:<label>"`` names a cell of another sweep (flown on the same scenarios).
+Comparison = tuple[str, str, str, str]  # (sweep, better, worse, metric)
+
+
+def _chain(sweep: str, labels: list[str], metric: str = "total") -> tuple[Comparison, ...]:
+    """``labels[0] < labels[1] < …`` as consecutive comparisons."""
+    return tuple((sweep, a, b, metric) for a, b in zip(labels, labels[1:], strict=False))
+
+
+_OTHERS = ("LIA", "Y-Net", "EG", "VAE", "EG + KKT", "VAE + EG", "VAE + KKT")
+#: The paper's ten orderings (its cost and error claims; the "stays safe" parts are read from the
+#: collision rates): number → (the claim, its comparisons).
+ORDERINGS: dict[int, tuple[str, tuple[Comparison, ...]]] = {
+    1: ("VAE + EG + KKT is better than every other predictor",
+        tuple(("table1", "VAE + EG + KKT", other, "total") for other in _OTHERS)),
+    2: ("LIA beats Y-Net and EG in total, and Y-Net has the largest total",
+        (("table1", "LIA", "Y-Net", "total"), ("table1", "LIA", "EG", "total"))
+        + tuple(("table1", other, "Y-Net", "total") for other in (*_OTHERS, "VAE + EG + KKT") if other != "Y-Net")),
+    3: ("VAE + EG + KKT is better than VAE + EG", (("table1", "VAE + EG + KKT", "VAE + EG", "total"),)),
+    4: ("KKT improves each predictor", (("table1", "EG + KKT", "EG", "total"), ("table1", "VAE + KKT", "VAE", "total"),
+                                        ("table1", "VAE + EG + KKT", "VAE + EG", "total"))),
+    5: ("VAE + EG is better than EG", (("table1", "VAE + EG", "EG", "total"),)),
+    6: ("Table II: fusing lowers the prediction error (the fused rows below VAE and EG)",
+        (("table1", "VAE + EG", "VAE", "ade"), ("table1", "VAE + EG", "EG", "ade"),
+         ("table1", "VAE + EG + KKT", "VAE + KKT", "ade"))),
+    7: ("Latent size: the total grows as L shrinks", _chain("latent", ["30", "24", "18", "6"])),
+    8: ("Frequency: the total grows as the rate drops", _chain("frequency", ["5", "2.5", "1.25"])),
+    9: ("Packet loss: the total grows with loss, and loss 1/2 costs more than 2.5 Hz (the same message count)",
+        _chain("packet_loss", ["0", "1/16", "1/8", "1/4", "1/2"]) + (("frequency", "2.5", "packet_loss:1/2", "total"),)),
+    10: ("Noise: the total grows with the noise", _chain("noise", ["0.004", "0.008", "0.016", "0.024", "0.032"])),
+}

@@ -177,3 +177,38 @@ def animate_episode(pos: Any, mask: Any, centre: Any, axes_len: Any, goal: Any, 
     FuncAnimation(fig, draw, frames=frames, blit=False).save(str(path), writer=PillowWriter(fps=fps))
     plt.close(fig)
     return path
+
+
+def frontier_figure(series: dict[str, dict[str, Any]], title: str = "frontier") -> Any:
+    """Total cost and collision rate against bits per second per link (log x), one line per method.
+
+    ``series``: ``{method: {"bits": [B], "total": [B], "total_low": [B], "total_high": [B], "rate": [B],
+    "rate_low": [B], "rate_high": [B], "control": bool, "failed": [B] bool}}`` (rates in [0, 1]; nan
+    where unknown). Control rows are dashed; a failed cell is marked with an ``x``.
+    """
+    use_agg()
+
+    fig, (left, right) = plt.subplots(1, 2, figsize=(11, 4))
+    for n, (name, s) in enumerate(series.items()):
+        colour = f"C{n % 10}"
+        bits = np.asarray(s["bits"], dtype=float)
+        style = "--" if s.get("control") else "-"
+        failed = np.asarray(s.get("failed", [False] * len(bits)), dtype=bool)
+        for ax, key in ((left, "total"), (right, "rate")):
+            y = np.asarray(s[key], dtype=float)
+            lo, hi = np.asarray(s[f"{key}_low"], dtype=float), np.asarray(s[f"{key}_high"], dtype=float)
+            ax.plot(bits, y, style, marker="o", ms=3, color=colour, label=name)
+            ax.fill_between(bits, np.where(np.isnan(lo), y, lo), np.where(np.isnan(hi), y, hi), color=colour,
+                            alpha=0.12)
+            if failed.any():
+                ax.plot(bits[failed], np.nan_to_num(y[failed]), "x", ms=8, color=colour)
+    for ax, label in ((left, "total cost [1e5]"), (right, "episodes with a collision")):
+        ax.set_xscale("log")
+        ax.set_xlabel("bits per second per link")
+        ax.set_ylabel(label)
+    right.set_ylim(-0.02, 1.02)
+    left.set_title(f"{title}: total cost (95 % interval)", fontsize=9)
+    right.set_title(f"{title}: collision rate (Wilson 95 %)", fontsize=9)
+    right.legend(fontsize=7, ncol=1, loc="upper right")
+    fig.tight_layout()
+    return fig

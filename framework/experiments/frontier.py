@@ -1,0 +1,193 @@
+"""The frontier: per method, total cost and collision rate against bits per second per link, and
+each method's breaking point, from the records of the bandwidth sweeps.
+
+A sweep cell is placed by its tags: ``bits_per_second`` (per directed link; a cell without it is
+listed as not placed), ``axis`` (rate, loss, burst, delay, bits; ``"?"`` when absent), its method
+(``method``, else ``row``, else its label) and ``control: "true"`` for a no-learning control row.
+Every point carries the total cost (mean ± 95 % interval, :func:`~swarmcast.experiments.stats.mean_interval`),
+the collision rate (episodes with ≥ 1 collision, Wilson) and the worst minimum E-distance. A cell
+that failed (QP failures, a non-finite total) stays in its method's rows, marked failed, and is
+never safe.
+
+**Breaking point** (:func:`breaking_point`). A cell is *safe* when it did not fail and, on every test
+scenario of every training seed, it had no collision and a minimum E-distance ≥ ``r_min``. A
+method's breaking point is the least bits/s ``b`` among its cells such that **every** cell with
+bits/s ≥ ``b`` is safe. So in a non-monotone sweep an unsafe cell above a safe one pushes the
+breaking point above the unsafe cell, and two cells at the same bits/s (from two axes) must both be
+safe. None ("never") when the method's highest-bits/s cell is unsafe (or it has no cell). It is
+given over all the method's cells and per axis.
+
+Example:
+    >>> from swarmcast.experiments.frontier import breaking_point
+    >>> breaking_point([(100.0, False), (200.0, True), (400.0, True)])
+    200.0
+    >>> breaking_point([(100.0, True), (200.0, False), (400.0, True)]) # not monotone: above the unsafe cell
+    400.0
+    >>> print(breaking_point([(100.0, True), (400.0, False)]))
+    None
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+
+from swarmcast.core.files import atomic_save_figure, atomic_write_text
+from swarmcast.experiments import stats
+from swarmcast.experiments.tables import Cell, collect_cells
+from swarmcast.sim.costs import CostWeights
+
+
+@dataclasses.dataclass(frozen=True)
+class Point:
+    """One cell of the frontier (see the module docstring)."""
+
+    method: str
+    axis: str
+    sweep: str
+    label: str
+    bits_per_second: float
+    control: bool
+    total: stats.Interval
+    collision_rate: stats.Interval
+    min_distance_e: float  # worst over every episode (m, E-norm)
+    failed: str  # why the cell failed, or ""
+    safe: bool
+
+
+def breaking_point(cells: Iterable[tuple[float, bool]]) -> float | None:
+    """The least bits/s ``b`` of ``(bits/s, safe)`` pairs such that every pair with bits/s ≥ ``b`` is
+    safe; None when the highest pair is unsafe or there is none (module docstring)."""
+    pairs = sorted(cells, key=lambda p: p[0])
+    point = None
+    for b in sorted({b for b, _ in pairs}, reverse=True):
+        if not all(safe for bb, safe in pairs if bb == b):
+            break
+        point = b
+    return point
+
+
+def method_of(cell: Cell) -> str:
+    return cell.tags.get("method") or cell.tags.get("row") or cell.label
+
+
+def _point(sweep: str, cell: Cell, r_min: float) -> Point | None:
+    try:
+        bits = float(cell.tags["bits_per_second"])
+    except (KeyError, ValueError):
+        return None
+    failed = cell.failure()
+    totals, collisions, distances = cell.samples("total"), cell.samples("collisions"), cell.samples("min_distance_e")
+    if totals and collisions and distances:
+        total, rate = stats.mean_interval(totals), stats.rate(collisions)
+        worst = min(v for per in distances.values() for v in per.values())
+        hits = sum(v > 0 for per in collisions.values() for v in per.values())
+    else:  # older records: the summaries only (the interval over seeds is not drawn)
+        values = [m.get("cost/total", math.nan) for m in cell.runs]
+        mean = sum(values) / len(values) if values else math.nan
+        total = stats.Interval(mean, math.nan, math.nan, "none", len(values))
+        rate = stats.Interval(math.nan, math.nan, math.nan, "none")
+        worst = min((m.get("distance/min_distance_e_worst", math.nan) for m in cell.runs), default=math.nan)
+        hits = sum(m.get("safety/collisions", math.nan) for m in cell.runs)
+    safe = not failed and hits == 0 and worst >= r_min  # nan compares False: unknown is not safe
+    return Point(method_of(cell), cell.tags.get("axis", "?"), sweep, cell.label, bits, cell.is_control, total, rate,
+                 worst, failed, bool(safe))
+
+
+def frontier(sweeps: Mapping[str, Mapping[str, Cell]], r_min: float | None = None
+             ) -> tuple[dict[str, list[Point]], list[str]]:
+    """``({method: its points by bits/s}, [cells not placed])`` from ``{sweep: collect_cells(...)}``;
+    ``r_min`` (m, E-norm) defaults to the paper's safety radius."""
+    r = CostWeights().r_min if r_min is None else r_min
+    methods: dict[str, list[Point]] = {}
+    unplaced = []
+    for sweep, cells in sweeps.items():
+        for cell in cells.values():
+            point = _point(sweep, cell, r)
+            if point is None:
+                unplaced.append(f"{sweep}/{cell.label}")
+                continue
+            methods.setdefault(point.method, []).append(point)
+    return {m: sorted(p, key=lambda q: (q.bits_per_second, q.axis)) for m, p in methods.items()}, unplaced
+
+
+def breaking_points(points: Mapping[str, list[Point]]) -> dict[str, dict[str, float | None]]:
+    """``{method: {"all": b, <axis>: b, …}}`` by :func:`breaking_point` over all of a method's cells and
+    over each axis's."""
+    out: dict[str, dict[str, float | None]] = {}
+    for method, pts in points.items():
+        row: dict[str, float | None] = {"all": breaking_point((p.bits_per_second, p.safe) for p in pts)}
+        for axis in dict.fromkeys(p.axis for p in pts):
+            row[axis] = breaking_point((p.bits_per_second, p.safe) for p in pts if p.axis == axis)
+        out[method] = row
+    return out
+
+
+def _bits(b: float | None) -> str:
+    return "never" if b is None else f"{b:g}"
+
+
+def frontier_markdown(points: Mapping[str, list[Point]], unplaced: list[str], r_min: float) -> str:
+    """The breaking-point table, then every frontier value (failed cells marked, never dropped)."""
+    bp = breaking_points(points)
+    axes = list(dict.fromkeys(a for row in bp.values() for a in row if a != "all"))
+    lines = [f"**Breaking points** — the least bits/s per link from which every cell is safe (no collision and a "
+             f"minimum E-distance ≥ r_min = {r_min} m on every test scenario); never: the highest is unsafe", "",
+             "| method | control | all axes | " + " | ".join(axes) + " |", "|" + "---|" * (3 + len(axes))]
+    for method, row in bp.items():
+        control = "yes" if any(p.control for p in points[method]) else ""
+        lines.append(f"| {method} | {control} | {_bits(row['all'])} | "
+                     + " | ".join(_bits(row[a]) if a in row else "–" for a in axes) + " |")
+    lines += ["", "**Frontier** — total cost (1e5, mean ± half the 95 % interval) and episodes with a collision "
+              "(Wilson 95 %) per cell", "",
+              "| method | axis | cell | bits/s per link | total | collision episodes | worst min E-distance | status |",
+              "|---|---|---|---|---|---|---|---|"]
+    for method, pts in points.items():
+        for p in pts:
+            r = p.collision_rate
+            rate = "–" if math.isnan(r.mean) else f"{100 * r.mean:.0f} % [{100 * r.low:.0f}, {100 * r.high:.0f}]"
+            status = f"failed: {p.failed}" if p.failed else ("safe" if p.safe else "unsafe")
+            lines.append(f"| {method} | {p.axis} | {p.sweep}/{p.label} | {p.bits_per_second:g} | {p.total.pm(3)} | "
+                         f"{rate} | {p.min_distance_e:.3f} | {status} |")
+    if unplaced:
+        lines += ["", "Not placed (no bits_per_second tag): " + ", ".join(unplaced)]
+    return "\n".join(lines) + "\n"
+
+
+def figure_series(points: Mapping[str, list[Point]]) -> dict[str, dict[str, object]]:
+    """The plain arrays :func:`~swarmcast.sim.plotting.frontier_figure` draws."""
+    out: dict[str, dict[str, object]] = {}
+    for method, pts in points.items():
+        out[method] = {"bits": [p.bits_per_second for p in pts], "control": any(p.control for p in pts),
+                       "failed": [bool(p.failed) for p in pts],
+                       **{f"total{s}": [getattr(p.total, k) for p in pts] for s, k in (("", "mean"), ("_low", "low"),
+                                                                                      ("_high", "high"))},
+                       **{f"rate{s}": [getattr(p.collision_rate, k) for p in pts]
+                          for s, k in (("", "mean"), ("_low", "low"), ("_high", "high"))}}
+    return out
+
+
+def write_frontier(runs_dir: str | Path, preset: str | None, sweeps: list[str], out_dir: str | Path,
+                   r_min: float | None = None) -> list[Path]:
+    """``frontier.png`` and ``frontier.md`` (breaking points and frontier values) of ``sweeps``'
+    latest records for ``preset``, written to ``out_dir``; returns their paths (empty when no sweep
+    has a finished record). Log them with :func:`~swarmcast.core.tracking.save_figure` / a run's
+    ``log_artifact``."""
+    from swarmcast.sim.plotting import frontier_figure
+
+    found = {s: cells for s in sweeps if (cells := collect_cells(runs_dir, preset, s))}
+    if not found:
+        return []
+    r = CostWeights().r_min if r_min is None else r_min
+    points, unplaced = frontier(found, r)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    md = atomic_write_text(out / "frontier.md", frontier_markdown(points, unplaced, r))
+    fig = frontier_figure(figure_series(points), f"{preset or 'all presets'}")
+    png = atomic_save_figure(fig, out / "frontier.png", dpi=120, bbox_inches="tight")
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+    return [Path(png), Path(md)]
