@@ -112,7 +112,7 @@ ORDERINGS: dict[int, tuple[str, tuple[Comparison, ...]]] = {
         tuple(("table1", "VAE + EG + KKT", other, "total") for other in _OTHERS)),
     2: ("LIA beats Y-Net and EG in total, and Y-Net has the largest total",
         (("table1", "LIA", "Y-Net", "total"), ("table1", "LIA", "EG", "total"))
-        + tuple(("table1", other, "Y-Net", "total") for other in (*_OTHERS, "VAE + EG + KKT") if other != "Y-Net")),
+        + tuple(("table1", other, "Y-Net", "total") for other in (*_OTHERS, "VAE + EG + KKT") if other not in ("Y-Net", "LIA"))),
     3: ("VAE + EG + KKT is better than VAE + EG", (("table1", "VAE + EG + KKT", "VAE + EG", "total"),)),
     4: ("KKT improves each predictor", (("table1", "EG + KKT", "EG", "total"), ("table1", "VAE + KKT", "VAE", "total"),
                                         ("table1", "VAE + EG + KKT", "VAE + EG", "total"))),
