@@ -9,6 +9,8 @@ Example:
 
 from __future__ import annotations
 
+import itertools
+
 COSTS = ("safe_agent", "safe_obstacle", "migration", "effort", "cohesion", "total")
 SAFETY = ("min_distance", "avg_distance", "max_distance", "min_obstacle_distance")
 
@@ -101,7 +103,7 @@ Comparison = tuple[str, str, str, str]  # (sweep, better, worse, metric)
 
 def _chain(sweep: str, labels: list[str], metric: str = "total") -> tuple[Comparison, ...]:
     """``labels[0] < labels[1] < …`` as consecutive comparisons."""
-    return tuple((sweep, a, b, metric) for a, b in zip(labels, labels[1:], strict=False))
+    return tuple((sweep, a, b, metric) for a, b in itertools.pairwise(labels))
 
 
 _OTHERS = ("LIA", "Y-Net", "EG", "VAE", "EG + KKT", "VAE + EG", "VAE + KKT")
@@ -111,8 +113,9 @@ ORDERINGS: dict[int, tuple[str, tuple[Comparison, ...]]] = {
     1: ("VAE + EG + KKT is better than every other predictor",
         tuple(("table1", "VAE + EG + KKT", other, "total") for other in _OTHERS)),
     2: ("LIA beats Y-Net and EG in total, and Y-Net has the largest total",
-        (("table1", "LIA", "Y-Net", "total"), ("table1", "LIA", "EG", "total"))
-        + tuple(("table1", other, "Y-Net", "total") for other in (*_OTHERS, "VAE + EG + KKT") if other not in ("Y-Net", "LIA"))),
+        (("table1", "LIA", "Y-Net", "total"), ("table1", "LIA", "EG", "total"),
+         *(("table1", other, "Y-Net", "total") for other in (*_OTHERS, "VAE + EG + KKT")
+           if other not in ("Y-Net", "LIA")))),
     3: ("VAE + EG + KKT is better than VAE + EG", (("table1", "VAE + EG + KKT", "VAE + EG", "total"),)),
     4: ("KKT improves each predictor", (("table1", "EG + KKT", "EG", "total"), ("table1", "VAE + KKT", "VAE", "total"),
                                         ("table1", "VAE + EG + KKT", "VAE + EG", "total"))),
@@ -123,6 +126,6 @@ ORDERINGS: dict[int, tuple[str, tuple[Comparison, ...]]] = {
     7: ("Latent size: the total grows as L shrinks", _chain("latent", ["30", "24", "18", "6"])),
     8: ("Frequency: the total grows as the rate drops", _chain("frequency", ["5", "2.5", "1.25"])),
     9: ("Packet loss: the total grows with loss, and loss 1/2 costs more than 2.5 Hz (the same message count)",
-        _chain("packet_loss", ["0", "1/16", "1/8", "1/4", "1/2"]) + (("frequency", "2.5", "packet_loss:1/2", "total"),)),
+        (*_chain("packet_loss", ["0", "1/16", "1/8", "1/4", "1/2"]), ("frequency", "2.5", "packet_loss:1/2", "total"))),
     10: ("Noise: the total grows with the noise", _chain("noise", ["0.004", "0.008", "0.016", "0.024", "0.032"])),
 }

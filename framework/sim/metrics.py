@@ -39,7 +39,6 @@ from swarmcast.sim.costs import COST_NAMES, CostWeights
 from swarmcast.sim.geometry import ellipsoid_closest_point
 from swarmcast.sim.neighbours import nearest_neighbours
 
-
 #: The first step k whose cohesion ``cohesion_after_15`` counts (steps 1..14 are the start transient).
 COHESION_FROM_STEP = 15
 
@@ -179,8 +178,8 @@ def _effort_accountings(episodes: TensorDictBase, c: MetricsConfig, m: torch.Ten
 def summarise(metrics: TensorDictBase) -> dict[str, float]:
     """Scenario means (and worst cases) of the per-episode metrics, as plain floats for logging."""
     out: dict[str, float] = {}
-    names = (*COST_NAMES, "total", "cohesion_after_15", "planned_total", *(f"planned_{n}" for n in COST_NAMES), "effort_drone",
-             "effort_fine")
+    names = (*COST_NAMES, "total", "cohesion_after_15", "planned_total", *(f"planned_{n}" for n in COST_NAMES),
+             "effort_drone", "effort_fine")
     for name in names:
         if name in metrics.keys():
             out[f"cost/{name}"] = float(metrics[name].mean()) / 1e5
