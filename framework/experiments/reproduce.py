@@ -37,10 +37,12 @@ from swarmcast.core.config import ConfigError, config_hash
 from swarmcast.core.files import atomic_write_text, set_aside
 from swarmcast.core.fingerprint import code_fingerprint
 from swarmcast.core.recipes import checkpoint_dir, load_recipe
+from swarmcast.core.tracking import tracked_run
 from swarmcast.data.manifest import read_manifest
 from swarmcast.data.simulate import run_simulate
 from swarmcast.data.simulate_config import load_simulate_config
 from swarmcast.experiments.claims import message_rows_check
+from swarmcast.experiments.frontier import write_frontier
 from swarmcast.experiments.sweeps import load_sweep, run_sweep
 from swarmcast.experiments.tables import build_tables
 from swarmcast.train.cli import main as lightning_main
@@ -276,6 +278,14 @@ def reproduce(preset: Preset, sweeps: tuple[str, ...] | None = None, runs_dir: s
         timings[f"closed loop seed {seed}"] = time.time() - t2
     report = Path(runs_dir) / "report" / first.name
     build_tables(runs_dir, first.name, report)  # every table, to tables.md / tables.tex
+    axes = [name for name in sweeps if name != "table1"]
+    frontier_files = write_frontier(runs_dir, first.name, axes, report) if preset in TRAINS_WITH else []
+    if frontier_files:
+        with tracked_run(runs_dir, "swarmcast-eval", f"{first.name}/frontier",
+                         {"job": "frontier", "preset": first.name, "sweeps": ",".join(axes)}) as run:
+            for path in frontier_files:
+                run.log_artifact(path, "frontier")
+        _say(log, f"frontier and breaking points: {', '.join(str(p) for p in frontier_files)}")
     tables = build_tables(runs_dir, first.name, only=("table1",))  # the console shows Table I
     for name in sweeps:
         folder = Path("runs/eval") / first.name / name / "report"

@@ -297,7 +297,8 @@ def run_sweep(cfg: SweepConfig, show_progress: bool = True) -> list[dict[str, An
                 with tracked_run(cfg.runs_dir, cfg.experiment, f"{cfg.sweep}/{label}",
                                  {**tags, "resumed_from": str(summary_path)}, group=group, job_type=label) as child:
                     child.log_metrics(metrics)
-                results.append({"label": label, "metrics": metrics, "tags": tags, "skipped": True})
+                results.append({"label": label, "metrics": metrics, "tags": tags, "skipped": True,
+                                "scenario_seeds": list(datamodule.seeds)})
                 print(f"{cfg.sweep}/{label}: already evaluated (same cell hash), logged from {summary_path}",
                       flush=True)
                 continue
@@ -311,7 +312,8 @@ def run_sweep(cfg: SweepConfig, show_progress: bool = True) -> list[dict[str, An
                 logger.experiment.finish()  # W&B: close the cell's run before the next one opens
             # Read back from disk: under a spawning strategy the ranks ran in child processes.
             metrics = json.loads(summary_path.read_text())["metrics"]
-            results.append({"label": label, "metrics": metrics, "tags": tags, "skipped": False})
+            results.append({"label": label, "metrics": metrics, "tags": tags, "skipped": False,
+                            "scenario_seeds": list(datamodule.seeds)})
         figures_for_sweep(parent, cfg, modules, results)
     write_record(cfg, results, {**parent_tags, "git_sha": results[0]["tags"].get("git_sha", "") if results else ""})
     return results
@@ -332,7 +334,8 @@ def write_record(cfg: SweepConfig, results: list[dict[str, Any]], tags: dict[str
     record = {"sweep": cfg.sweep, "preset": cfg.preset, "train_seed": cfg.train_seed,
               "finished": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"), "tags": tags,
               "cells": [{"label": r["label"], "reference": r["tags"].get("reference") == "true",
-                         "tags": r["tags"], "metrics": r["metrics"]} for r in results]}
+                         "tags": r["tags"], "metrics": r["metrics"], "scenario_seeds": r.get("scenario_seeds", [])}
+                        for r in results]}
     atomic_write_text(path, json.dumps(record, indent=1, default=str))
     runs = Path(cfg.runs_dir)
     runs.mkdir(parents=True, exist_ok=True)

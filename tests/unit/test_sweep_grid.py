@@ -69,5 +69,5 @@ def test_stratified_sizes_hold_each_size_equally_often():
 
 
 def test_an_unknown_size_draw_is_refused_naming_the_field():
-    with pytest.raises(ValueError, match="ScenarioConfig.n_agents_draw: must be uniform or stratified"):
+    with pytest.raises(ValueError, match=r"ScenarioConfig\.n_agents_draw: must be uniform or stratified"):
         ScenarioConfig(n_agents_draw="sorted").validate()
