@@ -138,11 +138,16 @@ class MessagePredictor(Predictor):
       (at least ``("pred","mean"|"std")``);
     - ``message_source`` (``"auto"``, ``"encode"``, ``"received"``) says what :meth:`forward` decodes:
       training runs end to end (``"encode"``), the closed loop decodes what the channel delivered
-      (``"received"``, set by :meth:`for_closed_loop`).
+      (``"received"``, set by :meth:`for_closed_loop`);
+    - optional ``message_ages`` ``A`` (default 0): the predictor calibrates a per-age message covariance,
+      the buffer ``sigma2_age`` ``[A, P, 3]`` m² (row ``a − 1`` for a message ``a`` steps old; an all-zero
+      row = not calibrated), from validation batches that carry ``A`` aged messages (the training task
+      asks the data module for ``FeatureConfig.message_ages = A``).
     """
 
     probabilistic = True
     latent_dim: int = 0
+    message_ages: int = 0
     encoder_in_keys: ClassVar[tuple[NestedKey, ...]] = (keys.SENDER_PLAN,)
     decoder_in_keys: ClassVar[tuple[NestedKey, ...]] = (keys.MSG_Z, keys.MSG_ORIGIN)
     decoder_out_keys: ClassVar[tuple[NestedKey, ...]] = (keys.PRED_MEAN, keys.PRED_STD)
@@ -181,11 +186,14 @@ class FusedPredictor(Predictor):
     :class:`MessagePredictor` ``observation``. Subclasses set both in ``__init__`` and implement
     ``forward``; samples without a usable message keep the prior.
 
-    The closed loop fuses only fresh messages (``age <= fresh_age``) and falls back on the prior
-    otherwise; its sender side is ``observation.encode``.
+    The closed loop passes only fresh messages (``age <= fresh_age``) unless ``age_aware`` is True
+    (the fusion weighs a stale message by its own age's covariance, and drops what it cannot use);
+    it falls back on the prior otherwise. Its sender side is ``observation.encode``.
     """
 
     probabilistic = True
+    #: whether the fusion takes stale messages (age > 1) itself; read as ``getattr(p, "age_aware", False)``.
+    age_aware: bool = False
     prior: Predictor
     observation: MessagePredictor
     message_source: MessageSource = "received"

@@ -151,6 +151,8 @@ class PredictionDataModule(L.LightningDataModule):
     """Train/val/test/predict loaders of §1 feature TensorDicts from a ``swarmcast simulate`` dataset.
 
     Batches are TensorDicts ``[b]`` with the keys of :func:`swarmcast.data.features.build_features`.
+    The validation split (and a test split drawn from it) also carries what the attached model's
+    calibration asks for (``feature_needs()``, e.g. ``message_ages`` for a per-age message covariance).
 
     Args:
         dataset: dataset folder written by ``swarmcast simulate``.
@@ -313,15 +315,27 @@ class PredictionDataModule(L.LightningDataModule):
         distinct = [n for n in ("train", "val", "test") if n != "test" or test_source == "test"]
         total = per_sample * sum(int(indices[n].shape[0]) for n in distinct)
         prebuilt = total <= self.prebuild_max_bytes
+        val_config = self._validation_features()
         for name in ("train", "val", "test"):
+            config = val_config if name == "val" or (name == "test" and test_source == "val") else self.features
             if name == "test" and test_source == "val":
                 features = self._sets["val"].features
             else:
-                features = build_features(sources[name], indices[name], self.features) if prebuilt else None
-            self._sets[name] = PredictionSamples(sources[name], indices[name], self.features, features,
+                features = build_features(sources[name], indices[name], config) if prebuilt else None
+            self._sets[name] = PredictionSamples(sources[name], indices[name], config, features,
                                                  augment=name == "train", kkt=self.kkt)
         counts = {n: len(s) for n, s in self._sets.items()}
         self.summary = SplitSummary(train_ids, val_ids, test_source, counts, available, prebuilt, per_sample)
+
+    def _validation_features(self) -> FeatureConfig:
+        """``features`` plus what the attached model's calibration asks of the validation batches
+        (``PredictionTask.feature_needs``: the aged messages of a per-age message covariance)."""
+        module = getattr(self.trainer, "lightning_module", None) if self.trainer is not None else None
+        needs = getattr(module, "feature_needs", None)
+        ages = int((needs() if callable(needs) else {}).get("message_ages", 0))
+        if ages <= self.features.message_ages:
+            return self.features
+        return dataclasses.replace(self.features, message_ages=ages)
 
     # --- loaders -----------------------------------------------------------------------------------
 

@@ -20,6 +20,12 @@ closed loop feeds at the same episode and step. The sender's message-encoder inp
 sensed origin (j's DMPC plans from its sensed position too, so that is what j knows of itself),
 and ``("message","origin") = o`` is the origin the receiver adds back for a fresh message.
 
+With ``message_ages = A > 0`` (switched on for validation when a predictor calibrates a per-age
+message covariance, docs/predictors.md §2.5) each sample also carries the messages j sent ``a = 1 … A``
+steps ago: ``("sender","plan_aged")`` ``[B, A, P, 3]`` = ``(U_j^{k−a} − p̂_j(k−a)) / S_P`` (the
+sender frame of step ``k−a``), ``("sender","origin_aged")`` ``[B, A, 3]`` m = ``p̂_j(k−a)`` and
+``("sender","aged_valid")`` ``[B, A]`` bool (False where ``k − a < 0``; those rows are zero).
+
 Example:
     >>> from swarmcast.data.features import FeatureConfig
     >>> cfg = FeatureConfig()
@@ -44,6 +50,10 @@ from swarmcast.sim.bezier import shift_plan
 #: (scenario, step k, ego i, neighbour slot): what i fed its predictor for that slot's j at k.
 REPLAY_PREV_MEAN: NestedKey = ("replay", "prev_mean")  # [S, T, N, K, P, 3]
 REPLAY_PREV_VALID: NestedKey = ("replay", "prev_valid")  # [S, T, N, K] bool
+#: j's messages of ``a = 1 … A`` steps ago (``FeatureConfig.message_ages = A``), row ``a − 1``.
+SENDER_PLAN_AGED: NestedKey = ("sender", "plan_aged")  # [B, A, P, 3] (U_j^{k-a} - p̂_j(k-a)) / S_P
+SENDER_ORIGIN_AGED: NestedKey = ("sender", "origin_aged")  # [B, A, 3] m world, p̂_j(k-a)
+SENDER_AGED_VALID: NestedKey = ("sender", "aged_valid")  # [B, A] bool, k - a >= 0
 #: Episode keys the builder reads (select them to drop the rest of a dataset from memory).
 EPISODE_KEYS: tuple[NestedKey, ...] = (
     keys.AGENT_MASK, keys.AGENT_POS_MEASURED, keys.AGENT_PLAN, keys.AGENT_NEIGHBOURS,
@@ -67,6 +77,8 @@ class FeatureConfig:
             generator is given (training augmentation imitating closed-loop prediction errors).
         prev_pred_noise_fraction: share of the valid samples that get that noise.
         seed: seed for the augmentation generator of the data module.
+        message_ages: A; ``> 0`` adds j's plans of the ``A`` previous steps (the module docstring's
+            ``("sender","plan_aged"|"origin_aged"|"aged_valid")``) for a per-age calibration; 0 = none.
     """
 
     history: int = 20
@@ -78,6 +90,7 @@ class FeatureConfig:
     prev_pred_noise: float = 0.25
     prev_pred_noise_fraction: float = 0.5
     seed: int = 0
+    message_ages: int = 0
 
     def __post_init__(self) -> None:
         self.validate()
@@ -98,6 +111,8 @@ class FeatureConfig:
         if not 0.0 <= self.prev_pred_noise_fraction <= 1.0:
             raise ValueError("features.prev_pred_noise_fraction must be in [0, 1], got "
                              f"{self.prev_pred_noise_fraction}")
+        if self.message_ages < 0:
+            raise ValueError(f"features.message_ages must be >= 0 steps, got {self.message_ages}")
 
     @property
     def graph_nodes(self) -> int:
@@ -191,7 +206,8 @@ def build_features(
     ``SWARM_POS_HIST [B,H+1,max_swarm,3]`` + ``SWARM_MASK``, ``GRAPH_POS``/``GRAPH_VEL [B,H,5,3]``,
     ``GRAPH_MASK [B,H,5]``, ``GRAPH_ADJ [B,H,5,5]``, ``OBSTACLE_PARAMS [B,M,6]``, ``CONTEXT_GOAL [B,3]``
     (if ``include_goal``), ``PREV_PRED_MEAN [B,P,3]`` + ``PREV_PRED_VALID [B]``, ``SENDER_PLAN [B,P,3]``
-    and ``TARGET_PLAN [B,P,3]`` (world). A ``generator`` adds the previous-plan noise augmentation.
+    and ``TARGET_PLAN [B,P,3]`` (world), and with ``message_ages`` the aged messages (module docstring).
+    A ``generator`` adds the previous-plan noise augmentation.
     History times before 0 repeat step 0 (left padding, zero velocity).
     """
     check_episodes(episodes, config)
@@ -215,6 +231,8 @@ def build_features(
         keys.SENDER_PLAN: at.to_frame(target_plan),
         keys.TARGET_PLAN: target_plan,
     }, batch_size=[at.B])
+    if config.message_ages:
+        out.update(_aged_messages(at, config.message_ages))
     if config.include_goal:
         out.set(keys.CONTEXT_GOAL, at.to_frame(episodes.get(keys.SCENARIO_GOAL).to(torch.float32)[at.s]))
     if generator is not None and REPLAY_PREV_MEAN not in episodes.keys(include_nested=True):
@@ -307,6 +325,17 @@ def _graph_features(episodes: TensorDictBase, at: _SampleRows, config: FeatureCo
     pair_ok = node_ok[..., :, None] & node_ok[..., None, :] & ~torch.eye(Kg, dtype=torch.bool)
     adj = ((link | link.transpose(-1, -2)) & pair_ok).to(torch.float32)
     return {keys.GRAPH_POS: graph_pos, keys.GRAPH_VEL: graph_vel, keys.GRAPH_MASK: node_ok, keys.GRAPH_ADJ: adj}
+
+
+def _aged_messages(at: _SampleRows, ages: int) -> dict:
+    """j's plans of steps ``k − a``, ``a = 1 … ages``, in the sender frame of their own step (what j
+    encoded then), with the origin it planned from; rows before step 0 are zero and invalid."""
+    t = at.k[:, None] - torch.arange(1, ages + 1)  # [B,A]
+    valid = t >= 0
+    rows = (at.base[:, None] + t.clamp_min(0)) * at.N + at.j[:, None]
+    origin = _take(at.pos, rows) * valid[..., None]  # [B,A,3]
+    plan = (_take(at.plan, rows) - origin[:, :, None]).mul_(valid[..., None, None] / S_P)  # [B,A,P,3]
+    return {SENDER_PLAN_AGED: plan, SENDER_ORIGIN_AGED: origin, SENDER_AGED_VALID: valid}
 
 
 def _obstacles(episodes: TensorDictBase, at: _SampleRows) -> torch.Tensor:

@@ -33,7 +33,7 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 
 from swarmcast.core import keys
-from swarmcast.core.contracts import Predictor
+from swarmcast.core.contracts import MessagePredictor, Predictor
 from swarmcast.core.files import atomic_save_figure
 from swarmcast.core.tracking import logger_figure
 from swarmcast.dmpc.kkt import KKTLayer
@@ -103,6 +103,14 @@ class PredictionTask(L.LightningModule):
     def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         self._check_predictor_class(checkpoint)
         self._has_weights = True
+
+    def feature_needs(self) -> dict[str, int]:
+        """Feature options the predictor's calibration needs in the validation batches, which the data
+        module adds (``FeatureConfig`` fields): ``{"message_ages": A}`` when a message predictor in it
+        calibrates a per-age message covariance (``message_ages = A``), else ``{}``."""
+        ages = max((int(getattr(m, "message_ages", 0) or 0) for m in self.predictor.modules()
+                    if isinstance(m, MessagePredictor)), default=0)
+        return {"message_ages": ages} if ages > 0 else {}
 
     def on_fit_start(self) -> None:
         self._has_weights = True  # trained from here on

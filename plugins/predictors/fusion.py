@@ -6,14 +6,30 @@ observation ``Ũ_obs | U ~ N(U, diag σ_o²)`` from a message decoder (default :
 
     μ = (σ_o² μ_p + σ_p² Ũ_obs) / (σ_p² + σ_o²),   σ² = σ_p² σ_o² / (σ_p² + σ_o²)
 
-Samples without a fresh message keep the prior: when ``("message","z")`` is absent, where
-``("message","valid")`` is False, or (with ``max_age``) where ``("message","age") > max_age``::
+Samples without a usable message keep the prior: when ``("message","z")`` is absent, where
+``("message","valid")`` is False, or (with ``max_age``) where ``("message","age") > max_age``.
+
+The age policy (beyond the paper, which does not say what fusion does with an old message):
+
+- ``"covariance"`` (default): a message of age ``a`` (steps since it was sent, ``1 … max_message_age``)
+  is fused with the observation's calibrated per-age covariance ``Σ_a`` (the VAE's ``sigma2_age``,
+  second moment of the held-out error of an age-``a`` message against the current plan) in place of
+  ``Σ_VAE``, so the gain ``σ_p² / (σ_p² + Σ_a)`` falls as the message ages. Age 0 (or no age key:
+  offline training and evaluation, where each message encodes the current plan) keeps ``Σ_VAE``.
+  Older than ``max_message_age``: dropped (the prior alone; ``Σ_a`` is only known up to the
+  observation's ``message_ages``). An uncalibrated ``Σ_a`` (a checkpoint from before the per-age
+  calibration) is never trusted: age 1 then uses ``Σ_VAE`` and ages ≥ 2 are dropped — exactly the
+  cutoff — with one warning. ``age_aware = True``: the closed loop passes it stale messages.
+- ``"cutoff"`` (the behaviour before the per-age covariance): every message it is given is fused
+  with ``Σ_VAE``; ``age_aware = False``, so the closed loop passes only fresh ones (age ≤ 1)::
 
     reads   the prior's in_keys, ("message","z") [*B,L], ("message","origin") [*B,3] m,
-            ("message","valid") [*B] bool (absent = all valid), ("message","age") [*B] (max_age only)
+            ("message","valid") [*B] bool (absent = all valid), ("message","age") [*B] int
+            ("covariance", or with max_age)
     writes  the prior's and the decoder's own keys (("eg",·), ("vae",·)), the prior's and the
-            observation's predictions ("prior","mean"|"std"), ("observation","mean"|"std") [*B,P,3] m,
-            ("pred","mean") [*B,P,3] m world, ("pred","std") [*B,P,3] m
+            observation's predictions ("prior","mean"|"std"), ("observation","mean"|"std") [*B,P,3] m
+            (the std the fusion used: sqrt Σ_a or sqrt Σ_VAE), ("pred","mean") [*B,P,3] m world,
+            ("pred","std") [*B,P,3] m
 
 With ``message_source="encode"`` (VAE+EG+KKT training) the messages are instead encoded from
 ``("sender","plan")`` in the same forward and all treated as fresh.
@@ -22,7 +38,9 @@ Loss terms: the fused ``l2``, the prior's own terms as ``prior.<name>`` (its L2 
 ``prior_weight``: through the fusion the prior's mean only gets a gradient scaled by 1 − gain, and
 without its own L2 it drifts — small preset: prior ADE 0.28 → 0.99 m — which stale or lost
 messages then expose), and the observation's terms but its L2 as ``observation.<name>``.
-Calibration forwards to both children, each on its own prediction.
+Calibration forwards to both children, each on its own prediction; ``Σ_a`` is the observation's
+(calibrated by the VAE from the aged validation messages, ``FeatureConfig.message_ages``), so a
+VAE + EG fusion assembled from separately trained checkpoints (``init_from``) carries it too.
 
 The fusion itself has no parameters (EG + VAE(24): 587,958 with the EG default use_goal=True,
 587,574 with use_goal=False as in §2.5).
@@ -36,6 +54,7 @@ Example:
 
 from __future__ import annotations
 
+import warnings
 from typing import Any, Literal
 
 import torch
@@ -51,6 +70,7 @@ PRIOR_MEAN: NestedKey = ("prior", "mean")  # [*B, P, 3] m, the prior's predictio
 PRIOR_STD: NestedKey = ("prior", "std")
 OBSERVATION_MEAN: NestedKey = ("observation", "mean")  # [*B, P, 3] m, the decoded message (fused samples)
 OBSERVATION_STD: NestedKey = ("observation", "std")
+AgePolicy = Literal["covariance", "cutoff"]
 
 
 def _unique(seq: list[NestedKey]) -> list[NestedKey]:
@@ -92,7 +112,7 @@ class BayesFusion(FusedPredictor):
             {...}}``, or None = ``EvolveGCN()``); probabilistic (a deterministic prior is refused).
         observation: the message predictor (instance, class_path dict, or None = ``VAE(24)``).
         max_age: fuse only messages with ``("message","age") <= max_age``; None = every valid
-            message (the closed loop already passes only fresh ones to a fusion).
+            message the age policy accepts (the closed loop passes a ``"cutoff"`` fusion fresh ones only).
         detach_prior_std: stop gradients into the prior's std through the fusion weights
             (docs/predictors.md §2.6 option for VAE+EG+KKT fine-tuning).
         message_source: ``"received"`` (default, closed loop): fuse ``("message","z")`` as the
@@ -100,6 +120,10 @@ class BayesFusion(FusedPredictor):
             with the observation's encoder first and treat every message as fresh, so the loss reaches
             the encoder through the reparameterisation.
         prior_weight: weight of the prior's own L2 term (``prior.l2``).
+        age_policy: ``"covariance"`` (fuse a message of age ``a`` with its own ``Σ_a``) or
+            ``"cutoff"`` (fresh messages only, with ``Σ_VAE``); see the module docstring.
+        max_message_age: ``"covariance"``: the oldest message fused (at most the observation's
+            ``message_ages``); older ones leave the prior alone. Ignored by ``"cutoff"``.
     """
 
     in_keys = (keys.MSG_Z, keys.MSG_ORIGIN, keys.MSG_VALID)
@@ -113,6 +137,8 @@ class BayesFusion(FusedPredictor):
         detach_prior_std: bool = False,
         message_source: Literal["received", "encode"] = "received",
         prior_weight: float = 1.0,
+        age_policy: AgePolicy = "covariance",
+        max_message_age: int = 8,
     ) -> None:
         super().__init__()
         self.prior = instantiate(prior or {"class_path": "EvolveGCN"}, "predictors", where="BayesFusion.prior")
@@ -125,6 +151,7 @@ class BayesFusion(FusedPredictor):
         if not prior_weight >= 0:
             raise ValueError(f"BayesFusion.prior_weight must be >= 0, got {prior_weight}")
         self.prior_weight = float(prior_weight)
+        self._set_age_policy(age_policy, max_message_age)
         self.set_message_source(message_source)
         self.loss_weights = {
             "l2": 1.0,
@@ -132,6 +159,24 @@ class BayesFusion(FusedPredictor):
             "prior.l2": self.prior_weight,
             **{f"observation.{k}": w for k, w in self.observation.loss_weights.items() if k != "l2"},
         }
+
+    def _set_age_policy(self, policy: AgePolicy, max_message_age: int) -> None:
+        if policy not in ("covariance", "cutoff"):
+            raise ValueError(f"BayesFusion.age_policy must be 'covariance' or 'cutoff', got {policy!r}")
+        if max_message_age < 1:
+            raise ValueError(f"BayesFusion.max_message_age must be >= 1 step, got {max_message_age}")
+        has_table = isinstance(getattr(self.observation, "sigma2_age", None), torch.Tensor)
+        calibrated = int(getattr(self.observation, "message_ages", 0) or 0) if has_table else 0
+        if policy == "covariance" and calibrated < max_message_age:
+            name = type(self.observation).__name__
+            raise ValueError(f"BayesFusion.max_message_age = {max_message_age} but its observation {name} calibrates "
+                             f"a per-age covariance for ages 1 … {calibrated} only (message_ages = {calibrated}); "
+                             f"set the observation's message_ages >= {max_message_age}, lower max_message_age, "
+                             "or use age_policy: cutoff")
+        self.age_policy: AgePolicy = policy
+        self.max_message_age = int(max_message_age)
+        self.age_aware = policy == "covariance"  # read by the closed loop: pass stale messages too
+        self._warned_uncalibrated = False
 
     def set_message_source(self, source: Literal["received", "encode"]) -> None:
         super().set_message_source(source)
@@ -144,7 +189,8 @@ class BayesFusion(FusedPredictor):
             self._obs_in_keys = obs_in
         else:
             self._obs_in_keys = list(obs.decoder_in_keys)
-            message_keys = [keys.MSG_Z, keys.MSG_VALID] + ([keys.MSG_AGE] if self.max_age is not None else [])
+            reads_age = self.max_age is not None or self.age_aware
+            message_keys = [keys.MSG_Z, keys.MSG_VALID] + ([keys.MSG_AGE] if reads_age else [])
             self.in_keys = _unique([*self.prior.in_keys, *self._obs_in_keys, *message_keys])
         obs_out = obs.out_keys if source == "encode" else obs.decoder_out_keys
         self.out_keys = _unique([*self.prior.out_keys, *obs_out, PRIOR_MEAN, PRIOR_STD, OBSERVATION_MEAN,
@@ -173,6 +219,10 @@ class BayesFusion(FusedPredictor):
             valid = self._valid(tensordict, mean_p.shape[:-2], mean_p.device)
             decoded = self._decode_valid(tensordict, valid)
         mean_o, std_o = decoded.get(keys.PRED_MEAN), decoded.get(keys.PRED_STD)
+        age = tensordict.get(keys.MSG_AGE, None) if self.message_source == "received" else None
+        if self.age_aware and age is not None:
+            usable, std_o = self._age_std(age, std_o)
+            valid = valid & usable
         tensordict.set(OBSERVATION_MEAN, mean_o)
         tensordict.set(OBSERVATION_STD, std_o)
         mean_f, std_f = fuse_gaussians(mean_p, std_p.detach() if self.detach_prior_std else std_p, mean_o, std_o)
@@ -180,6 +230,25 @@ class BayesFusion(FusedPredictor):
         tensordict.set(keys.PRED_MEAN, torch.where(keep, mean_f, mean_p))
         tensordict.set(keys.PRED_STD, torch.where(keep, std_f, std_p))
         return tensordict
+
+    def _age_std(self, age: torch.Tensor, std_fresh: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(usable [*B] bool, std [*B,P,3] m)`` of messages of age ``age [*B]`` under ``"covariance"``:
+        sqrt Σ_a for a calibrated age ``1 … max_message_age``, ``std_fresh`` (sqrt Σ_VAE) for age 0 and
+        for an uncalibrated age 1; uncalibrated ages ≥ 2 and ages over ``max_message_age`` are unusable."""
+        table = self.observation.sigma2_age.to(std_fresh.dtype)  # [A,P,3] m², an all-zero row = not calibrated
+        calibrated = (table > 0).all(-1).all(-1)  # [A]
+        row = (age.long() - 1).clamp(0, table.shape[0] - 1)
+        known = (age >= 1) & (age <= self.max_message_age) & calibrated[row]
+        fresh = (age <= 1) & ~known
+        stale_unknown = (age >= 2) & (age <= self.max_message_age) & ~calibrated[row]
+        if bool(stale_unknown.any()) and not self._warned_uncalibrated:
+            warnings.warn("BayesFusion(age_policy='covariance'): the per-age message covariance is not calibrated "
+                          "(a checkpoint from before it, or no validation epoch yet); messages older than 1 step are "
+                          "dropped, as with age_policy='cutoff'", stacklevel=2)
+            self._warned_uncalibrated = True
+        std_age = table[row].clamp_min(1e-12).sqrt()
+        std = torch.where(known[..., None, None], std_age, std_fresh)
+        return known | fresh, std
 
     def _decode_valid(self, tensordict: TensorDictBase, valid: torch.Tensor) -> TensorDictBase:
         # Decode on a copy whose invalid slots are zeroed: they may hold garbage or NaN, and a NaN

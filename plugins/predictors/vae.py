@@ -13,6 +13,12 @@ end to end through the reparameterisation ``z = μ_z + σ_z ε``::
 
 ``Σ_VAE`` is the buffer ``sigma2`` ``[P,3]`` (m², no gradient): a constant until
 :meth:`VAE.estimate_sigma` sets it from held-out residuals (docs/predictors.md §2.5, second moment, floor 1e-6 m²).
+The per-age covariance ``Σ_a`` is the buffer ``sigma2_age`` ``[A,P,3]`` (m², ``A = message_ages``; row
+``a − 1`` = the second moment of ``decode(encode(U_j^{k−a}), p̂_j(k−a), age a) − U_j^k`` on held-out
+data, :meth:`VAE.estimate_age_sigma`; an all-zero row = not calibrated). Validation batches carry the
+aged plans (``FeatureConfig.message_ages``) because the VAE declares ``message_ages`` (the training
+task asks the data module for them). Only a fusion reads ``Σ_a``; :meth:`decode` always writes sqrt(Σ_VAE).
+A checkpoint from before ``sigma2_age`` loads with every row uncalibrated.
 The message is sampled in training *and* deployment by default (the paper's; Σ_VAE is estimated
 with sampled messages too); ``deterministic_message=True`` sends ``z = μ_z`` instead.
 
@@ -34,12 +40,13 @@ Example:
 from __future__ import annotations
 
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from torch import nn
 
 from swarmcast.core import keys
 from swarmcast.core.contracts import MessagePredictor, MessageSource
 from swarmcast.core.keys import NestedKey
+from swarmcast.data.features import SENDER_AGED_VALID, SENDER_ORIGIN_AGED, SENDER_PLAN_AGED
 from swarmcast.nn.blocks import flat, unflat
 from swarmcast.nn.losses import l2, vae_kl
 from swarmcast.sim.bezier import shift_plan
@@ -64,9 +71,11 @@ class VAE(MessagePredictor):
             tensordict has it, else encode ``("sender","plan")`` first. ``"encode"``: always
             encode (training; safe with a reused tensordict). ``"received"``: always decode the
             received message (closed-loop receiver; never reads the sender's plan).
+        message_ages: A, the message ages ``1 … A`` with a calibrated covariance ``Σ_a`` (0 = none).
 
     Loss terms: ``l2`` (reconstruction against the true plan) and ``kl`` (weight 1e-3, when the
-    encoder ran). Calibration: ``Σ_VAE`` = second moment of the validation reconstruction residuals.
+    encoder ran). Calibration: ``Σ_VAE`` = second moment of the validation reconstruction residuals,
+    ``Σ_a`` that of the aged messages' residuals (when the batch carries them).
     """
 
     in_keys = (keys.SENDER_PLAN, keys.MSG_ORIGIN)
@@ -75,6 +84,7 @@ class VAE(MessagePredictor):
     loss_weights = {"kl": 1e-3}
 
     sigma2: torch.Tensor
+    sigma2_age: torch.Tensor
 
     def __init__(
         self,
@@ -84,10 +94,14 @@ class VAE(MessagePredictor):
         deterministic_message: bool = False,
         sigma_init: float = 0.05,
         message_source: MessageSource = "auto",
+        message_ages: int = 8,
     ) -> None:
         super().__init__()
         if latent_dim < 1:
             raise ValueError(f"VAE.latent_dim must be >= 1 numbers per message, got {latent_dim}")
+        if message_ages < 0:
+            raise ValueError(f"VAE.message_ages must be >= 0 steps, got {message_ages}")
+        self.message_ages = int(message_ages)
         self.latent_dim, self.horizon = latent_dim, horizon
         self.deterministic_message = deterministic_message
         self.set_message_source(message_source)
@@ -103,6 +117,13 @@ class VAE(MessagePredictor):
             nn.Linear(hidden, d),
         )
         self.register_buffer("sigma2", torch.full((horizon, 3), float(sigma_init) ** 2))
+        self.register_buffer("sigma2_age", torch.zeros(self.message_ages, horizon, 3))  # 0 = not calibrated
+
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs) -> None:  # noqa: ANN001
+        # A checkpoint saved before the per-age covariance existed: every age uncalibrated.
+        if prefix + "sigma2" in state_dict and prefix + "sigma2_age" not in state_dict:
+            state_dict[prefix + "sigma2_age"] = torch.zeros_like(self.sigma2_age)
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     # --- sender ---------------------------------------------------------------------------------
 
@@ -153,11 +174,38 @@ class VAE(MessagePredictor):
         return terms
 
     def calibration_residuals(self, outputs: TensorDictBase, batch: TensorDictBase) -> dict[str, torch.Tensor]:
-        return {"reconstruction": (outputs.get(VAE_MEAN) - batch.get(keys.TARGET_PLAN)).detach()}
+        out = {"reconstruction": (outputs.get(VAE_MEAN) - batch.get(keys.TARGET_PLAN)).detach()}
+        if self.message_ages and SENDER_PLAN_AGED in batch.keys(include_nested=True):
+            out["reconstruction_age"] = self.aged_residuals(batch)
+        return out
+
+    @torch.no_grad()
+    def aged_residuals(self, batch: TensorDictBase) -> torch.Tensor:
+        """``[b, A', P, 3]`` m: ``decode(encode(U_j^{k−a}), p̂_j(k−a), age a) − U_j^k`` for the batch's
+        aged plans ``a = 1 … A'`` (``A' = min(A, the batch's ages)``); NaN where there was no message.
+
+        The message is sampled as the closed loop's would be, under a forked RNG, so the calibration
+        leaves the training's random stream as it was.
+        """
+        plan = batch.get(SENDER_PLAN_AGED)[:, : self.message_ages]  # [b,A',P,3]
+        b, A = plan.shape[:2]
+        origin = batch.get(SENDER_ORIGIN_AGED)[:, :A]
+        age = torch.arange(1, A + 1, device=plan.device).expand(b, A)
+        sub = TensorDict({keys.SENDER_PLAN: plan.reshape(b * A, self.horizon, 3),
+                          keys.MSG_ORIGIN: origin.reshape(b * A, 3), keys.MSG_AGE: age.reshape(b * A)},
+                         batch_size=[b * A], device=plan.device)
+        devices = [plan.device] if plan.device.type == "cuda" else []
+        with torch.random.fork_rng(devices=devices):
+            mean = self.decode(self.encode(sub)).get(VAE_MEAN).reshape(b, A, self.horizon, 3)
+        residual = mean - batch.get(keys.TARGET_PLAN)[:, None].to(mean.dtype)
+        valid = batch.get(SENDER_AGED_VALID)[:, :A, None, None]
+        return torch.where(valid, residual, torch.full_like(residual, float("nan")))
 
     def calibrate(self, residuals: dict[str, torch.Tensor]) -> None:
         if "reconstruction" in residuals:
             self.estimate_sigma(residuals["reconstruction"].to(self.sigma2.device))
+        if "reconstruction_age" in residuals and self.message_ages:
+            self.estimate_age_sigma(residuals["reconstruction_age"].to(self.sigma2.device))
 
     @torch.no_grad()
     def estimate_sigma(self, residuals: torch.Tensor, floor: float = 1e-6) -> torch.Tensor:
@@ -170,3 +218,20 @@ class VAE(MessagePredictor):
         second = residuals.reshape(-1, self.horizon, 3).to(self.sigma2.dtype).pow(2).mean(0)
         self.sigma2.copy_(second.clamp_min(floor))
         return self.sigma2.clone()
+
+    @torch.no_grad()
+    def estimate_age_sigma(self, residuals: torch.Tensor, floor: float = 1e-6) -> torch.Tensor:
+        """Set ``Σ_a`` from held-out aged residuals ``[n, A', P, 3]`` (m; NaN = no message of that age);
+        returns ``sigma2_age`` ``[A, P, 3]`` m².
+
+        Row ``a − 1`` (``a ≤ min(A, A')``) = the second moment over the samples with an age-``a``
+        message, floored at ``floor`` m²; a row without any such sample stays as it was.
+        """
+        if residuals.dim() != 4 or residuals.shape[-2:] != self.sigma2.shape:
+            raise ValueError(f"aged residuals must be [n, A, {self.horizon}, 3], got {tuple(residuals.shape)}")
+        for a in range(min(self.message_ages, residuals.shape[1])):
+            rows = residuals[:, a].to(self.sigma2_age.dtype)
+            ok = torch.isfinite(rows).all(-1).all(-1)
+            if bool(ok.any()):
+                self.sigma2_age[a].copy_(rows[ok].pow(2).mean(0).clamp_min(floor))
+        return self.sigma2_age.clone()
