@@ -318,3 +318,53 @@ def test_datamodule_refuses_mismatched_datasets(dataset_dir):
         PredictionDataModule(dataset_dir, successful_only=True).setup()  # 25 steps never reach the goal
     with pytest.raises(ValueError, match=r"features\.history = 10 but expected_history = 20"):
         PredictionDataModule(dataset_dir, features=FeatureConfig(history=10))
+
+
+def test_aged_messages_are_the_senders_features_of_step_k_minus_a(episodes, samples, probe):
+    """``message_ages = A``: row ``a − 1`` is what build_features gives as ("sender","plan") and
+    ("message","origin") for the same (s, i, j) at step k − a; rows before step 0 are invalid zeros."""
+    from swarmcast.data.features import SENDER_AGED_VALID, SENDER_ORIGIN_AGED, SENDER_PLAN_AGED
+
+    ages = 3
+    index = samples[keys.SAMPLE_INDEX][probe]
+    aged = build_features(episodes, index, dataclasses.replace(CFG, message_ages=ages))
+    assert aged[SENDER_PLAN_AGED].shape == (len(probe), ages, 16, 3)
+    assert aged[SENDER_ORIGIN_AGED].shape == (len(probe), ages, 3)
+    assert (aged.exclude(SENDER_PLAN_AGED, SENDER_ORIGIN_AGED, SENDER_AGED_VALID) == samples[probe]).all()
+    seen_invalid = False
+    for a in range(1, ages + 1):
+        earlier = index.clone()
+        earlier[:, 1] -= a
+        ok = earlier[:, 1] >= 0
+        assert torch.equal(aged[SENDER_AGED_VALID][:, a - 1], ok)
+        then = build_features(episodes, earlier[ok], CFG)
+        torch.testing.assert_close(aged[SENDER_PLAN_AGED][ok, a - 1], then[keys.SENDER_PLAN])
+        torch.testing.assert_close(aged[SENDER_ORIGIN_AGED][ok, a - 1], then[keys.MSG_ORIGIN])
+        assert not aged[SENDER_PLAN_AGED][~ok, a - 1].any() and not aged[SENDER_ORIGIN_AGED][~ok, a - 1].any()
+        seen_invalid |= bool((~ok).any())
+    assert seen_invalid  # the probe holds k = 0 and 1 samples
+    assert SENDER_PLAN_AGED not in samples.keys(include_nested=True)  # off by default
+    with pytest.raises(ValueError, match="message_ages must be >= 0"):
+        FeatureConfig(message_ages=-1)
+
+
+def test_the_validation_split_carries_the_aged_messages_the_model_calibrates_with(dataset_dir):
+    """The data module adds ``message_ages`` to the validation batches only, as the attached task asks."""
+    from types import SimpleNamespace
+
+    from swarmcast.data.features import SENDER_PLAN_AGED
+    from swarmcast.train.task import PredictionTask
+    from swarmcast_plugins.predictors.evolvegcn import EvolveGCN
+    from swarmcast_plugins.predictors.vae import VAE
+
+    for predictor, ages in ((VAE(hidden=8, message_ages=5), 5), (EvolveGCN(hidden=8), 0)):
+        dm = PredictionDataModule(dataset_dir, batch_size=16, successful_only=False, val_fraction=0.5, seed=1)
+        dm.trainer = SimpleNamespace(lightning_module=PredictionTask(predictor), world_size=1, global_rank=0)
+        dm.setup("fit")
+        val, train = next(iter(dm.val_dataloader())), next(iter(dm.train_dataloader()))
+        assert SENDER_PLAN_AGED not in train.keys(include_nested=True)
+        if ages:
+            assert val[SENDER_PLAN_AGED].shape == (16, ages, 16, 3)
+        else:
+            assert SENDER_PLAN_AGED not in val.keys(include_nested=True)
+        assert dm.features.message_ages == 0 and dm.hparams["features"]["message_ages"] == 0

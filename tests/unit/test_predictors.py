@@ -401,7 +401,11 @@ def test_lia_estimate_std_sets_the_rmse_buffer():
 
 
 def test_fusion_matches_the_closed_form_and_keeps_the_prior_without_a_message():
-    fusion = build("BayesFusion").eval()
+    """``age_policy="cutoff"`` (the fusion before the per-age covariance): every valid message it is
+    given, whatever its age, is fused with Σ_VAE (tests/unit/test_age_fusion.py: the covariance policy)."""
+    torch.manual_seed(0)
+    fusion = BayesFusion(prior=EvolveGCN(), observation=VAE(latent_dim=L), age_policy="cutoff").eval()
+    assert not fusion.age_aware and keys.MSG_AGE not in fusion.in_keys
     fusion.observation.estimate_sigma(
         0.1 * torch.randn(200, P, 3, generator=torch.Generator().manual_seed(0))
     )
