@@ -192,3 +192,27 @@ def test_bad_age_policies_are_refused_in_one_line():
     with pytest.raises(ValueError, match="message_ages must be >= 0"):
         VAE(message_ages=-1)
     assert math.isclose(float(BayesFusion().observation.sigma2_age.sum()), 0.0)
+
+
+@pytest.mark.slow
+def test_swarmcast_fit_calibrates_sigma2_age_on_its_own(tmp_path, monkeypatch):
+    """``swarmcast fit`` of the tiny VAE recipe: the checkpoint's Σ_a rows are calibrated (> 0) and,
+    on these short episodes, grow from age 1 to age 8 on average (a stale plan is a worse message)."""
+    import contextlib
+    import io
+    from pathlib import Path
+
+    from conftest import simulate_short_tiny
+
+    from swarmcast.cli.main import main
+    from swarmcast.predictors.weights import load_checkpoint
+
+    root = simulate_short_tiny(tmp_path)
+    monkeypatch.chdir(root)
+    recipe = Path(__file__).resolve().parents[2] / "recipes/tiny/vae.yaml"
+    with contextlib.redirect_stdout(io.StringIO()), contextlib.suppress(SystemExit):
+        main(["fit", "--config", str(recipe), "--trainer.max_epochs", "2", "--trainer.enable_progress_bar", "false"])
+    state = load_checkpoint(root / "runs/checkpoints/tiny/vae/last.ckpt")["state_dict"]
+    sigma2_age = state["predictor.sigma2_age"]
+    assert sigma2_age.shape == (8, P, 3) and bool((sigma2_age > 0).all())
+    assert float(sigma2_age[-1].mean()) > float(sigma2_age[0].mean())
