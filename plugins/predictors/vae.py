@@ -119,7 +119,7 @@ class VAE(MessagePredictor):
         self.register_buffer("sigma2", torch.full((horizon, 3), float(sigma_init) ** 2))
         self.register_buffer("sigma2_age", torch.zeros(self.message_ages, horizon, 3))  # 0 = not calibrated
 
-    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs) -> None:  # noqa: ANN001
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs) -> None:
         # A checkpoint saved before the per-age covariance existed: every age uncalibrated.
         if prefix + "sigma2" in state_dict and prefix + "sigma2_age" not in state_dict:
             state_dict[prefix + "sigma2_age"] = torch.zeros_like(self.sigma2_age)

@@ -203,7 +203,6 @@ def test_swarmcast_fit_calibrates_sigma2_age_on_its_own(tmp_path, monkeypatch):
     from pathlib import Path
 
     from conftest import simulate_short_tiny
-
     from swarmcast.cli.main import main
     from swarmcast.predictors.weights import load_checkpoint
 
