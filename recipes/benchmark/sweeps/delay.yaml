@@ -16,6 +16,8 @@ rows:
   message_policy: hold
 - label: VAE + EG + KKT
   recipe: recipes/small/vae_eg_kkt.yaml
+- label: VAE + EG + KKT (cutoff)
+  recipe: recipes/small/vae_eg_kkt_cutoff.yaml
 - label: EG
   recipe: recipes/small/eg.yaml
   only_points:

@@ -9,7 +9,8 @@ output_dir: runs/eval/benchmark
 control: DMPC
 axis: table1
 rows:
-- {label: DMPC, predictor: {class_path: Oracle}}
+- label: DMPC
+  predictor: {class_path: Oracle}
 - {label: CV, recipe: recipes/small/cv.yaml}
 - {label: LIA, recipe: recipes/small/lia.yaml}
 - {label: Y-Net, recipe: recipes/small/ynet.yaml}
@@ -19,5 +20,6 @@ rows:
 - {label: VAE + EG, recipe: recipes/small/vae_eg.yaml}
 - {label: VAE + KKT, recipe: recipes/small/vae_kkt.yaml}
 - {label: VAE + EG + KKT, recipe: recipes/small/vae_eg_kkt.yaml}
+- {label: VAE + EG + KKT (cutoff), recipe: recipes/small/vae_eg_kkt_cutoff.yaml}
 points:
-- {label: "", reference: true}
+- {label: '', reference: true}
