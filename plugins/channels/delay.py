@@ -10,7 +10,8 @@ The plan broadcast at the end of step k-1 (``prev_plan`` seen at step k) arrives
 ``k + steps`` with age ``steps + 1``; a queue keeps the last ``steps + 1`` broadcasts. Until the first
 one arrives (steps 1..``steps`` after a reset) the initial (hover) plan stays in the buffer, its age
 growing 2..``steps + 1``; from then on every age is ``steps + 1``. ``steps = 0`` is
-:class:`~swarmcast_plugins.channels.ideal.Ideal`.
+:class:`~swarmcast_plugins.channels.ideal.Ideal`. Under ``delivery: graph`` a message reaches i only
+if its sender was i's neighbour when it was sent and still is when it arrives.
 
 Example:
     >>> from swarmcast_plugins.channels.delay import Delay
@@ -26,7 +27,6 @@ from typing import Any
 import torch
 from tensordict import TensorDictBase
 
-from swarmcast.core import keys
 from swarmcast.sim.comm import MessageChannel
 
 
@@ -44,9 +44,14 @@ class Delay(MessageChannel):
         """Empty the queue of past broadcasts."""
         self._queue = deque(maxlen=self.steps + 1)
 
+    @property
+    def link_memory(self) -> int:
+        """A released message travelled on the graph of ``steps`` steps before last step's."""
+        return self.steps
+
     def outgoing(self, td: TensorDictBase, step_index: int) -> tuple[torch.Tensor, int] | None:
         """Queue this step's broadcast; release the one sent ``steps`` steps earlier, if any."""
-        self._queue.append(td[keys.AGENT_PREV_PLAN].clone())
+        self._queue.append(self.sent_plans(td).clone())
         if len(self._queue) <= self.steps:
             return None
         return self._queue[0], self.steps

@@ -42,6 +42,11 @@ class Periodic(MessageChannel):
         self.period = int(period)
         self.phase = int(phase)
 
+    @property
+    def transmissions_per_step(self) -> float:
+        """One broadcast every ``period`` steps."""
+        return 1.0 / self.period
+
     def delivered_at(self, step_index: int) -> bool:
         """Whether the broadcasts arrive at step ``step_index`` (since reset)."""
         return (step_index - self.phase) % self.period == 0
