@@ -93,6 +93,26 @@ def _check_shape(path: Path, data: dict[str, Any]) -> None:
                                    f"{str(value)[:60]!r}; the manifest is damaged: {fix}")
 
 
+def check_delivery(manifest: dict[str, Any], dataset: str | Path, channel: str, delivery: str) -> None:
+    """Refuse a ``delivery: graph`` channel on a dataset whose manifest records no delivery rule
+    (``manifest["regime"]["delivery"]``): it was simulated before graph delivery, when every drone
+    heard every broadcast, so its oracle plans and metrics are of another radio.
+
+    >>> check_delivery({"regime": {"delivery": "graph"}}, "d", "Lossy", "graph")
+    >>> try:
+    ...     check_delivery({}, "datasets/old", "Lossy", "graph")
+    ... except DatasetError as err:
+    ...     print(str(err)[:58])
+    dataset datasets/old records no channel delivery (simulate
+    """
+    recorded = (manifest.get("regime") or {}).get("delivery")
+    if recorded is None and delivery == "graph":
+        raise DatasetError(
+            f"dataset {dataset} records no channel delivery (simulated before graph delivery, every drone "
+            f"hearing every broadcast) and cannot be evaluated with channel {channel} (delivery: graph): "
+            "rebuild it with `swarmcast simulate`, or give the channel `delivery: broadcast`")
+
+
 def write_manifest(root: str | Path, manifest: dict[str, Any]) -> None:
     """Atomically (re)write ``root/manifest.json``."""
     atomic_write_text(Path(root) / MANIFEST, json.dumps(manifest, indent=2, sort_keys=True, default=str))

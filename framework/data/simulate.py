@@ -50,12 +50,14 @@ from swarmcast.data.manifest import (
     FORMAT_VERSION,
     MANIFEST,
     DatasetError,
+    check_delivery,
     package_versions,
     read_manifest,
     write_manifest,
 )
 from swarmcast.data.shards import damaged_shards, load_episodes, move_aside, shard_complete, write_shard
 from swarmcast.data.simulate_config import SimulateConfig, split_seeds
+from swarmcast.sim.comm import recorded_regime
 from swarmcast.sim.metrics import MetricsConfig, episode_metrics, summarise
 from swarmcast.sim.plotting import distance_over_time, top_view
 from swarmcast.sim.rollout import build_rollout, run_episodes, to_episodes
@@ -182,12 +184,15 @@ def prepare_dataset_dir(cfg: SimulateConfig) -> tuple[Path, dict[str, Any], bool
     """
     root = Path(cfg.output_dir)
     digest = cfg.dataset_hash()
+    regime = channel_regime(cfg)
     if (root / MANIFEST).is_file():
         manifest = read_manifest(root)
         if manifest.get("config_hash") != digest:
             raise DatasetError(
                 f"{root} holds a dataset of another config (hash {manifest.get('config_hash')} vs this recipe's "
                 f"{digest}); pass --out with a new folder, or delete {root} to rebuild it")
+        if regime is not None:  # a dataset begun before graph delivery must not be resumed with it
+            check_delivery(manifest, root, cfg.channel.class_path or "channel", str(regime["delivery"]))
         damaged = damaged_shards(root, manifest, shard_jobs(cfg))
         if damaged:
             _repair(root, manifest, damaged)
@@ -204,10 +209,18 @@ def prepare_dataset_dir(cfg: SimulateConfig) -> tuple[Path, dict[str, Any], bool
         "config_hash": digest, "config": cfg.dataset_mapping(), "seeds": split_seeds(cfg),
         "shard_size": cfg.simulation.shard_size,
         "shards": {split: sum(1 for j in jobs if j["split"] == split) for split in cfg.simulation.splits},
-        "versions": package_versions(), "code": code_fingerprint(),
+        "versions": package_versions(), "code": code_fingerprint(), "regime": regime,
     }
     write_manifest(root, manifest)
     return root, manifest, False
+
+
+def channel_regime(cfg: SimulateConfig) -> dict[str, Any] | None:
+    """The dataset channel's communication regime and delivery (:func:`swarmcast.sim.comm.recorded_regime`),
+    recorded in the manifest as ``regime``."""
+    channel = instantiate(cfg.channel, "channels", role="channel", where="channel",
+                          defaults={"n_neighbours": cfg.dmpc.n_neighbours})
+    return recorded_regime(channel)
 
 
 def _repair(root: Path, manifest: dict[str, Any], damaged: dict[tuple[str, int], str]) -> None:

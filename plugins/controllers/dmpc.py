@@ -11,7 +11,8 @@ drones whose guess fails are solved cold (docs/dmpc.md §8.2). A drone's warm st
 the env hands back the plan this controller returned for it (a reset, a new swarm or another batch
 shape starts it cold); ``warm_start=False`` solves every QP cold::
 
-    reads   ("agents","pos_measured"|"vel") [S,N,3], ("agents","reference") [S,N,3,3],
+    reads   ("agents","pos_measured"|"vel") [S,N,3], ("agents","pos_observed") [S,N,N,3] (if present:
+            each drone's view of its neighbours and sensed drones), ("agents","reference") [S,N,3,3],
             ("agents","prev_plan") [S,N,P,3], ("agents","control_points") [S,N,54],
             ("agents","fail_streak") [S,N], ("agents","mask") [S,N], ("agents","neighbours") [S,N,K],
             ("pred","mean") [S,N,K,P,3], ("scenario","goal"|"obstacle_center"|"obstacle_axes")
@@ -55,7 +56,7 @@ from swarmcast.qp.structured import SoftQP
 from swarmcast.sim.bezier import shift_plan
 from swarmcast.sim.comm import gather_neighbour_states
 from swarmcast.sim.dynamics import ModelConfig
-from swarmcast.sim.neighbours import gather_agents, sensed_neighbours
+from swarmcast.sim.neighbours import gather_agents, gather_observed, observed_positions, sensed_neighbours
 
 HOVER_AFTER_FAILURES = 3
 PLANNED_COST = keys.QP_PLANNED_COST
@@ -214,14 +215,15 @@ class DMPC(Controller):
 
     def _sensed(self, td: TensorDictBase, ids: torch.Tensor, sel: tuple[torch.Tensor, ...]) -> dict[str, Any]:
         """``sensed_pos/vel/valid`` of the real drones (``collision_neighbours: sensed``; else nothing):
-        the drones sensed within ``sensing_range`` that are not communication neighbours."""
+        the drones sensed within ``sensing_range`` that are not communication neighbours, as each
+        drone senses them (``("agents","pos_observed")`` when the sensing model writes it)."""
         c = self.config
         if c.sensed_slots == 0:
             return {}
-        pos, vel = td[keys.AGENT_POS_MEASURED], td[keys.AGENT_VEL]
+        pos, vel = observed_positions(td), td[keys.AGENT_VEL]  # each drone's own view of the others
         lookahead = self.matrices.layout.horizon * self.matrices.layout.dt
         sensed = sensed_neighbours(pos, vel, td[keys.AGENT_MASK], ids, c.n_sensed, c.sensing_range, lookahead)
-        return {"sensed_pos": gather_agents(pos, sensed)[sel].double(),
+        return {"sensed_pos": gather_observed(pos, sensed)[sel].double(),
                 "sensed_vel": gather_agents(vel, sensed)[sel].double(), "sensed_valid": sensed[sel] >= 0}
 
     def describe(self) -> dict[str, Any]:
