@@ -6,13 +6,14 @@ Each drone's self-estimate and what every observer senses of every other drone::
     writes  ("agents","pos_measured") [S,N,3] m = pos + N(0, sigma² I) (each drone's own estimate;
             its controller plans from it),
             ("agents","pos_observed") [S,N(observer),N,3] m: what observer i senses of drone j
-            (diagonal = pos_measured)
+            (diagonal = pos_measured; written only per observer with sigma > 0, else readers take
+            pos_measured for every observer, swarmcast.sim.neighbours.observed_positions)
 
 ``per_observer=True`` (default, the paper's independent sensors): observer i's sensing of j is its
 own draw, independent per (observer, target) pair and of j's self-estimate, so the noise does not
 cancel between a sender's message origin and a receiver's view of it. ``per_observer=False`` (a
 deviation, the behaviour before per-observer noise): one draw per drone per step, shared by every
-observer (``pos_observed[:, i] = pos_measured`` for every i).
+observer (every observer's view is ``pos_measured``).
 
 Draws come from the scenario's own noise stream (:func:`swarmcast.sim.scenario.noise_generator`), so a
 scenario's noise depends only on its seed, never on which scenarios share its batch. Per observer,
@@ -74,16 +75,22 @@ class MeasurementNoise(Channel):
 
     def _add_noise(self, td: TensorDictBase) -> TensorDictBase:
         pos = td[keys.AGENT_POS]
-        S, N, _ = pos.shape
-        if self.sigma > 0 and self.per_observer:
+        if self.writes_views:
             own, views = self._per_observer(pos, td[keys.AGENT_MASK])
             td.set(keys.AGENT_POS_MEASURED, pos + self.sigma * own)
             td.set(keys.AGENT_POS_OBSERVED, pos[:, None] + self.sigma * views)
             return td
         measured = pos + self.sigma * self._common(pos) if self.sigma > 0 else pos.clone()
         td.set(keys.AGENT_POS_MEASURED, measured)
-        td.set(keys.AGENT_POS_OBSERVED, measured[:, None].expand(S, N, N, 3).clone())
         return td
+
+    @property
+    def writes_views(self) -> bool:
+        """Whether ``("agents","pos_observed")`` is written: only when the views differ from the
+        self-estimates (per observer, ``sigma > 0``); else readers take ``pos_measured`` for every
+        observer (:func:`swarmcast.sim.neighbours.observed_positions`), which is the same and saves
+        an ``[S,N,N,3]`` tensor per step in every rollout."""
+        return self.per_observer and self.sigma > 0
 
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
         if not self._generators:
@@ -95,6 +102,8 @@ class MeasurementNoise(Channel):
         return self._add_noise(tensordict_reset)
 
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        if not self.writes_views:
+            return observation_spec
         S, N = observation_spec[keys.AGENT_POS].shape[:2]
         observation_spec["agents"]["pos_observed"] = Unbounded(shape=(S, N, N, 3), dtype=torch.float32,
                                                                device=observation_spec.device)

@@ -120,7 +120,7 @@ def test_per_observer_noise_differs_between_receivers_and_keeps_the_diagonal():
     assert torch.equal(torch.diagonal(seen, dim1=0, dim2=1).T, td[keys.AGENT_POS_MEASURED][0])
     assert (seen[1, 0] - td[keys.AGENT_POS][0, 0]).abs().max() > 0  # noisy at all
     common, _ = noisy([5], [4], 4, per_observer=False)
-    same = common[keys.AGENT_POS_OBSERVED][0]
+    same = observed_positions(common)[0]
     assert torch.equal(same, common[keys.AGENT_POS_MEASURED][0][None].expand(4, 4, 3))
     # Observers rank and see their neighbours through their own views.
     common.set(keys.AGENT_VEL, torch.zeros(1, 4, 3))
