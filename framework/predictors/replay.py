@@ -49,6 +49,7 @@ def step_observation(episodes: TensorDictBase, k: int) -> TensorDict:
         keys.AGENT_POS_MEASURED: episodes.get(keys.AGENT_POS_MEASURED)[:, k],
         keys.AGENT_MASK: episodes.get(keys.AGENT_MASK),
         keys.AGENT_NEIGHBOURS: nbr,
+        keys.AGENT_PREV_PLAN: sent.to(torch.float32),  # each drone's broadcast of the end of step k - 1
         keys.MSG_RECEIVED: torch.where(valid[..., None, None], received, 0.0).to(torch.float32),
         keys.MSG_AGE: valid.to(torch.int64),
         keys.MSG_VALID: valid,
