@@ -47,11 +47,17 @@ from swarmcast.data.manifest import DatasetError, read_manifest
 from swarmcast.data.simulate_config import SimulateConfig
 from swarmcast.eval.episodes import episode_done, jsonable, load_records, read_json_file, write_episode
 from swarmcast.eval.summary import figures, format_summary, summarise_records
-from swarmcast.predictors.closed_loop_predictor import PRED_FALLBACK, ClosedLoopPredictor, PredictionErrorProbe
+from swarmcast.predictors.closed_loop_predictor import (
+    PRED_FALLBACK,
+    ClosedLoopPredictor,
+    MessagePolicy,
+    PredictionErrorProbe,
+)
 from swarmcast.predictors.weights import build_predictor, trained_predictor
 from swarmcast.qp.solve import Backend
 from swarmcast.sim.comm import regime
 from swarmcast.sim.metrics import MetricsConfig, episode_metrics
+from swarmcast.sim.quantize import FLOAT_BITS, check_bits
 from swarmcast.sim.rollout import build_rollout, build_transforms, run_episodes, to_episodes
 from swarmcast.sim.scenario import sample_scenarios
 
@@ -113,6 +119,10 @@ class ClosedLoopEval(L.LightningModule):
             dataset's channel); ``n_neighbours`` defaults to the dataset's DMPC's.
         noise: sensing σ (m); default the dataset's.
         fresh_age, max_message_age: see ``ClosedLoopPredictor``.
+        bits, z_limit: bits per latent number on the radio (``None`` = float32) over
+            ``[-z_limit, z_limit]``; see ``ClosedLoopPredictor`` (a codec's ``z`` only).
+        message_policy: ``"predictor"`` (the learned model) or ``"hold"`` (the control row of a message
+            predictor: its codec decodes the latest message, re-aligned by its age).
         backend: the DMPC's QP backend.
         output_dir: where episodes and the summary go (resumable).
         steps: episode length (default the dataset's).
@@ -124,6 +134,7 @@ class ClosedLoopEval(L.LightningModule):
     def __init__(self, row: str, recipe: str | None = None, predictor: dict[str, Any] | None = None,
                  checkpoint: str | None = None, channels: list[dict[str, Any]] | None = None,
                  noise: float | None = None, fresh_age: int = 1, max_message_age: int = 8,
+                 bits: int | None = None, z_limit: float = 4.0, message_policy: MessagePolicy = "predictor",
                  backend: Backend = "condensed", output_dir: str = "runs/eval/default",
                  steps: int | None = None, tags: dict[str, str] | None = None,
                  allow_untrained: bool = False) -> None:
@@ -133,6 +144,14 @@ class ClosedLoopEval(L.LightningModule):
                               f"spec) for row {row!r}")
         if noise is not None and not noise >= 0:
             raise ConfigError(f"model.noise must be >= 0 metres, got {noise}")
+        try:
+            check_bits(bits, "model.bits")
+        except ValueError as error:
+            raise ConfigError(str(error)) from None
+        if isinstance(z_limit, bool) or not isinstance(z_limit, int | float) or not z_limit > 0:
+            raise ConfigError(f"model.z_limit must be a number > 0 (the latent's range per number), got {z_limit!r}")
+        if message_policy not in ("predictor", "hold"):
+            raise ConfigError(f"model.message_policy must be 'predictor' or 'hold', got {message_policy!r}")
         self.save_hyperparameters()
         self.row = row
         self._predictor = None
@@ -181,9 +200,17 @@ class ClosedLoopEval(L.LightningModule):
                     keys.AGENT_NEIGHBOURS, keys.AGENT_VEL, keys.STEP_COUNT, keys.SCENARIO_GOAL,
                     keys.OBSTACLE_CENTER, keys.OBSTACLE_AXES, keys.AGENT_PREV_PLAN}
         if not set(map(tuple, predictor.in_keys)) <= env_keys:
-            predictor = ClosedLoopPredictor(predictor, FeatureConfig(**info["features"]),
-                                            fresh_age=self.hparams.fresh_age,
-                                            max_message_age=self.hparams.max_message_age)
+            try:
+                predictor = ClosedLoopPredictor(predictor, FeatureConfig(**info["features"]),
+                                                fresh_age=self.hparams.fresh_age,
+                                                max_message_age=self.hparams.max_message_age,
+                                                bits=self.hparams.bits, z_limit=self.hparams.z_limit,
+                                                message_policy=self.hparams.message_policy)
+            except ValueError as error:
+                raise ConfigError(f"model ({self.row}): {error}") from None
+        elif self.hparams.message_policy != "predictor":
+            raise ConfigError(f"model.message_policy = {self.hparams.message_policy!r} needs a learned message "
+                              f"predictor, but {type(predictor).__name__} reads the env's messages itself")
         self._predictor, self._info = predictor, info
         return predictor
 
@@ -358,7 +385,7 @@ class ClosedLoopEval(L.LightningModule):
         summary = summarise_records(records)
         cfg = self._sim_config()
         summary_tags = {"row": self.row, "cell_hash": self.cell_hash(), "predictor": self._info.get("predictor", ""),
-                        "dataset_hash": self._dm.dataset_hash, **(self.hparams.tags or {})}
+                        "dataset_hash": self._dm.dataset_hash, **self.message_tags(), **(self.hparams.tags or {})}
         atomic_write_text(self.out_dir / "summary.json",
                           json.dumps({"tags": summary_tags, "metrics": summary}, indent=1))
         self.summary = summary
@@ -373,6 +400,14 @@ class ClosedLoopEval(L.LightningModule):
             for fig, name in self.figures(records, cfg):
                 logger_figure(logger, fig, name)
                 plt.close(fig)
+
+    def message_tags(self) -> dict[str, str]:
+        """What travels on the radio in this cell: ``message_policy``, ``bits`` (``"32"`` = float32),
+        ``z_limit`` and ``message_numbers`` (the codec's latent numbers; ``""`` without a codec)."""
+        numbers = getattr(self.build_predictor(), "message_numbers", None)
+        bits = self.hparams.bits
+        return {"message_policy": str(self.hparams.message_policy), "bits": str(FLOAT_BITS if bits is None else bits),
+                "z_limit": str(float(self.hparams.z_limit)), "message_numbers": "" if numbers is None else str(numbers)}
 
     def load_records(self) -> list[dict[str, Any]]:
         return load_records(self.out_dir, self._dm.seeds)
