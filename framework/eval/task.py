@@ -50,6 +50,7 @@ from swarmcast.eval.summary import figures, format_summary, summarise_records
 from swarmcast.predictors.closed_loop_predictor import (
     PRED_FALLBACK,
     ClosedLoopPredictor,
+    MessageEncoding,
     MessagePolicy,
     PredictionErrorProbe,
 )
@@ -123,6 +124,8 @@ class ClosedLoopEval(L.LightningModule):
             ``[-z_limit, z_limit]``; see ``ClosedLoopPredictor`` (a codec's ``z`` only).
         message_policy: ``"predictor"`` (the learned model) or ``"hold"`` (the control row of a message
             predictor: its codec decodes the latest message, re-aligned by its age).
+        message_encoding: ``"once"`` (one fixed ``z`` per broadcast) or ``"per_step"`` (deviation: the
+            earlier re-encoding of the received plan at every step); see ``ClosedLoopPredictor``.
         backend: the DMPC's QP backend.
         output_dir: where episodes and the summary go (resumable).
         steps: episode length (default the dataset's).
@@ -135,7 +138,8 @@ class ClosedLoopEval(L.LightningModule):
                  checkpoint: str | None = None, channels: list[dict[str, Any]] | None = None,
                  noise: float | None = None, fresh_age: int = 1, max_message_age: int = 8,
                  bits: int | None = None, z_limit: float = 4.0, message_policy: MessagePolicy = "predictor",
-                 backend: Backend = "condensed", output_dir: str = "runs/eval/default",
+                 message_encoding: MessageEncoding = "once", backend: Backend = "condensed",
+                 output_dir: str = "runs/eval/default",
                  steps: int | None = None, tags: dict[str, str] | None = None,
                  allow_untrained: bool = False) -> None:
         super().__init__()
@@ -152,6 +156,8 @@ class ClosedLoopEval(L.LightningModule):
             raise ConfigError(f"model.z_limit must be a number > 0 (the latent's range per number), got {z_limit!r}")
         if message_policy not in ("predictor", "hold"):
             raise ConfigError(f"model.message_policy must be 'predictor' or 'hold', got {message_policy!r}")
+        if message_encoding not in ("once", "per_step"):
+            raise ConfigError(f"model.message_encoding must be 'once' or 'per_step', got {message_encoding!r}")
         self.save_hyperparameters()
         self.row = row
         self._predictor = None
@@ -205,7 +211,8 @@ class ClosedLoopEval(L.LightningModule):
                                                 fresh_age=self.hparams.fresh_age,
                                                 max_message_age=self.hparams.max_message_age,
                                                 bits=self.hparams.bits, z_limit=self.hparams.z_limit,
-                                                message_policy=self.hparams.message_policy)
+                                                message_policy=self.hparams.message_policy,
+                                                message_encoding=self.hparams.message_encoding)
             except ValueError as error:
                 raise ConfigError(f"model ({self.row}): {error}") from None
         elif self.hparams.message_policy != "predictor":
@@ -402,11 +409,14 @@ class ClosedLoopEval(L.LightningModule):
                 plt.close(fig)
 
     def message_tags(self) -> dict[str, str]:
-        """What travels on the radio in this cell: ``message_policy``, ``bits`` (``"32"`` = float32),
-        ``z_limit`` and ``message_numbers`` (the codec's latent numbers; ``""`` without a codec)."""
+        """What travels on the radio in this cell: ``message_policy``, ``message_encoding``, ``bits``
+        (``"32"`` = float32), ``z_limit`` and ``message_numbers`` (the codec's latent numbers; ``""``
+        without a codec)."""
         numbers = getattr(self.build_predictor(), "message_numbers", None)
         bits = self.hparams.bits
-        return {"message_policy": str(self.hparams.message_policy), "bits": str(FLOAT_BITS if bits is None else bits),
+        return {"message_policy": str(self.hparams.message_policy),
+                "message_encoding": str(self.hparams.message_encoding),
+                "bits": str(FLOAT_BITS if bits is None else bits),
                 "z_limit": str(float(self.hparams.z_limit)), "message_numbers": "" if numbers is None else str(numbers)}
 
     def load_records(self) -> list[dict[str, Any]]:

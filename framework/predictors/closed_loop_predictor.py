@@ -77,6 +77,10 @@ PRED_PREV_VALID = ("pred", "prev_input_valid")  # [S,N,K] bool: a real previous 
 #: What a message predictor's closed loop decodes: ``"predictor"`` runs the learned model (fusion
 #: and all); ``"hold"`` decodes the latest message with the codec alone (the control row).
 MessagePolicy = Literal["predictor", "hold"]
+#: How the sender side makes ``z``: ``"once"`` per broadcast (default, a real radio); ``"per_step"``
+#: re-encodes the received plan for every receiver at every step, a fresh sample each time, with the
+#: sender's own estimate as the decoder's origin (the earlier behaviour, a deviation).
+MessageEncoding = Literal["once", "per_step"]
 #: Sending steps of ``z`` the receiver can still look up (the ring holds ``max(SENT_STEPS,
 #: max_message_age)``); an older message is no usable message.
 SENT_STEPS = 16
@@ -173,6 +177,8 @@ class ClosedLoopPredictor(Predictor):
         z_limit: the quantizer's range ``[-z_limit, z_limit]`` per latent number.
         message_policy: ``"predictor"`` (the learned model) or ``"hold"`` (decode the latest message
             with the codec alone, re-aligned by its age; constant velocity without one).
+        message_encoding: ``"once"`` (one fixed ``z`` per broadcast) or ``"per_step"`` (deviation:
+            the received plan re-encoded every step for every receiver, see :data:`MessageEncoding`).
     """
 
     probabilistic = True
@@ -183,7 +189,7 @@ class ClosedLoopPredictor(Predictor):
 
     def __init__(self, predictor: Predictor, features: FeatureConfig | None = None, fresh_age: int = 1,
                  max_message_age: int = 8, bits: int | None = None, z_limit: float = 4.0,
-                 message_policy: MessagePolicy = "predictor") -> None:
+                 message_policy: MessagePolicy = "predictor", message_encoding: MessageEncoding = "once") -> None:
         super().__init__()
         if fresh_age < 0 or max_message_age < 0:
             raise ValueError(f"fresh_age and max_message_age must be >= 0, got {fresh_age}, {max_message_age}")
@@ -192,6 +198,8 @@ class ClosedLoopPredictor(Predictor):
             raise ValueError(f"z_limit must be > 0 (the quantizer's range per latent number), got {z_limit}")
         if message_policy not in ("predictor", "hold"):
             raise ValueError(f"message_policy must be 'predictor' or 'hold', got {message_policy!r}")
+        if message_encoding not in ("once", "per_step"):
+            raise ValueError(f"message_encoding must be 'once' or 'per_step', got {message_encoding!r}")
         codec = message_codec(predictor)  # sender side of the messages, if any
         if message_policy == "hold" and codec is None:
             raise ValueError(f"message_policy='hold' decodes the messages, but {type(predictor).__name__} has no "
@@ -200,6 +208,7 @@ class ClosedLoopPredictor(Predictor):
         self.features = features or FeatureConfig()
         self.fresh_age, self.max_message_age = fresh_age, max_message_age
         self.bits, self.z_limit, self.message_policy = bits, float(z_limit), message_policy
+        self.message_encoding = message_encoding
         self._codec = codec
         self._has_prior = isinstance(predictor, FusedPredictor)  # falls back on its sensing prior
         self._sent = None if codec is None else SentMessages(codec, max(SENT_STEPS, max_message_age), bits, z_limit)
@@ -266,12 +275,28 @@ class ClosedLoopPredictor(Predictor):
         """``("message","z"|"origin"|"age"|"valid")`` of the samples (the ``z`` each sender sent)."""
         s, i, slot, j = rows
         age = td[keys.MSG_AGE][s, i, slot]
-        z, origin, found = self._sent.lookup(s, i, j, age)
+        if self.message_encoding == "per_step":
+            z, origin, found = self._encode_received(td, rows, age)
+        else:
+            z, origin, found = self._sent.lookup(s, i, j, age)
         valid = td[keys.MSG_VALID][s, i, slot] & found & (age <= self.message_age_limit())
         samples.set(keys.MSG_Z, z)
         samples.set(keys.MSG_ORIGIN, origin)
         samples.set(keys.MSG_AGE, age)
         samples.set(keys.MSG_VALID, valid)
+
+    def _encode_received(self, td: TensorDictBase, rows: tuple[torch.Tensor, ...], age: torch.Tensor
+                         ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``message_encoding="per_step"``: the delivered plan encoded now for this receiver, relative to the
+        sender's own estimate at the window row ``k - age`` (clamped to the window)."""
+        s, _i, slot, j = rows
+        H, N = self.features.history, td[keys.AGENT_MASK].shape[1]
+        plan = td[keys.MSG_RECEIVED][s, _i, slot].to(torch.float32)  # U_j^{k-age}, world
+        origin = self._window.get(keys.AGENT_POS_MEASURED)[s * N + j, (H - age).clamp(0, H), j]
+        message = TensorDict({keys.SENDER_PLAN: (plan - origin[:, None]) / keys.S_P}, batch_size=[s.numel()])
+        self._codec.encode(message)
+        z = quantize(message.get(keys.MSG_Z).to(torch.float32), self.bits, self.z_limit)
+        return z, origin, torch.ones_like(s, dtype=torch.bool)
 
     # --- forward ---------------------------------------------------------------------------------
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:

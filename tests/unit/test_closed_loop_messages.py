@@ -125,7 +125,7 @@ def test_the_features_use_the_observers_history():
             td.set(keys.AGENT_POS_OBSERVED, seen)
             wrapper(td)
     call = spy.calls[-1]
-    s, _k, i, j = call[keys.SAMPLE_INDEX].unbind(-1)
+    _s, _k, i, j = call[keys.SAMPLE_INDEX].unbind(-1)
     hist = call[keys.TARGET_POS_HIST] * keys.S_P  # [B,H+1,3] relative to i's sensing of j now
     step_x = (hist[:, -1, 0] - hist[:, -2, 0])  # the last step's motion as i saw it
     expected = torch.where(i == j, 0.0, 0.01 * i.to(torch.float32))
@@ -267,7 +267,8 @@ def test_closed_loop_eval_checks_and_tags_the_message_options():
     cell = ClosedLoopEval(row="VAE hold", predictor=vae, bits=4, z_limit=3, message_policy="hold")
     wrapped = cell.build_predictor()
     assert (wrapped.bits, wrapped.z_limit, wrapped.message_policy) == (4, 3.0, "hold")
-    assert cell.message_tags() == {"message_policy": "hold", "bits": "4", "z_limit": "3.0", "message_numbers": "6"}
+    assert cell.message_tags() == {"message_policy": "hold", "message_encoding": "once", "bits": "4",
+                                   "z_limit": "3.0", "message_numbers": "6"}
     for bad, match in (({"bits": 0}, "model.bits"), ({"bits": 2.5}, "model.bits"), ({"z_limit": -1}, "z_limit"),
                        ({"message_policy": "last"}, "message_policy")):
         with pytest.raises(ConfigError, match=match):
@@ -276,3 +277,22 @@ def test_closed_loop_eval_checks_and_tags_the_message_options():
         ClosedLoopEval(row="x", predictor={"class_path": "Oracle"}, message_policy="hold").build_predictor()
     oracle = ClosedLoopEval(row="DMPC", predictor={"class_path": "Oracle"})
     assert oracle.message_tags()["message_numbers"] == "" and oracle.message_tags()["bits"] == "32"
+
+
+def test_per_step_encoding_resamples_a_stale_message_as_before():
+    """The earlier behaviour, kept as ``message_encoding="per_step"``: the delivered plan re-encoded at
+    every step, a fresh sample of ``z`` each time, from the sender's own estimate."""
+    torch.manual_seed(0)
+    vae = VAE(latent_dim=6, message_source="received").eval()
+    spy = Spy(vae)
+    wrapper = ClosedLoopPredictor(vae, FEATURES, message_encoding="per_step")
+    obs = tiny_env().reset()
+    with torch.no_grad():
+        for td in _steps(obs, [1, 2]):
+            wrapper(td)
+    first, second = spy.calls
+    assert second[keys.MSG_VALID].all()
+    assert torch.equal(first[keys.MSG_ORIGIN], second[keys.MSG_ORIGIN])
+    assert not torch.allclose(first[keys.MSG_Z], second[keys.MSG_Z])
+    with pytest.raises(ValueError, match="message_encoding"):
+        ClosedLoopPredictor(vae, FEATURES, message_encoding="twice")
