@@ -36,6 +36,7 @@ from torch.utils.data import DataLoader
 
 from swarmcast.core import keys
 from swarmcast.core.config import ConfigError, config_hash, from_mapping, to_mapping
+from swarmcast.core.contracts import message_codec
 from swarmcast.core.files import atomic_write_text, set_aside
 from swarmcast.core.fingerprint import code_fingerprint
 from swarmcast.core.output import HookBar, is_verbose
@@ -43,7 +44,7 @@ from swarmcast.core.recipes import load_recipe
 from swarmcast.core.registry import check_spec, instantiate
 from swarmcast.core.tracking import git_sha, logger_figure, tag_logger
 from swarmcast.data.features import FeatureConfig
-from swarmcast.data.manifest import DatasetError, read_manifest
+from swarmcast.data.manifest import DatasetError, check_delivery, read_manifest
 from swarmcast.data.simulate_config import SimulateConfig
 from swarmcast.eval.episodes import episode_done, jsonable, load_records, read_json_file, write_episode
 from swarmcast.eval.summary import figures, format_summary, summarise_records
@@ -240,12 +241,22 @@ class ClosedLoopEval(L.LightningModule):
         """The cell's channel specs (default: the dataset's channel), each checked against the plugin
         (:func:`swarmcast.core.registry.check_spec`; a spec without class_path takes the ``channel`` role)."""
 
-        specs = self.hparams.channels or [to_mapping(cfg.channel)]
+        specs = copy.deepcopy(self.hparams.channels or [to_mapping(cfg.channel)])
+        if self.hparams.bits is not None and self._sends_plans():
+            for spec in specs:  # a plan message is quantized by its channel (a codec's latent by the wrapper)
+                args = spec.setdefault("init_args", {}) if isinstance(spec, dict) else {}
+                if isinstance(args, dict):
+                    args.setdefault("bits", self.hparams.bits)
         for n, spec in enumerate(specs):
             if not isinstance(spec, dict):
                 raise ConfigError(f"model.channels[{n}] must be {{class_path: Name, init_args: {{...}}}}, got {spec!r}")
             check_spec(spec, "channels", role="channel", where=f"model.channels[{n}]")
         return specs
+    def _sends_plans(self) -> bool:
+        """Whether the messages of this cell are raw plans (a predictor without a message codec)."""
+        predictor = self.build_predictor()
+        return message_codec(getattr(predictor, "predictor", predictor)) is None
+
     def sigma(self, cfg) -> float:
         return cfg.sensing.sigma if self.hparams.noise is None else float(self.hparams.noise)
 
@@ -267,6 +278,8 @@ class ClosedLoopEval(L.LightningModule):
         expected = self.dataset_regime(cfg)
         transforms = build_transforms(self.sigma(cfg), cfg.sensing.component(), self.channel_specs(cfg), expected)
         for n, channel in enumerate(transforms[1:]):
+            if hasattr(channel, "delivery"):
+                check_delivery(self._dm.manifest, self._dm.dataset, type(channel).__name__, channel.delivery)
             mine = regime(channel)
             for name, value in (mine or {}).items():
                 if name in expected and value != expected[name] and not (
