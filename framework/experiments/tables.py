@@ -82,6 +82,12 @@ def latest_records(runs_dir: str | Path, preset: str | None, sweep: str) -> dict
     return latest
 
 
+def other_sweeps(runs_dir: str | Path, preset: str | None) -> list[str]:
+    """Names of the finished sweeps of ``preset`` in the record index, in first-finished order."""
+    return list(dict.fromkeys(r["sweep"] for r in load_records(runs_dir)
+                              if "sweep" in r and (preset is None or r.get("preset") == preset)))
+
+
 def collect(runs_dir: str | Path, preset: str | None, sweep: str) -> dict[str, list[dict[str, float]]]:
     """``{cell label: [metrics of each training seed's latest run]}`` in cell order (empty if never run),
     from the sweep records (whichever tracker logged the runs; only finished sweeps have a record)."""
@@ -521,7 +527,8 @@ def build_tables(runs_dir: str | Path, preset: str, out_dir: str | Path | None =
                  fmt: Format = "markdown", only: tuple[str, ...] | None = None) -> str:
     """All tables of the sweeps found for ``preset`` (or of the sweeps ``only``); also written to
     ``out_dir/tables.{md,tex}``."""
-    found = {sweep: collect(runs_dir, preset, sweep) for sweep in SWEEPS if only is None or sweep in only}
+    names = [*SWEEPS, *(name for name in other_sweeps(runs_dir, preset) if name not in SWEEPS)]
+    found = {sweep: collect(runs_dir, preset, sweep) for sweep in names if only is None or sweep in only}
     infos = {sweep: collect_cells(runs_dir, preset, sweep) for sweep, cells in found.items() if cells}
     table1 = found["table1"] if "table1" in found else collect(runs_dir, preset, "table1")
     oracle = table1.get(reference_cell(table1) or "", None)
@@ -530,6 +537,9 @@ def build_tables(runs_dir: str | Path, preset: str, out_dir: str | Path | None =
         if not cells:
             continue
         for kind in ("markdown", "latex"):
+            if sweep not in SWEEPS:  # a sweep of our own (e.g. the benchmark's axes): no paper table
+                parts[kind].append(custom_table(sweep, cells, kind, infos[sweep]))
+                continue
             parts[kind].append(cost_table(sweep, cells, kind, oracle, infos[sweep]))
             if sweep == "table1":
                 parts[kind].append(accounting_table(cells, kind))

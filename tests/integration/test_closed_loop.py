@@ -277,11 +277,13 @@ def test_sweep_recipe_parses_and_names_existing_recipes_and_channel_arguments(pa
     from swarmcast.core.registry import check_init_args, resolve_class_path
     from swarmcast.eval.task import ClosedLoopEval
     from swarmcast.experiments.paper import SWEEPS
+    from swarmcast.experiments.reproduce import sweep_order
     from swarmcast.experiments.sweeps import cell_args, load_sweep
     from swarmcast.sim.comm import MessageChannel
 
     cfg = load_sweep(path)
-    assert cfg.sweep in SWEEPS and cfg.preset == path.parts[-3]
+    assert cfg.preset == path.parts[-3]
+    assert cfg.sweep in (SWEEPS if cfg.preset != "benchmark" else sweep_order("benchmark"))
     for cell in cfg.cells:
         args = cell_args(cfg, cell)
         ClosedLoopEval(**args)  # the arguments exist and exactly one predictor source is given

@@ -161,8 +161,7 @@ def _fusion() -> BayesFusion:
 @pytest.mark.parametrize("age_aware", [False, True])
 def test_an_age_aware_fusion_gets_messages_older_than_fresh_age(age_aware):
     fusion = _fusion()
-    if age_aware:
-        fusion.age_aware = True
+    fusion.age_aware = age_aware  # BayesFusion's default policy (covariance) is age-aware; cutoff is not
     spy = Spy(fusion, "forward")
     wrapper = ClosedLoopPredictor(fusion, FEATURES, fresh_age=1, max_message_age=8)
     with torch.no_grad():
