@@ -51,6 +51,8 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--devices", type=int, help="ranks to shard scenarios over (Lightning devices)")
     sweep.add_argument("--strategy", help="Lightning strategy, e.g. ddp")
     sweep.add_argument("--runs", help="runs folder holding mlflow.db (default: runs)")
+    sweep.add_argument("--rows", help="comma-separated grid rows to fly (e.g. the control row, which needs no "
+                       "training); default: every row")
     _common(sweep)
     tables = sub.add_parser("tables", help="rebuild the paper's tables from the MLflow runs of the sweeps")
     tables.add_argument("--preset", help="preset whose sweeps to tabulate (tiny, small, paper, small-compact; "
@@ -172,7 +174,7 @@ def format_simulate_summary(result) -> str:
 def _sweep(args: argparse.Namespace) -> int:
     from swarmcast.experiments.sweeps import load_sweep, run_sweep
 
-    cfg = load_sweep(args.config)
+    cfg = load_sweep(args.config, [r.strip() for r in args.rows.split(",")] if args.rows else None)
     cfg.devices = args.devices or cfg.devices
     cfg.strategy = args.strategy or cfg.strategy
     cfg.runs_dir = args.runs or cfg.runs_dir

@@ -83,6 +83,7 @@ class SweepConfig:
     points: list[dict[str, Any]] = dataclasses.field(default_factory=list)
     axis: str = ""  # the grid's axis (rate, loss, burst, delay, bits), tagged on its cells
     control: str | None = None  # the grid row every other row is paired with, point by point
+    only_rows: list[str] | None = None  # fly only these grid rows (e.g. the control row, before any training)
 
     def __post_init__(self) -> None:
         if self.rows or self.points:
@@ -92,6 +93,10 @@ class SweepConfig:
         if bool(self.rows) != bool(self.points):
             raise ValueError(f"sweep {self.sweep}: a grid needs both rows and points (got {len(self.rows)} rows, "
                              f"{len(self.points)} points)")
+        unknown = sorted(set(self.only_rows or []) - {str(r.get("label")) for r in self.rows})
+        if unknown:
+            raise ValueError(f"sweep {self.sweep}: rows {unknown} are not rows of its grid "
+                             f"{[r.get('label') for r in self.rows]}")
         if self.control is not None and self.control not in [str(r.get("label")) for r in self.rows]:
             raise ValueError(f"sweep {self.sweep}: control {self.control!r} is not the label of one of its rows "
                              f"{[r.get('label') for r in self.rows]}")
@@ -142,6 +147,8 @@ def grid_cells(cfg: SweepConfig) -> list[dict[str, Any]]:
             r_label = str(row.get("label", ""))
             if "only_points" in row and p_label not in [str(x) for x in row["only_points"]]:
                 continue
+            if cfg.only_rows is not None and r_label not in cfg.only_rows:
+                continue
             r_body = {k: v for k, v in row.items() if k not in ("label", "control", "only_points")}
             cell = deep_merge(p_body, r_body)
             tags = {**(p_body.get("tags") or {}), **(r_body.get("tags") or {}), "row": r_label, "point": p_label,
@@ -160,9 +167,12 @@ def grid_cells(cfg: SweepConfig) -> list[dict[str, Any]]:
     return cells
 
 
-def load_sweep(path: str | Path) -> SweepConfig:
-    """The sweep recipe at ``path``; every problem is a :class:`ConfigError` naming the file."""
+def load_sweep(path: str | Path, only_rows: list[str] | None = None) -> SweepConfig:
+    """The sweep recipe at ``path`` (``only_rows``: fly only these grid rows); every problem is a
+    :class:`ConfigError` naming the file."""
     recipe = load_recipe(path)
+    if only_rows is not None:
+        recipe["only_rows"] = list(only_rows)
     try:
         cfg = from_mapping(SweepConfig, recipe)
         cfg.validate()

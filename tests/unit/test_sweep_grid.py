@@ -71,3 +71,11 @@ def test_stratified_sizes_hold_each_size_equally_often():
 def test_an_unknown_size_draw_is_refused_naming_the_field():
     with pytest.raises(ValueError, match=r"ScenarioConfig\.n_agents_draw: must be uniform or stratified"):
         ScenarioConfig(n_agents_draw="sorted").validate()
+
+
+def test_only_rows_flies_the_named_rows_and_refuses_unknown_ones(tmp_path):
+    path = ROOT / "recipes" / "benchmark" / "sweeps" / "rate.yaml"
+    cfg = load_sweep(path, ["Oracle (stale)"])
+    assert {c["tags"]["row"] for c in cfg.cells} == {"Oracle (stale)"} and len(cfg.cells) == len(cfg.points)
+    with pytest.raises(ConfigError, match=r"rows \['Nope'\] are not rows of its grid"):
+        load_sweep(path, ["Nope"])
