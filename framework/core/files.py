@@ -64,11 +64,16 @@ def atomic_save_figure(figure: Any, path: str | Path, **savefig_kwargs: Any) -> 
     return Path(path)
 
 
-def atomic_torch_save(obj: Any, path: str | Path) -> Path:
-    """``torch.save(obj, path)`` atomically; returns ``path``."""
+def atomic_torch_save(obj: Any, path: str | Path, durable: bool = False) -> Path:
+    """``torch.save(obj, path)`` atomically; returns ``path``. ``durable``: the new bytes are flushed
+    to disk (``fsync``) before the rename, so a full disk fails the write instead of the rename
+    and a crash right after it cannot leave an empty file under the old name (checkpoints)."""
 
-    with atomic_target(path) as tmp:
-        torch.save(obj, tmp)
+    with atomic_target(path) as tmp, open(tmp, "wb") as handle:
+        torch.save(obj, handle)
+        if durable:
+            handle.flush()
+            os.fsync(handle.fileno())
     return Path(path)
 
 

@@ -7,6 +7,13 @@ the same experiment collide on its name. :func:`prepare_store` does both steps u
 ``flock`` on ``<store>.lock`` next to the database, so any number of ``fit``/``sweep``/``simulate``
 processes may start together on one ``runs/`` folder.
 
+Several processes write one sqlite file, so a write can meet ``database is locked``. The store is
+switched to write-ahead logging (readers never block a writer, and a reader an interrupted process
+left open cannot hold a writer off), every connection waits up to :data:`BUSY_TIMEOUT_S` for the
+lock, and the run lifecycle writes (create, tag, terminate, reopen, log) go through
+:class:`StoreClient`, which retries a locked write with backoff (:func:`retry_locked`) instead of
+failing the command.
+
 A run killed with SIGKILL (or by the OOM killer) cannot mark itself; every run we open carries the
 host and process id (:func:`process_tags`), and opening a run in an experiment marks that
 experiment's ``RUNNING`` runs of this host whose process is gone as ``KILLED``
@@ -26,17 +33,129 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
+import logging
 import os
+import random
 import socket
-from collections.abc import Iterator
+import sqlite3
+import time
+from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import mlflow
+import sqlalchemy
 
 HOST_TAG = "swarmcast.host"
 PID_TAG = "swarmcast.pid"
+BUSY_TIMEOUT_S = 60.0  # how long one sqlite statement waits for another process's lock
+RETRY_BUDGET_S = 30.0  # how long a locked lifecycle write is retried, with backoff, before it fails
+LOCKED = ("database is locked", "database table is locked")
 _READY: set[str] = set()  # stores whose schema this process has already checked
+T = TypeVar("T")
+
+
+def is_locked(error: BaseException | None) -> bool:
+    """Whether ``error`` (or any error it was raised from) is sqlite's ``database is locked``.
+
+    >>> is_locked(RuntimeError("x")), is_locked(sqlite3.OperationalError("database is locked"))
+    (False, True)
+    """
+    seen: set[int] = set()
+    while error is not None and id(error) not in seen:
+        seen.add(id(error))
+        if any(text in str(error) for text in LOCKED):
+            return True
+        error = error.__cause__ or error.__context__
+    return False
+
+
+def retry_locked(write: Callable[..., T], *args: Any, budget_s: float = RETRY_BUDGET_S, **kwargs: Any) -> T:
+    """``write(*args, **kwargs)``, retried while the store is locked by another process (exponential
+    backoff with jitter from 50 ms to 2 s, for at most ``budget_s``); any other error, or a lock
+    that outlasts the budget, is raised.
+
+    >>> calls = []
+    >>> def flaky():
+    ...     calls.append(1)
+    ...     if len(calls) < 3:
+    ...         raise sqlite3.OperationalError("database is locked")
+    ...     return "written"
+    >>> retry_locked(flaky), len(calls)
+    ('written', 3)
+    """
+    deadline = time.monotonic() + budget_s
+    delay = 0.05
+    while True:
+        try:
+            return write(*args, **kwargs)
+        except Exception as error:
+            if not is_locked(error) or time.monotonic() + delay > deadline:
+                raise
+        time.sleep(delay * random.uniform(0.5, 1.5))
+        delay = min(2.0, delay * 2)
+
+
+class StoreClient(mlflow.tracking.MlflowClient):
+    """An ``MlflowClient`` whose run lifecycle writes survive a store locked by another process
+    (:func:`retry_locked`): every run we open, tag, close or log goes through one."""
+
+    def create_experiment(self, *args: Any, **kwargs: Any) -> Any:
+        return retry_locked(super().create_experiment, *args, **kwargs)
+
+    def create_run(self, *args: Any, **kwargs: Any) -> Any:
+        return retry_locked(super().create_run, *args, **kwargs)
+
+    def get_run(self, *args: Any, **kwargs: Any) -> Any:
+        return retry_locked(super().get_run, *args, **kwargs)
+
+    def set_tag(self, *args: Any, **kwargs: Any) -> Any:
+        return retry_locked(super().set_tag, *args, **kwargs)
+
+    def set_terminated(self, *args: Any, **kwargs: Any) -> Any:
+        return retry_locked(super().set_terminated, *args, **kwargs)
+
+    def update_run(self, *args: Any, **kwargs: Any) -> Any:
+        return retry_locked(super().update_run, *args, **kwargs)
+
+    def log_batch(self, *args: Any, **kwargs: Any) -> Any:
+        return retry_locked(super().log_batch, *args, **kwargs)
+
+    def log_param(self, *args: Any, **kwargs: Any) -> Any:
+        return retry_locked(super().log_param, *args, **kwargs)
+
+
+class _RetriedLockFilter(logging.Filter):
+    """MLflow logs every sqlite error with its traceback before raising it; a locked write is retried
+    here (and reported by its caller if it still fails), so its traceback is noise on stderr."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not (is_locked(record.exc_info[1] if record.exc_info else None) or
+                    any(text in record.getMessage() for text in LOCKED))
+
+
+def _on_connect(dbapi_connection: Any, connection_record: Any) -> None:
+    if isinstance(dbapi_connection, sqlite3.Connection):
+        dbapi_connection.execute(f"PRAGMA busy_timeout = {int(BUSY_TIMEOUT_S * 1000)}")
+
+
+def configure_sqlite() -> None:
+    """Once per process: every new sqlite connection of any SQLAlchemy engine (MLflow's) waits up to
+    :data:`BUSY_TIMEOUT_S` for a lock (MLflow's sessions then set their own 20 s, on top of which
+    :class:`StoreClient` retries), and MLflow's tracebacks of locked writes are silenced."""
+    if sqlalchemy.event.contains(sqlalchemy.pool.Pool, "connect", _on_connect):
+        return
+    sqlalchemy.event.listen(sqlalchemy.pool.Pool, "connect", _on_connect)
+    logging.getLogger("mlflow.store.db.utils").addFilter(_RetriedLockFilter())
+
+
+def _use_wal(path: Path) -> None:
+    """Switch the database to write-ahead logging (persistent in the file; a no-op once done)."""
+    try:
+        with contextlib.closing(sqlite3.connect(path, timeout=BUSY_TIMEOUT_S)) as connection:
+            connection.execute("PRAGMA journal_mode=WAL")
+    except sqlite3.OperationalError:
+        return  # a file system without shared memory (network mounts): keep the rollback journal
 
 
 def sqlite_path(uri: str) -> Path | None:
@@ -70,11 +189,15 @@ def prepare_store(uri: str, experiment: str | None = None, artifact_location: st
     """Create the store's schema (once per process) and ``experiment`` if missing, under the store
     lock; returns the experiment id (``None`` without ``experiment``)."""
 
+    configure_sqlite()
     if uri in _READY and experiment is None:
         return None
     with store_lock(uri):
-        client = mlflow.tracking.MlflowClient(uri)  # opening the store creates or migrates its schema
+        client = StoreClient(uri)  # opening the store creates or migrates its schema
         client.search_experiments(max_results=1)
+        path = sqlite_path(uri)
+        if uri not in _READY and path is not None:
+            _use_wal(path)
         _READY.add(uri)
         if experiment is None:
             return None
@@ -98,7 +221,7 @@ def reap_orphans(uri: str, experiment_id: str, keep: str | None = None) -> list[
     """Mark as ``KILLED`` the ``RUNNING`` runs of ``experiment_id`` opened on this host by a process
     that no longer exists (all but ``keep``); returns their run ids."""
 
-    client = mlflow.tracking.MlflowClient(uri)
+    client = StoreClient(uri)
     host = socket.gethostname()
     reaped = []
     runs: list[Any] = client.search_runs([experiment_id], filter_string="attributes.status = 'RUNNING'",
@@ -108,6 +231,9 @@ def reap_orphans(uri: str, experiment_id: str, keep: str | None = None) -> list[
         pid = tags.get(PID_TAG, "")
         if run.info.run_id == keep or tags.get(HOST_TAG) != host or not pid.isdigit() or _alive(int(pid)):
             continue
-        client.set_terminated(run.info.run_id, "KILLED")
+        try:
+            client.set_terminated(run.info.run_id, "KILLED")
+        except mlflow.exceptions.MlflowException:
+            continue  # still locked, or just reaped by another process: the next run opened tries again
         reaped.append(run.info.run_id)
     return reaped

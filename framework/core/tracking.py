@@ -25,6 +25,7 @@ import json
 import os
 import shutil
 import subprocess
+import sys
 import time
 import urllib.error
 import urllib.request
@@ -33,15 +34,14 @@ from pathlib import Path
 from typing import Any, Literal
 
 import matplotlib.pyplot as plt
-import mlflow
-from lightning.pytorch.loggers import WandbLogger
+from lightning.pytorch.loggers import MLFlowLogger, WandbLogger
 from mlflow.entities import Metric
 
 from swarmcast.core.config import ConfigError
 from swarmcast.core.files import atomic_save_figure, atomic_write_text
 from swarmcast.core.registry import instantiate
 from swarmcast.core.signals import was_interrupted
-from swarmcast.core.store import prepare_store, process_tags, reap_orphans
+from swarmcast.core.store import StoreClient, prepare_store, process_tags, reap_orphans
 
 Backend = Literal["mlflow", "wandb"]
 RunStatus = Literal["FINISHED", "FAILED", "KILLED"]
@@ -49,6 +49,9 @@ TRACKERS: tuple[str, ...] = ("mlflow", "wandb")
 TRACKER_ENV = "SWARMCAST_TRACKER"
 WANDB_PROJECT = "swarmcast"
 TAGS_FILE = "swarmcast-tags.json"
+MLFLOW_LOGGER = "swarmcast.core.tracking.StoreMLFlowLogger"
+LIGHTNING_MLFLOW_LOGGERS = ("MLFlowLogger", "lightning.pytorch.loggers.MLFlowLogger",
+                            "lightning.pytorch.loggers.mlflow.MLFlowLogger", "pytorch_lightning.loggers.MLFlowLogger")
 
 
 def default_tracking_uri(runs_dir: str | Path = "runs") -> str:
@@ -150,7 +153,7 @@ class _MLflowRun(Run):
     def __init__(self, uri: str, runs_dir: Path, experiment: str, run_name: str | None, tags: dict[str, str]) -> None:
         artifacts = (runs_dir / "artifacts").as_uri() if uri.startswith("sqlite") else None
         exp_id = prepare_store(uri, experiment, artifacts)
-        self.client = mlflow.tracking.MlflowClient(uri)
+        self.client = StoreClient(uri)
         self.run_id = self.client.create_run(exp_id, tags={**{k: str(v) for k, v in tags.items()}, **process_tags()},
                                              run_name=run_name).info.run_id
         reap_orphans(uri, exp_id, keep=self.run_id)
@@ -249,9 +252,34 @@ def tracked_run(runs_dir: str | Path, experiment: str, run_name: str | None, tag
     try:
         yield run
     except BaseException as error:
-        run.finish("KILLED" if was_interrupted(error) else "FAILED")
+        with contextlib.suppress(Exception):  # the stop or the error goes on; the next process reaps the run
+            run.finish("KILLED" if was_interrupted(error) else "FAILED")
         raise
     run.finish()
+
+
+class StoreMLFlowLogger(MLFlowLogger):
+    """Lightning's ``MLFlowLogger`` on a :class:`swarmcast.core.store.StoreClient` (locked writes
+    retried), whose run ends ``KILLED`` when Lightning finalises it for a Ctrl-C or SIGTERM (not
+    ``FAILED``), and whose closing never raises while a stop or an error is unwinding."""
+
+    @property
+    def _mlflow_client(self) -> StoreClient:
+        return self._store_client
+
+    @_mlflow_client.setter
+    def _mlflow_client(self, client: Any) -> None:  # Lightning's __init__ sets its own client
+        self._store_client = client if isinstance(client, StoreClient) else StoreClient(self._tracking_uri)
+
+    def finalize(self, status: str = "success") -> None:
+        unwinding = sys.exc_info()[1]  # Lightning finalises inside its handler of the stop or error
+        if status == "failed" and unwinding is not None and was_interrupted(unwinding):
+            status = "KILLED"
+        try:
+            super().finalize(status)
+        except Exception:
+            if unwinding is None:
+                raise
 
 
 def logger_spec(runs_dir: str | Path, experiment: str, run_name: str | None = None,
@@ -269,7 +297,7 @@ def logger_spec(runs_dir: str | Path, experiment: str, run_name: str | None = No
             "artifact_location": (runs / "artifacts").as_uri(), "log_model": False}
     if run_name:
         args["run_name"] = run_name
-    return {"class_path": "lightning.pytorch.loggers.MLFlowLogger", "init_args": args}
+    return {"class_path": MLFLOW_LOGGER, "init_args": args}
 
 
 def lightning_logger(runs_dir: str | Path, experiment: str, run_name: str, tags: dict[str, str], *,

@@ -42,6 +42,7 @@ from swarmcast.core.files import atomic_write_text
 from swarmcast.core.fingerprint import code_fingerprint
 from swarmcast.core.output import is_verbose, quiet_libraries
 from swarmcast.core.recipes import deep_merge, load_recipe
+from swarmcast.core.signals import lightning_interrupted
 from swarmcast.core.tracking import (
     git_commit,
     git_sha,
@@ -210,7 +211,12 @@ def run_sweep(cfg: SweepConfig, show_progress: bool = True) -> list[dict[str, An
             trainer = L.Trainer(accelerator="cpu", devices=devices, strategy=strategy, logger=logger,
                                 enable_checkpointing=False, enable_model_summary=False,
                                 enable_progress_bar=show_progress and is_verbose())
-            trainer.test(module, datamodule=datamodule, verbose=False)
+            try:
+                trainer.test(module, datamodule=datamodule, verbose=False)
+            except SystemExit:  # Lightning ends a Ctrl-C with exit 1: the sweep ends it like every command
+                if lightning_interrupted(trainer):
+                    raise KeyboardInterrupt from None
+                raise
             if hasattr(logger, "experiment") and hasattr(logger.experiment, "finish"):
                 logger.experiment.finish()  # W&B: close the cell's run before the next one opens
             # Read back from disk: under a spawning strategy the ranks ran in child processes.

@@ -27,11 +27,19 @@ from swarmcast.core.lightning_cli import SwarmcastLightningCLI, default_logger, 
 from swarmcast.core.lightning_cli import config_get as _get
 from swarmcast.core.output import is_verbose
 from swarmcast.core.registry import plugin_versions
-from swarmcast.core.store import process_tags
-from swarmcast.core.tracking import git_sha, logger_text, prepare_logger_store, tag_logger
+from swarmcast.core.store import StoreClient, process_tags
+from swarmcast.core.tracking import (
+    LIGHTNING_MLFLOW_LOGGERS,
+    MLFLOW_LOGGER,
+    git_sha,
+    logger_text,
+    prepare_logger_store,
+    tag_logger,
+)
 from swarmcast.data.datamodule import PredictionDataModule
 from swarmcast.data.manifest import DatasetError
 from swarmcast.predictors.weights import RUN_ID_TAG, TRAINED_IN_TAG, CheckpointError, load_checkpoint
+from swarmcast.train.checkpoint_io import use_atomic_checkpoints
 from swarmcast.train.progress import StageProgress
 from swarmcast.train.task import PredictionTask
 
@@ -115,7 +123,7 @@ class SwarmcastCLI(SwarmcastLightningCLI):
 
     def instantiate_trainer(self, **kwargs: Any):
         self._refuse_untrained()  # the model just built, before the trainer exists
-        trainer = super().instantiate_trainer(**kwargs)
+        trainer = use_atomic_checkpoints(super().instantiate_trainer(**kwargs))  # best.ckpt replaced whole
         sub = self.config.get(self.subcommand, self.config) if self.subcommand else self.config
         seed = sub.get("seed_everything") if hasattr(sub, "get") else None
         trainer.callbacks.append(RunTags(self.recipe or "", seed if isinstance(seed, int) else None))
@@ -167,6 +175,8 @@ class SwarmcastCLI(SwarmcastLightningCLI):
         logger = _get(_get(sub, "trainer"), "logger")
         if "MLFlowLogger" not in str(_get(logger, "class_path") or ""):
             return
+        if str(_get(logger, "class_path")) in LIGHTNING_MLFLOW_LOGGERS:  # a recipe naming Lightning's own
+            logger["class_path"] = MLFLOW_LOGGER  # same arguments; locked writes retried, a stop ends KILLED
 
         init_args = _get(logger, "init_args")
         if init_args is not None:
@@ -198,7 +208,7 @@ def _reopen_run(uri: str | None, run_id: str) -> None:
         return
 
 
-    client = mlflow.tracking.MlflowClient(str(uri))
+    client = StoreClient(str(uri))
     try:
         client.update_run(run_id, status="RUNNING")
         for key, value in process_tags().items():  # this process owns it now (see reap_orphans)
