@@ -20,6 +20,7 @@ from __future__ import annotations
 import contextlib
 import datetime as dt
 import hashlib
+import io
 import os
 from collections.abc import Iterator
 from pathlib import Path
@@ -69,11 +70,16 @@ def atomic_torch_save(obj: Any, path: str | Path, durable: bool = False) -> Path
     to disk (``fsync``) before the rename, so a full disk fails the write instead of the rename
     and a crash right after it cannot leave an empty file under the old name (checkpoints)."""
 
+    if not durable:
+        with atomic_target(path) as tmp:
+            torch.save(obj, tmp)
+        return Path(path)
+    buffer = io.BytesIO()  # serialised first: a full disk is then the OSError (ENOSPC) of a plain write
+    torch.save(obj, buffer)
     with atomic_target(path) as tmp, open(tmp, "wb") as handle:
-        torch.save(obj, handle)
-        if durable:
-            handle.flush()
-            os.fsync(handle.fileno())
+        handle.write(buffer.getbuffer())
+        handle.flush()
+        os.fsync(handle.fileno())
     return Path(path)
 
 

@@ -49,7 +49,7 @@ import sqlalchemy
 HOST_TAG = "swarmcast.host"
 PID_TAG = "swarmcast.pid"
 BUSY_TIMEOUT_S = 60.0  # how long one sqlite statement waits for another process's lock
-RETRY_BUDGET_S = 30.0  # how long a locked lifecycle write is retried, with backoff, before it fails
+RETRY_ENV = "SWARMCAST_STORE_RETRY_S"  # how long a locked lifecycle write is retried (default 30 s)
 LOCKED = ("database is locked", "database table is locked")
 _READY: set[str] = set()  # stores whose schema this process has already checked
 T = TypeVar("T")
@@ -70,10 +70,18 @@ def is_locked(error: BaseException | None) -> bool:
     return False
 
 
-def retry_locked(write: Callable[..., T], *args: Any, budget_s: float = RETRY_BUDGET_S, **kwargs: Any) -> T:
+def retry_budget() -> float:
+    """Seconds a locked lifecycle write is retried: ``SWARMCAST_STORE_RETRY_S``, else 30."""
+    try:
+        return max(0.0, float(os.environ.get(RETRY_ENV, "30")))
+    except ValueError:
+        return 30.0
+
+
+def retry_locked(write: Callable[..., T], *args: Any, budget_s: float | None = None, **kwargs: Any) -> T:
     """``write(*args, **kwargs)``, retried while the store is locked by another process (exponential
-    backoff with jitter from 50 ms to 2 s, for at most ``budget_s``); any other error, or a lock
-    that outlasts the budget, is raised.
+    backoff with jitter from 50 ms to 2 s, for at most ``budget_s``, default :func:`retry_budget`);
+    any other error, or a lock that outlasts the budget, is raised.
 
     >>> calls = []
     >>> def flaky():
@@ -84,7 +92,7 @@ def retry_locked(write: Callable[..., T], *args: Any, budget_s: float = RETRY_BU
     >>> retry_locked(flaky), len(calls)
     ('written', 3)
     """
-    deadline = time.monotonic() + budget_s
+    deadline = time.monotonic() + (retry_budget() if budget_s is None else budget_s)
     delay = 0.05
     while True:
         try:
