@@ -59,7 +59,8 @@ def _writer(root: Path, name: str, seconds: float, mode: str = "write", **env: s
         atomic_write_text(script, WRITER)
     return subprocess.Popen([sys.executable, str(script), name, str(seconds), mode], cwd=root, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True,
-                            env={**os.environ, "PYTHONUNBUFFERED": "1", "OMP_NUM_THREADS": "1", **env})
+                            env={**os.environ, "PYTHONUNBUFFERED": "1", "OMP_NUM_THREADS": "1",
+                                 "MLFLOW_LOGGING_LEVEL": "WARNING", **env})
 
 
 def _wait_open(proc: subprocess.Popen) -> None:
