@@ -19,13 +19,14 @@ from swarmcast.core.files import atomic_write_text
 WRITER = textwrap.dedent("""
     import sys, time
     from swarmcast.core.signals import Terminated, terminate_as_exception
+    from swarmcast.core.store import process_tags
     from swarmcast.core.tracking import StoreMLFlowLogger, default_tracking_uri, prepare_logger_store, tracked_run
     terminate_as_exception()
     name, seconds, mode = sys.argv[1], float(sys.argv[2]), sys.argv[3]
     try:
         with tracked_run("runs", "stress", name, {"name": name}) as run:
             args = {"experiment_name": "stress", "tracking_uri": default_tracking_uri("runs"),
-                    "run_name": name + "/logger"}
+                    "run_name": name + "/logger", "tags": process_tags()}  # as fit and sweep cells tag theirs
             prepare_logger_store(args)
             logger = StoreMLFlowLogger(**args)
             logger.log_hyperparams({"name": name})
