@@ -69,6 +69,7 @@ def scenario_dataset(root, test_seeds: tuple[int, ...] = (100000,), max_agents: 
 
     from swarmcast.core.config import to_mapping
     from swarmcast.data.manifest import FORMAT_NAME, FORMAT_VERSION
+    from swarmcast.data.simulate import channel_regime
     from swarmcast.data.simulate_config import SimulateConfig
     from swarmcast.sim.scenario import ScenarioConfig
 
@@ -78,7 +79,8 @@ def scenario_dataset(root, test_seeds: tuple[int, ...] = (100000,), max_agents: 
     folder.mkdir(parents=True, exist_ok=True)
     manifest = {"format": FORMAT_NAME, "format_version": FORMAT_VERSION, "status": "complete",
                 "config": to_mapping(cfg), "config_hash": cfg.dataset_hash(),
-                "seeds": {"train": [], "test": list(test_seeds)}, "shards": {"train": 0, "test": 0}}
+                "seeds": {"train": [], "test": list(test_seeds)}, "shards": {"train": 0, "test": 0},
+                "regime": channel_regime(cfg)}
     (folder / "manifest.json").write_text(json.dumps(manifest))
     return folder
 

@@ -4,9 +4,11 @@ Caches that skip work (a trained row's ``recipe.json`` stamp, a closed-loop cell
 :func:`code_fingerprint`, so a result computed by other code is recomputed instead of silently
 reused. The digest covers:
 
-- every ``*.py`` file of the ``swarmcast`` and ``swarmcast_plugins`` packages: its path and its
-  syntax tree without docstrings (so editing a comment, a docstring or a docstring example does not
-  invalidate results; any change to what runs does),
+- every ``*.py`` file of the ``swarmcast`` and ``swarmcast_plugins`` packages but those that cannot
+  change a result (:data:`NOT_RESULT_CODE`: command line, tracking store, stop handling, output,
+  checkpoint writing, table formatting): its path and its syntax tree without docstrings (so editing
+  a comment, a docstring or a docstring example does not invalidate results; any change to what
+  computes them does),
 - ``dist==version`` of every distribution that registers a plugin (third-party code changes are
   seen through its version), and the versions of torch, tensordict and torchrl.
 
@@ -34,6 +36,14 @@ from swarmcast.core.registry import plugin_versions
 
 #: Packages whose source files are hashed byte for byte.
 SOURCE_PACKAGES = ("swarmcast", "swarmcast_plugins")
+#: Modules that cannot change a number they do not print: the command line, the tracking store and
+#: its retries, stop handling, console output, checkpoint file writing and the table/frontier
+#: formatting (a table is rebuilt from stored records on every call). Editing them keeps every cached
+#: dataset, trained row and closed-loop cell valid. Paths relative to their package.
+NOT_RESULT_CODE = ("swarmcast/cli/", "swarmcast/core/store.py", "swarmcast/core/tracking.py",
+                   "swarmcast/core/signals.py", "swarmcast/core/output.py", "swarmcast/train/checkpoint_io.py",
+                   "swarmcast/experiments/tables.py", "swarmcast/experiments/frontier.py",
+                   "swarmcast/experiments/stats.py", "swarmcast/experiments/claims.py")
 #: Libraries whose version is part of the digest (numbers may change with them).
 LIBRARIES = ("torch", "tensordict", "torchrl")
 
@@ -46,7 +56,10 @@ def code_fingerprint() -> str:
     for package in SOURCE_PACKAGES:
         root = Path(import_module(package).__file__ or "").parent
         for path in sorted(root.rglob("*.py")):
-            digest.update(f"{package}/{path.relative_to(root).as_posix()}\0".encode())
+            name = f"{package}/{path.relative_to(root).as_posix()}"
+            if name.startswith(NOT_RESULT_CODE):
+                continue
+            digest.update(f"{name}\0".encode())
             digest.update(_code_of(path.read_text(encoding="utf-8")).encode())
     for name in LIBRARIES:
         try:

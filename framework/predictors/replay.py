@@ -7,7 +7,10 @@ on ``j``'s true previous plan, it meets its own (worse) predictions in the close
 the predictor over the dataset's episodes with :class:`~swarmcast.predictors.closed_loop_predictor.ClosedLoopPredictor`
 — the same wrapper, the same window, the same shift rule and cold start, messages as the dataset's
 ideal channel delivered them (the neighbours' plans of step ``k − 1``, age 1) — gives, for every
-(step, ego, neighbour slot), exactly the input the closed loop would feed on those states::
+(step, ego, neighbour slot), exactly the input the closed loop would feed on those states. Exact
+under common-mode sensing; a dataset stores each drone's own sensed position only, so with the default
+per-observer noise the closed loop's inputs differ from the replay's by the observers' own noise
+(σ = 4 mm on the presets)::
 
     reads   the dataset keys of swarmcast.data.features.EPISODE_KEYS, ("agents","pos") [S,T+1,N,3]
     returns ("replay","prev_mean") [S,T,N,K,P,3] m world, ("replay","prev_valid") [S,T,N,K] bool

@@ -44,10 +44,11 @@ class MeasurementNoise(Channel):
     """Additive white position noise with standard deviation ``sigma`` (m), per observer by default."""
 
     def __init__(self, sigma: float = 0.004, per_observer: bool = True) -> None:
-        super().__init__(in_keys=[keys.AGENT_POS, keys.AGENT_MASK, keys.SCENARIO_SEED],
-                         out_keys=[keys.AGENT_POS_MEASURED, keys.AGENT_POS_OBSERVED])
         if not sigma >= 0:
             raise ValueError(f"MeasurementNoise.sigma must be >= 0 (metres), got {sigma}")
+        views = [keys.AGENT_POS_OBSERVED] if per_observer and sigma > 0 else []  # see writes_views
+        super().__init__(in_keys=[keys.AGENT_POS, keys.AGENT_MASK, keys.SCENARIO_SEED],
+                         out_keys=[keys.AGENT_POS_MEASURED, *views])
         self.sigma = float(sigma)
         self.per_observer = bool(per_observer)
         self._generators: list[torch.Generator] = []

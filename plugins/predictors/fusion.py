@@ -122,8 +122,9 @@ class BayesFusion(FusedPredictor):
         prior_weight: weight of the prior's own L2 term (``prior.l2``).
         age_policy: ``"covariance"`` (fuse a message of age ``a`` with its own ``Σ_a``) or
             ``"cutoff"`` (fresh messages only, with ``Σ_VAE``); see the module docstring.
-        max_message_age: ``"covariance"``: the oldest message fused (at most the observation's
-            ``message_ages``); older ones leave the prior alone. Ignored by ``"cutoff"``.
+        max_message_age: ``"covariance"``: the oldest message fused, lowered to the observation's
+            ``message_ages`` (the ages it calibrates; a codec with none makes the policy the cutoff);
+            older ones leave the prior alone. Ignored by ``"cutoff"``.
     """
 
     in_keys = (keys.MSG_Z, keys.MSG_ORIGIN, keys.MSG_VALID)
@@ -167,15 +168,11 @@ class BayesFusion(FusedPredictor):
             raise ValueError(f"BayesFusion.max_message_age must be >= 1 step, got {max_message_age}")
         has_table = isinstance(getattr(self.observation, "sigma2_age", None), torch.Tensor)
         calibrated = int(getattr(self.observation, "message_ages", 0) or 0) if has_table else 0
-        if policy == "covariance" and calibrated < max_message_age:
-            name = type(self.observation).__name__
-            raise ValueError(f"BayesFusion.max_message_age = {max_message_age} but its observation {name} calibrates "
-                             f"a per-age covariance for ages 1 … {calibrated} only (message_ages = {calibrated}); "
-                             f"set the observation's message_ages >= {max_message_age}, lower max_message_age, "
-                             "or use age_policy: cutoff")
+        # An observation that calibrates fewer ages (a plugin codec without a per-age table: none)
+        # weighs only those; with none at all the covariance policy is the cutoff (fresh messages only).
         self.age_policy: AgePolicy = policy
-        self.max_message_age = int(max_message_age)
-        self.age_aware = policy == "covariance"  # read by the closed loop: pass stale messages too
+        self.max_message_age = int(min(max_message_age, calibrated)) if policy == "covariance" else int(max_message_age)
+        self.age_aware = policy == "covariance" and self.max_message_age >= 1  # the closed loop passes stale ones
         self._warned_uncalibrated = False
 
     def set_message_source(self, source: Literal["received", "encode"]) -> None:

@@ -5,5 +5,6 @@
 __base__: vae_eg_kkt.yaml
 model:
   predictor:
+    class_path: BayesFusion
     init_args:
       age_policy: cutoff

@@ -185,9 +185,11 @@ def test_bad_age_policies_are_refused_in_one_line():
         make_fusion("newest")
     with pytest.raises(ValueError, match="max_message_age must be >= 1"):
         BayesFusion(max_message_age=0)
-    with pytest.raises(ValueError, match="message_ages = 4") as err:
-        BayesFusion(observation=VAE(message_ages=4), max_message_age=8)
-    assert "\n" not in str(err.value)
+    # An observation that calibrates fewer ages is weighed at those only; none at all is the cutoff.
+    shorter = BayesFusion(observation=VAE(message_ages=4), max_message_age=8)
+    assert shorter.max_message_age == 4 and shorter.age_aware
+    none = BayesFusion(observation=VAE(message_ages=0))
+    assert none.age_policy == "covariance" and not none.age_aware
     assert BayesFusion(observation=VAE(message_ages=0), age_policy="cutoff").age_policy == "cutoff"
     with pytest.raises(ValueError, match="message_ages must be >= 0"):
         VAE(message_ages=-1)

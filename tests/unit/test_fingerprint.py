@@ -51,3 +51,21 @@ def test_a_training_stamp_changes_with_the_code(tmp_path, monkeypatch):
     assert reproduce._stamp(recipe) == first
     monkeypatch.setattr(reproduce, "code_fingerprint", lambda: "b" * 16)
     assert reproduce._stamp(recipe) != first
+
+
+def test_code_that_cannot_change_a_result_is_outside_the_fingerprint(tmp_path, monkeypatch, fresh_cache):
+    package = tmp_path / "fp_probe_out"
+    (package / "cli").mkdir(parents=True)
+    (package / "__init__.py").write_text("")
+    (package / "cli" / "main.py").write_text("X = 1\n")
+    (package / "physics.py").write_text("G = 9.81\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setattr(fingerprint, "SOURCE_PACKAGES", ("fp_probe_out",))
+    monkeypatch.setattr(fingerprint, "NOT_RESULT_CODE", ("fp_probe_out/cli/",))
+    before = fingerprint.code_fingerprint()
+    (package / "cli" / "main.py").write_text("X = 2\n")
+    fingerprint.code_fingerprint.cache_clear()
+    assert fingerprint.code_fingerprint() == before
+    (package / "physics.py").write_text("G = 9.8\n")
+    fingerprint.code_fingerprint.cache_clear()
+    assert fingerprint.code_fingerprint() != before

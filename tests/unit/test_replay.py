@@ -31,7 +31,10 @@ def observed():
     eg = instantiate({"class_path": "EvolveGCN", "init_args": {"hidden": 16}}, "predictors").eval()
     features = FeatureConfig(max_swarm=TINY_AGENTS - 1)
     scenarios = _scenarios()
-    env = make_env(scenarios, build_transforms(0.004), max_steps=STEPS)
+    # Common-mode sensing: the replay rebuilds the closed loop's inputs from the stored self-estimates
+    # (datasets keep no per-observer views), so it is exact only when every observer sees the same draw.
+    sensing = {"class_path": "MeasurementNoise", "init_args": {"per_observer": False}}
+    env = make_env(scenarios, build_transforms(0.004, sensing), max_steps=STEPS)
     policy = TensorDictSequential(ClosedLoopPredictor(eg, features), role_class("oracle")(),
                                   build_controller(None, DMPCConfig(), ModelConfig(), "condensed"))
     rollout = run_episodes(env, policy, STEPS)
