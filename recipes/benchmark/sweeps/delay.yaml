@@ -1,4 +1,5 @@
-# Latency: every message arrives 0-4 steps late (0-0.8 s), with age 1 + delay.
+# Latency: every message arrives 0-8 steps late (0-1.6 s), with age 1 + delay (the issue asked for
+# 0-4; 6 and 8 extend the axis in case the control row has not broken by 4).
 sweep: delay
 preset: benchmark
 dataset: datasets/benchmark
@@ -53,3 +54,17 @@ points:
   - class_path: Delay
     init_args:
       steps: 4
+- label: '6'
+  tags:
+    delay: '6'
+  channels:
+  - class_path: Delay
+    init_args:
+      steps: 6
+- label: '8'
+  tags:
+    delay: '8'
+  channels:
+  - class_path: Delay
+    init_args:
+      steps: 8
