@@ -283,7 +283,7 @@ def test_sweep_recipe_parses_and_names_existing_recipes_and_channel_arguments(pa
 
     cfg = load_sweep(path)
     assert cfg.preset == path.parts[-3]
-    assert cfg.sweep in (SWEEPS if cfg.preset != "benchmark" else sweep_order("benchmark"))
+    assert cfg.sweep in (SWEEPS if cfg.preset != "benchmark" else (*sweep_order("benchmark"), "radio"))
     for cell in cfg.cells:
         args = cell_args(cfg, cell)
         ClosedLoopEval(**args)  # the arguments exist and exactly one predictor source is given

@@ -1,0 +1,27 @@
+# A diagnostic, not part of `reproduce --preset benchmark`: what the paper's delivery rule costs the
+# no-learning oracle under the ideal channel. "graph" (the default) delivers a message only on a
+# communication link (a new neighbour has none until one arrives); "broadcast" is the earlier
+# deviation (every drone hears every broadcast at any distance).
+# swarmcast sweep --config recipes/benchmark/sweeps/radio.yaml
+sweep: radio
+preset: benchmark
+dataset: datasets/benchmark
+split: test
+scenarios_per_batch: 32
+output_dir: runs/eval/benchmark
+axis: delivery
+control: Oracle (stale)
+rows:
+- label: Oracle (stale)
+  predictor:
+    class_path: Oracle
+points:
+- label: graph
+  reference: true
+- label: broadcast
+  tags:
+    delivery: broadcast
+  channels:
+  - class_path: Ideal
+    init_args:
+      delivery: broadcast
