@@ -29,10 +29,6 @@ points:
   tags:
     bits: '8'
   bits: 8
-- label: 4 bits
-  tags:
-    bits: '4'
-  bits: 4
 - label: 2 bits
   tags:
     bits: '2'

@@ -1,5 +1,5 @@
-# Latency: every message arrives 0-8 steps late (0-1.6 s), with age 1 + delay (the issue asked for
-# 0-4; 6 and 8 extend the axis in case the control row has not broken by 4).
+# Latency: every message arrives 0, 2, 4 or 8 steps late (up to 1.6 s), with age 1 + delay (the issue asked for
+# 0-4; 8 extends the axis in case the control row has not broken by 4).
 sweep: delay
 preset: benchmark
 dataset: datasets/benchmark
@@ -26,13 +26,6 @@ rows:
 points:
 - label: '0'
   reference: true
-- label: '1'
-  tags:
-    delay: '1'
-  channels:
-  - class_path: Delay
-    init_args:
-      steps: 1
 - label: '2'
   tags:
     delay: '2'
@@ -40,13 +33,6 @@ points:
   - class_path: Delay
     init_args:
       steps: 2
-- label: '3'
-  tags:
-    delay: '3'
-  channels:
-  - class_path: Delay
-    init_args:
-      steps: 3
 - label: '4'
   tags:
     delay: '4'
@@ -54,13 +40,6 @@ points:
   - class_path: Delay
     init_args:
       steps: 4
-- label: '6'
-  tags:
-    delay: '6'
-  channels:
-  - class_path: Delay
-    init_args:
-      steps: 6
 - label: '8'
   tags:
     delay: '8'

@@ -25,13 +25,6 @@ rows:
 points:
 - label: '0'
   reference: true
-- label: 1/4
-  tags:
-    p_loss: '0.25'
-  channels:
-  - class_path: Lossy
-    init_args:
-      p_loss: 0.25
 - label: 1/2
   tags:
     p_loss: '0.5'

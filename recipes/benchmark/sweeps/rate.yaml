@@ -1,4 +1,4 @@
-# Message rate down to every 16th step (5 Hz ... 0.31 Hz), past the breaking point of the control row:
+# Message rate down to every 16th step (5, 1.25, 0.63, 0.31 Hz), past the breaking point of the control row:
 # the oracle keeping the last received plan, re-aligned by its age (no learning). Rows: that control, the
 # VAE decoding and holding its last message, the paper's VAE + EG + KKT, and EG (no messages: flown once).
 sweep: rate
@@ -27,13 +27,6 @@ rows:
 points:
 - label: '1'
   reference: true
-- label: '2'
-  tags:
-    period: '2'
-  channels:
-  - class_path: Periodic
-    init_args:
-      period: 2
 - label: '4'
   tags:
     period: '4'
@@ -48,13 +41,6 @@ points:
   - class_path: Periodic
     init_args:
       period: 8
-- label: '12'
-  tags:
-    period: '12'
-  channels:
-  - class_path: Periodic
-    init_args:
-      period: 12
 - label: '16'
   tags:
     period: '16'
