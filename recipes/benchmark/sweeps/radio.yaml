@@ -1,7 +1,8 @@
 # A diagnostic, not part of `reproduce --preset benchmark`: what the paper's delivery rule costs the
 # no-learning oracle under the ideal channel. "graph" (the default) delivers a message only on a
 # communication link (a new neighbour has none until one arrives); "broadcast" is the earlier
-# deviation (every drone hears every broadcast at any distance).
+# deviation (every drone hears every broadcast at any distance); and the same at a message every 8th step
+# (compare with rate.yaml's point 8, graph delivery).
 # swarmcast sweep --config recipes/benchmark/sweeps/radio.yaml
 sweep: radio
 preset: benchmark
@@ -24,4 +25,13 @@ points:
   channels:
   - class_path: Ideal
     init_args:
+      delivery: broadcast
+- label: broadcast, every 8th
+  tags:
+    delivery: broadcast
+    period: '8'
+  channels:
+  - class_path: Periodic
+    init_args:
+      period: 8
       delivery: broadcast
