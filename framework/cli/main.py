@@ -246,12 +246,18 @@ def _plugins(args: argparse.Namespace) -> int:
 def main(argv: Sequence[str] | None = None) -> int:
     """``swarmcast ...``: the command's exit code; Ctrl-C and SIGTERM end it with one line (130 / 143),
     its tracking runs closed as ``KILLED``, its finished work kept for a rerun to resume."""
-    from swarmcast.core.signals import Terminated, terminate_as_exception
+    from swarmcast.core.signals import Terminated, stop_behind, terminate_as_exception
 
     previous = terminate_as_exception()
     command = next(iter(sys.argv[1:] if argv is None else argv), "")
     try:
-        return _main(argv)
+        try:
+            return _main(argv)
+        except Exception as error:  # a cleanup that failed while a stop unwound: the stop, not a traceback
+            stop = stop_behind(error)
+            if stop is None:
+                raise
+            raise stop from None
     except (KeyboardInterrupt, Terminated) as stop:
         why = "interrupted" if isinstance(stop, KeyboardInterrupt) else str(stop)
         print(f"swarmcast {command}: {why}; rerun the same command to resume", file=sys.stderr)

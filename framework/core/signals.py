@@ -46,3 +46,27 @@ def lightning_interrupted(trainer: Any) -> bool:
 def was_interrupted(error: BaseException) -> bool:
     """Whether ``error`` is a user's or the system's stop (Ctrl-C, SIGTERM) rather than a failure."""
     return isinstance(error, KeyboardInterrupt | Terminated)
+
+
+def stop_behind(error: BaseException) -> BaseException | None:
+    """The stop (Ctrl-C, SIGTERM) that ``error`` was raised while unwinding from (its ``__context__``
+    or ``__cause__`` chain), ``None`` if it is a failure of its own: a cleanup that fails during a
+    stop (a store still locked, a teardown) must not turn the stop into a traceback.
+
+    >>> try:
+    ...     try:
+    ...         raise KeyboardInterrupt
+    ...     except KeyboardInterrupt:
+    ...         raise RuntimeError("database is locked")
+    ... except RuntimeError as err:
+    ...     type(stop_behind(err)).__name__, stop_behind(RuntimeError("x"))
+    ('KeyboardInterrupt', None)
+    """
+    seen: set[int] = set()
+    cause: BaseException | None = error
+    while cause is not None and id(cause) not in seen:
+        if was_interrupted(cause):
+            return cause
+        seen.add(id(cause))
+        cause = cause.__cause__ or cause.__context__
+    return None

@@ -30,8 +30,8 @@ WRITER = textwrap.dedent("""
             prepare_logger_store(args)
             logger = StoreMLFlowLogger(**args)
             logger.log_hyperparams({"name": name})
-            print("open", run.run_id, flush=True)
-            try:
+            try:  # "open" is said inside: a stop that lands just after it still finalises the logger
+                print("open", run.run_id, flush=True)
                 end, step = time.time() + seconds, 0
                 while time.time() < end:
                     if mode == "idle":
@@ -72,8 +72,12 @@ def _wait_open(proc: subprocess.Popen) -> None:
 def _runs(root: Path, experiment: str) -> dict[str, str]:
     import mlflow
 
-    store = mlflow.MlflowClient(tracking_uri=f"sqlite:///{root / 'runs' / 'mlflow.db'}")
-    exp = store.get_experiment_by_name(experiment)
+    from swarmcast.core.store import store_lock
+
+    uri = f"sqlite:///{root / 'runs' / 'mlflow.db'}"
+    with store_lock(uri):  # opening a store still being created would migrate it beside its creator
+        store = mlflow.MlflowClient(tracking_uri=uri)
+        exp = store.get_experiment_by_name(experiment)
     return {r.info.run_name: r.info.status for r in store.search_runs([exp.experiment_id], max_results=1000)}
 
 

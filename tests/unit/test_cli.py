@@ -38,3 +38,32 @@ def test_a_tracker_that_is_not_installed_names_the_install_line(monkeypatch):
         tracker_backend("wandb")
     with pytest.raises(ConfigError, match="choose one of mlflow, wandb"):
         tracker_backend("tensorboard")
+
+
+def test_an_error_raised_while_a_ctrl_c_unwinds_ends_as_the_stop_in_one_line(monkeypatch, capsys):
+    """A cleanup failing during Ctrl-C / SIGTERM (a store still locked) ends the command as that stop
+    (one line, 130 / 143); an error of its own still propagates."""
+    import importlib
+
+    import pytest
+
+    from swarmcast.core.signals import Terminated
+
+    cli = importlib.import_module("swarmcast.cli.main")  # the package's `main` names the function
+
+    def failing_cleanup(stop: BaseException):
+        def run(argv):
+            try:
+                raise stop
+            except BaseException:
+                raise RuntimeError("database is locked")  # its __context__ is the stop
+        return run
+
+    for stop, code, why in [(KeyboardInterrupt(), 130, "interrupted"),
+                            (Terminated("terminated by SIGTERM"), 143, "terminated by SIGTERM")]:
+        monkeypatch.setattr(cli, "_main", failing_cleanup(stop))
+        assert cli.main(["sweep"]) == code
+        assert capsys.readouterr().err.splitlines() == [f"swarmcast sweep: {why}; rerun the same command to resume"]
+    monkeypatch.setattr(cli, "_main", lambda argv: (_ for _ in ()).throw(RuntimeError("a failure")))
+    with pytest.raises(RuntimeError, match="a failure"):
+        cli.main(["sweep"])
