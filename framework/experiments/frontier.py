@@ -157,9 +157,19 @@ def frontier_markdown(points: Mapping[str, list[Point]], unplaced: list[str], r_
 
 
 def figure_series(points: Mapping[str, list[Point]]) -> dict[str, dict[str, object]]:
-    """The plain arrays :func:`~swarmcast.sim.plotting.frontier_figure` draws."""
-    out: dict[str, dict[str, object]] = {}
+    """The plain arrays :func:`~swarmcast.sim.plotting.frontier_figure` draws: one line per method and
+    bandwidth axis (``"<method> (<axis>)"``, cells in bits/s order). An axis whose cells all send the
+    same bits/s (loss, bursts, delay: they lose or delay messages, not bits) has no line; its cells
+    are in the table."""
+    by_line: dict[str, list[Point]] = {}
     for method, pts in points.items():
+        axes = dict.fromkeys(p.axis for p in pts)
+        for axis in axes:
+            mine = sorted((p for p in pts if p.axis == axis), key=lambda p: p.bits_per_second)
+            if len({p.bits_per_second for p in mine}) > 1:
+                by_line[f"{method} ({axis})" if len(axes) > 1 else method] = mine
+    out: dict[str, dict[str, object]] = {}
+    for method, pts in by_line.items():
         out[method] = {"bits": [p.bits_per_second for p in pts], "control": any(p.control for p in pts),
                        "failed": [bool(p.failed) for p in pts],
                        **{f"total{s}": [getattr(p.total, k) for p in pts] for s, k in (("", "mean"), ("_low", "low"),
