@@ -104,33 +104,27 @@ def retry_locked(write: Callable[..., T], *args: Any, budget_s: float | None = N
         delay = min(2.0, delay * 2)
 
 
+#: The ``MlflowClient`` methods that write (or read back) a run's lifecycle, retried on a locked store.
+RETRIED_METHODS = ("create_experiment", "create_run", "get_run", "set_tag", "set_terminated", "update_run",
+                   "log_batch", "log_param")
+
+
 class StoreClient(mlflow.tracking.MlflowClient):
     """An ``MlflowClient`` whose run lifecycle writes survive a store locked by another process
-    (:func:`retry_locked`): every run we open, tag, close or log goes through one."""
+    (:func:`retry_locked`): every run we open, tag, close or log goes through one
+    (:data:`RETRIED_METHODS`)."""
 
-    def create_experiment(self, *args: Any, **kwargs: Any) -> Any:
-        return retry_locked(super().create_experiment, *args, **kwargs)
 
-    def create_run(self, *args: Any, **kwargs: Any) -> Any:
-        return retry_locked(super().create_run, *args, **kwargs)
+def _retrying(name: str) -> Any:
+    def method(self: StoreClient, *args: Any, **kwargs: Any) -> Any:
+        return retry_locked(getattr(super(StoreClient, self), name), *args, **kwargs)
 
-    def get_run(self, *args: Any, **kwargs: Any) -> Any:
-        return retry_locked(super().get_run, *args, **kwargs)
+    method.__name__ = name
+    return method
 
-    def set_tag(self, *args: Any, **kwargs: Any) -> Any:
-        return retry_locked(super().set_tag, *args, **kwargs)
 
-    def set_terminated(self, *args: Any, **kwargs: Any) -> Any:
-        return retry_locked(super().set_terminated, *args, **kwargs)
-
-    def update_run(self, *args: Any, **kwargs: Any) -> Any:
-        return retry_locked(super().update_run, *args, **kwargs)
-
-    def log_batch(self, *args: Any, **kwargs: Any) -> Any:
-        return retry_locked(super().log_batch, *args, **kwargs)
-
-    def log_param(self, *args: Any, **kwargs: Any) -> Any:
-        return retry_locked(super().log_param, *args, **kwargs)
+for _name in RETRIED_METHODS:
+    setattr(StoreClient, _name, _retrying(_name))
 
 
 class _RetriedLockFilter(logging.Filter):

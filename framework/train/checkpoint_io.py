@@ -13,7 +13,7 @@ Example:
     >>> import tempfile, pathlib, torch
     >>> folder = pathlib.Path(tempfile.mkdtemp())
     >>> AtomicCheckpointIO().save_checkpoint({"w": torch.ones(2)}, folder / "best.ckpt")
-    >>> torch.load(folder / "best.ckpt")["w"].tolist(), sorted(p.name for p in folder.iterdir())
+    >>> torch.load(folder / "best.ckpt", weights_only=True)["w"].tolist(), sorted(p.name for p in folder.iterdir())
     ([1.0, 1.0], ['best.ckpt'])
 """
 

@@ -206,7 +206,7 @@ FULL_DISK = textwrap.dedent("""
         print("refused", err.errno)
     print(",".join(sorted(p.name for p in folder.iterdir())))
     try:
-        same = torch.equal(torch.load(target)["w"], torch.arange(256 * 1024, dtype=torch.float32))
+        same = torch.equal(torch.load(target, weights_only=True)["w"], torch.arange(256 * 1024, dtype=torch.float32))
     except Exception as err:
         same = False
     print("intact" if same else "damaged")

@@ -56,7 +56,7 @@ def test_an_error_raised_while_a_ctrl_c_unwinds_ends_as_the_stop_in_one_line(mon
             try:
                 raise stop
             except BaseException:
-                raise RuntimeError("database is locked")  # its __context__ is the stop
+                raise RuntimeError("database is locked")  # noqa: B904 -- its __context__ is the stop
         return run
 
     for stop, code, why in [(KeyboardInterrupt(), 130, "interrupted"),
