@@ -8,17 +8,32 @@ class, so none of them is carried over). ``swarmcast fit|test`` hands the merged
 jsonargparse as a single config file, so the Lightning CLI, closed-loop evaluation and
 ``swarmcast reproduce`` all see the same recipe.
 
+Paths (``docs/recipes.md``, "Paths"): every field named in :data:`PATH_FIELDS`, at any depth, is
+resolved by :func:`resolve_paths` in the layer that wrote it, before the layers merge: a relative
+path is relative to *that* recipe file (a field inherited through ``__base__`` to the base file),
+``${cwd}/...`` is relative to the current folder, and an absolute path (or a URL) is kept. A
+resolved path is written relative to the current folder when it lies inside it, else absolute.
+Command-line values and dataclass defaults are not in a file: they stay relative to the current folder.
+
 Example:
     >>> from swarmcast.core.recipes import deep_merge
     >>> deep_merge({"a": {"b": 1, "c": 2}}, {"a": {"c": 3}})
     {'a': {'b': 1, 'c': 3}}
     >>> deep_merge({"p": {"class_path": "A", "init_args": {"x": 1}}}, {"p": {"class_path": "B"}})
     {'p': {'class_path': 'B'}}
+    >>> import os
+    >>> here = os.path.join(os.getcwd(), "pkg", "recipes")
+    >>> resolve_paths({"data": {"dataset": "../data/d"}, "output_dir": "${cwd}/runs/x"}, here)
+    {'data': {'dataset': 'pkg/data/d'}, 'output_dir': 'runs/x'}
+    >>> resolve_paths({"dataset": "/srv/d", "ckpt_path": "last"}, here)
+    {'dataset': '/srv/d', 'ckpt_path': 'last'}
 """
 
 from __future__ import annotations
 
 import copy
+import os
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -26,6 +41,83 @@ from swarmcast.core.config import ConfigError, load_yaml
 
 #: Keys of a recipe that are directives, not configuration.
 DIRECTIVES = ("__base__", "__task__")
+
+#: The recipe fields (at any depth) that hold a path: simulate ``output_dir`` and ``tracking.runs_dir``;
+#: training ``data.dataset``, a ModelCheckpoint's ``dirpath``, ``model.init_from`` (a path or
+#: ``{child: path}``), ``ckpt_path``, ``trainer.default_root_dir``, a logger's ``save_dir``;
+#: closed-loop ``model.recipe|checkpoint|output_dir``; sweep ``dataset``, ``output_dir``, ``runs_dir``
+#: and its cells', rows' and defaults' ``recipe`` and ``checkpoint``.
+PATH_FIELDS = frozenset({"dataset", "output_dir", "runs_dir", "recipe", "dirpath", "checkpoint", "init_from",
+                         "ckpt_path", "default_root_dir", "save_dir"})
+
+#: The one placeholder a path may start with: the current working folder (outputs meant for where
+#: the command runs, e.g. ``${cwd}/runs/checkpoints/tiny/vae``).
+CWD = "${cwd}"
+
+#: ``ckpt_path`` values Lightning reads as words, not paths.
+_CKPT_WORDS = ("best", "last", "hpc", "registry")
+
+
+def shown_path(target: str | Path) -> str:
+    """``target`` relative to the current folder when it lies inside it, else absolute (normalised,
+    symlinks kept)."""
+    absolute = os.path.normpath(os.path.abspath(target))
+    relative = os.path.relpath(absolute, os.getcwd())
+    return absolute if relative == os.pardir or relative.startswith(os.pardir + os.sep) else relative
+
+
+def resolve_path(value: str, folder: str | Path, where: str = "path") -> str:
+    """One path field of a recipe in ``folder``: relative to ``folder``, ``${cwd}/...`` relative to the
+    current folder, absolute paths and URLs (``scheme://``) unchanged."""
+    if value == CWD or value.startswith(CWD + "/"):
+        return shown_path(value[len(CWD):].lstrip("/") or ".")
+    if "${" in value:
+        raise ConfigError(f"{where}: {value!r}: the only placeholder a recipe path may hold is {CWD} at its start "
+                          f"(the current folder), e.g. {CWD}/runs; see docs/recipes.md, Paths")
+    if not value or "://" in value or os.path.isabs(value) or value.startswith("~"):
+        return value
+    return shown_path(os.path.join(folder, value))
+
+
+def _map_paths(data: Any, change: Callable[[str, str], str], where: str = "") -> Any:
+    """A copy of ``data`` with ``change(value, field)`` applied to every :data:`PATH_FIELDS` string
+    (``init_from``'s ``{child: path}`` values too; ``ckpt_path``'s words such as ``last`` are kept)."""
+    if isinstance(data, list):
+        return [_map_paths(v, change, f"{where}[{n}]") for n, v in enumerate(data)]
+    if not isinstance(data, dict):
+        return data
+    out: dict[str, Any] = {}
+    for key, value in data.items():
+        name = f"{where}.{key}" if where else str(key)
+        if key in PATH_FIELDS and isinstance(value, str):
+            words = key == "ckpt_path" and (value in _CKPT_WORDS or value.startswith("registry:"))
+            out[key] = value if words else change(value, name)
+        elif key == "init_from" and isinstance(value, dict):
+            out[key] = {k: change(v, f"{name}.{k}") if isinstance(v, str) else v for k, v in value.items()}
+        else:
+            out[key] = _map_paths(value, change, name)
+    return out
+
+
+def resolve_paths(data: Any, folder: str | Path) -> Any:
+    """A copy of one recipe layer with every path field resolved by :func:`resolve_path` against
+    ``folder`` (the folder of the file that wrote it)."""
+    return _map_paths(data, lambda value, field: resolve_path(value, folder, field))
+
+
+def portable_paths(data: Any) -> Any:
+    """A resolved recipe made ready to be written to a file anywhere (``swarmcast reproduce``'s derived
+    recipes): a path relative to the current folder becomes ``${cwd}/...``, so loading the file
+    again names the same folders.
+
+    >>> portable_paths({"data": {"dataset": "datasets/tiny"}, "output_dir": "/srv/x", "seed": 1})
+    {'data': {'dataset': '${cwd}/datasets/tiny'}, 'output_dir': '/srv/x', 'seed': 1}
+    """
+    def change(value: str, field: str) -> str:
+        if not value or "://" in value or os.path.isabs(value) or value.startswith(("~", CWD)):
+            return value
+        return f"{CWD}/{value}"
+    return _map_paths(data, change)
 
 
 def deep_merge(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:
@@ -74,6 +166,10 @@ def _layers(path: Path, chain: list[Path]) -> tuple[list[dict[str, Any]], str | 
     layers: list[dict[str, Any]] = []
     task = data.pop("__task__", None)
     base = data.pop("__base__", None)
+    try:
+        data = resolve_paths(data, path.parent)
+    except ConfigError as err:
+        raise ConfigError(f"{path}: {err}") from None
     if base is not None:
         for base_path in _bases(base, path):
             below, base_task = _layers(base_path, [*chain, resolved])

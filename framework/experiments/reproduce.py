@@ -36,7 +36,7 @@ import yaml
 from swarmcast.core.config import ConfigError, config_hash
 from swarmcast.core.files import atomic_write_text, set_aside
 from swarmcast.core.fingerprint import code_fingerprint
-from swarmcast.core.recipes import checkpoint_dir, load_recipe
+from swarmcast.core.recipes import checkpoint_dir, load_recipe, portable_paths
 from swarmcast.core.tracking import tracked_run
 from swarmcast.data.manifest import read_manifest
 from swarmcast.data.simulate import run_simulate
@@ -157,7 +157,9 @@ def derive_evaluation_sweep(plan: Plan, preset: str, path: Path) -> Path:
 
 
 def _write_yaml(path: Path, data: dict[str, Any]) -> None:
-    atomic_write_text(path, yaml.safe_dump(data, sort_keys=False))
+    """A derived recipe, its (resolved) paths written ``${cwd}/...`` so they name the same folders from
+    ``runs/recipes/...`` (docs/recipes.md, Paths)."""
+    atomic_write_text(path, yaml.safe_dump(portable_paths(data), sort_keys=False))
 
 
 def training_recipes(preset: str, table1_only: bool = False) -> list[Path]:

@@ -7,6 +7,6 @@ simulation:
   splits: {train: 0, test: 64}
 scenario:
   n_agents_draw: stratified
-output_dir: datasets/benchmark
+output_dir: ${cwd}/datasets/benchmark
 tracking:
   run_name: benchmark-oracle

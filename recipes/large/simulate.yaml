@@ -18,7 +18,7 @@ simulation:
   backend: condensed
 sensing:
   sigma: 0.004
-output_dir: datasets/large
+output_dir: ${cwd}/datasets/large
 tracking:
   experiment: swarmcast-simulate
   run_name: large-oracle

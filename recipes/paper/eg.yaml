@@ -4,7 +4,7 @@ trainer:
   callbacks:
   - class_path: lightning.pytorch.callbacks.ModelCheckpoint
     init_args:
-      dirpath: runs/checkpoints/paper/eg
+      dirpath: ${cwd}/runs/checkpoints/paper/eg
       filename: best
       monitor: val/loss
       mode: min

@@ -4,7 +4,7 @@ trainer:
   callbacks:
   - class_path: lightning.pytorch.callbacks.ModelCheckpoint
     init_args:
-      dirpath: runs/checkpoints/paper/eg_kkt
+      dirpath: ${cwd}/runs/checkpoints/paper/eg_kkt
       filename: best
       monitor: val/loss
       mode: min
@@ -25,4 +25,4 @@ model:
       hidden: 128
   kkt_alpha: 1.0
   kkt_beta: 0.1  # chosen on validation (small): beta 1 degraded accuracy, 0.1 improved it (issue 3 note)
-  init_from: runs/checkpoints/paper/eg/best.ckpt
+  init_from: ${cwd}/runs/checkpoints/paper/eg/best.ckpt

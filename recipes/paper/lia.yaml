@@ -4,7 +4,7 @@ trainer:
   callbacks:
   - class_path: lightning.pytorch.callbacks.ModelCheckpoint
     init_args:
-      dirpath: runs/checkpoints/paper/lia
+      dirpath: ${cwd}/runs/checkpoints/paper/lia
       filename: best
       monitor: val/loss
       mode: min

@@ -9,7 +9,7 @@ simulation:
   backend: condensed
 sensing:
   sigma: 0.004
-output_dir: datasets/paper
+output_dir: ${cwd}/datasets/paper
 tracking:
   experiment: swarmcast-simulate
   run_name: paper-oracle

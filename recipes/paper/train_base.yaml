@@ -4,6 +4,6 @@ trainer:
   max_epochs: 50
   accelerator: auto
 data:
-  dataset: datasets/paper
+  dataset: ${cwd}/datasets/paper
   batch_size: 512
   num_workers: 4

@@ -4,7 +4,7 @@ trainer:
   callbacks:
   - class_path: lightning.pytorch.callbacks.ModelCheckpoint
     init_args:
-      dirpath: runs/checkpoints/paper/vae
+      dirpath: ${cwd}/runs/checkpoints/paper/vae
       filename: best
       monitor: val/loss
       mode: min

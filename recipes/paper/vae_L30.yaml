@@ -4,7 +4,7 @@ trainer:
   callbacks:
   - class_path: lightning.pytorch.callbacks.ModelCheckpoint
     init_args:
-      dirpath: runs/checkpoints/paper/vae_L30
+      dirpath: ${cwd}/runs/checkpoints/paper/vae_L30
       filename: best
       monitor: val/loss
       mode: min

@@ -5,7 +5,7 @@ trainer:
   callbacks:
   - class_path: lightning.pytorch.callbacks.ModelCheckpoint
     init_args:
-      dirpath: runs/checkpoints/paper/vae_eg
+      dirpath: ${cwd}/runs/checkpoints/paper/vae_eg
       filename: best
       monitor: val/loss
       mode: min
@@ -30,5 +30,5 @@ model:
           hidden: 128
       message_source: encode
   init_from:
-    prior: runs/checkpoints/paper/eg/best.ckpt
-    observation: runs/checkpoints/paper/vae/best.ckpt
+    prior: ${cwd}/runs/checkpoints/paper/eg/best.ckpt
+    observation: ${cwd}/runs/checkpoints/paper/vae/best.ckpt

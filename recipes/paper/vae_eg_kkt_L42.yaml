@@ -4,7 +4,7 @@ trainer:
   callbacks:
   - class_path: lightning.pytorch.callbacks.ModelCheckpoint
     init_args:
-      dirpath: runs/checkpoints/paper/vae_eg_kkt_L42
+      dirpath: ${cwd}/runs/checkpoints/paper/vae_eg_kkt_L42
       filename: best
       monitor: val/loss
       mode: min
@@ -26,5 +26,5 @@ model:
       message_source: encode
       detach_prior_std: true
   init_from:
-    prior: runs/checkpoints/paper/eg/best.ckpt
-    observation: runs/checkpoints/paper/vae_L42/best.ckpt
+    prior: ${cwd}/runs/checkpoints/paper/eg/best.ckpt
+    observation: ${cwd}/runs/checkpoints/paper/vae_L42/best.ckpt

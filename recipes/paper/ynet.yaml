@@ -13,7 +13,7 @@ trainer:
   callbacks:
   - class_path: lightning.pytorch.callbacks.ModelCheckpoint
     init_args:
-      dirpath: runs/checkpoints/paper/ynet
+      dirpath: ${cwd}/runs/checkpoints/paper/ynet
       filename: best
       monitor: val/ade  # the BCE is no position error
       mode: min

@@ -4,7 +4,7 @@ trainer:
   callbacks:
   - class_path: lightning.pytorch.callbacks.ModelCheckpoint
     init_args:
-      dirpath: runs/checkpoints/small/eg_kkt
+      dirpath: ${cwd}/runs/checkpoints/small/eg_kkt
       filename: best
       monitor: val/l2
       mode: min
@@ -26,4 +26,4 @@ model:
       hidden: 128
   kkt_alpha: 1.0
   kkt_beta: 0.1  # chosen on validation (small): beta 1 degraded accuracy, 0.1 improved it (issue 3 note)
-  init_from: runs/checkpoints/small/eg/best.ckpt
+  init_from: ${cwd}/runs/checkpoints/small/eg/best.ckpt

@@ -7,7 +7,7 @@ simulation:
   backend: condensed
 sensing:
   sigma: 0.004
-output_dir: datasets/small
+output_dir: ${cwd}/datasets/small
 trainer:
   devices: 1
 tracking:

@@ -7,6 +7,6 @@ trainer:
 model:
   lr: 1.0e-3
 data:
-  dataset: datasets/small
+  dataset: ${cwd}/datasets/small
   batch_size: 256
   max_samples: 20000

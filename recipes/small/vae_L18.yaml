@@ -4,7 +4,7 @@ trainer:
   callbacks:
   - class_path: lightning.pytorch.callbacks.ModelCheckpoint
     init_args:
-      dirpath: runs/checkpoints/small/vae_L18
+      dirpath: ${cwd}/runs/checkpoints/small/vae_L18
       filename: best
       monitor: val/loss
       mode: min

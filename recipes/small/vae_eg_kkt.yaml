@@ -4,7 +4,7 @@ trainer:
   callbacks:
   - class_path: lightning.pytorch.callbacks.ModelCheckpoint
     init_args:
-      dirpath: runs/checkpoints/small/vae_eg_kkt
+      dirpath: ${cwd}/runs/checkpoints/small/vae_eg_kkt
       filename: best
       monitor: val/l2
       mode: min
@@ -36,5 +36,5 @@ model:
   kkt_alpha: 1.0
   kkt_beta: 0.1  # chosen on validation (small): beta 1 degraded accuracy, 0.1 improved it (issue 3 note)
   init_from:
-    prior: runs/checkpoints/small/eg/best.ckpt
-    observation: runs/checkpoints/small/vae/best.ckpt
+    prior: ${cwd}/runs/checkpoints/small/eg/best.ckpt
+    observation: ${cwd}/runs/checkpoints/small/vae/best.ckpt

@@ -4,7 +4,7 @@ trainer:
   callbacks:
   - class_path: lightning.pytorch.callbacks.ModelCheckpoint
     init_args:
-      dirpath: runs/checkpoints/small/vae_eg_kkt_L6
+      dirpath: ${cwd}/runs/checkpoints/small/vae_eg_kkt_L6
       filename: best
       monitor: val/l2
       mode: min
@@ -26,5 +26,5 @@ model:
       message_source: encode
       detach_prior_std: true
   init_from:
-    prior: runs/checkpoints/small/eg/best.ckpt
-    observation: runs/checkpoints/small/vae_L6/best.ckpt
+    prior: ${cwd}/runs/checkpoints/small/eg/best.ckpt
+    observation: ${cwd}/runs/checkpoints/small/vae_L6/best.ckpt

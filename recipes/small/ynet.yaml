@@ -14,7 +14,7 @@ trainer:
   callbacks:
   - class_path: lightning.pytorch.callbacks.ModelCheckpoint
     init_args:
-      dirpath: runs/checkpoints/small/ynet
+      dirpath: ${cwd}/runs/checkpoints/small/ynet
       filename: best
       monitor: val/ade  # the BCE is no position error
       mode: min

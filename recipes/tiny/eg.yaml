@@ -4,7 +4,7 @@ trainer:
   callbacks:
   - class_path: lightning.pytorch.callbacks.ModelCheckpoint
     init_args:
-      dirpath: runs/checkpoints/tiny/eg
+      dirpath: ${cwd}/runs/checkpoints/tiny/eg
       filename: best
       monitor: val/loss
       mode: min

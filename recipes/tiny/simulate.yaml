@@ -7,7 +7,7 @@ simulation:
   backend: condensed
 sensing:
   sigma: 0.004
-output_dir: datasets/tiny
+output_dir: ${cwd}/datasets/tiny
 tracking:
   run_name: tiny-oracle
 # The paper's regime (docs/dmpc.md §6, §9): Poisson-disk starts spread over the whole start box

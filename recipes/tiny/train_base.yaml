@@ -7,7 +7,7 @@ trainer:
   limit_test_batches: 2
   log_every_n_steps: 1
 data:
-  dataset: datasets/tiny
+  dataset: ${cwd}/datasets/tiny
   batch_size: 32
   max_samples: 2000
   successful_only: false

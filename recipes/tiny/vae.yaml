@@ -4,7 +4,7 @@ trainer:
   callbacks:
   - class_path: lightning.pytorch.callbacks.ModelCheckpoint
     init_args:
-      dirpath: runs/checkpoints/tiny/vae
+      dirpath: ${cwd}/runs/checkpoints/tiny/vae
       filename: best
       monitor: val/loss
       mode: min

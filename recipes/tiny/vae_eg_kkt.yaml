@@ -4,7 +4,7 @@ trainer:
   callbacks:
   - class_path: lightning.pytorch.callbacks.ModelCheckpoint
     init_args:
-      dirpath: runs/checkpoints/tiny/vae_eg_kkt
+      dirpath: ${cwd}/runs/checkpoints/tiny/vae_eg_kkt
       filename: best
       monitor: val/loss
       mode: min
@@ -34,5 +34,5 @@ model:
   kkt_alpha: 1.0
   kkt_beta: 0.1  # chosen on validation (small): beta 1 degraded accuracy, 0.1 improved it (issue 3 note)
   init_from:
-    prior: runs/checkpoints/tiny/eg/best.ckpt
-    observation: runs/checkpoints/tiny/vae/best.ckpt
+    prior: ${cwd}/runs/checkpoints/tiny/eg/best.ckpt
+    observation: ${cwd}/runs/checkpoints/tiny/vae/best.ckpt

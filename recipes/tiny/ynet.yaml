@@ -5,7 +5,7 @@ trainer:
   callbacks:
   - class_path: lightning.pytorch.callbacks.ModelCheckpoint
     init_args:
-      dirpath: runs/checkpoints/tiny/ynet
+      dirpath: ${cwd}/runs/checkpoints/tiny/ynet
       filename: best
       monitor: val/ade  # the BCE is no position error
       mode: min

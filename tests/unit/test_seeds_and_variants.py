@@ -8,8 +8,8 @@ import statistics
 from pathlib import Path
 
 import pytest
-import yaml
 
+from swarmcast.core.recipes import load_recipe
 from swarmcast.experiments.reproduce import Plan
 
 REPO = Path(__file__).resolve().parents[2]
@@ -25,7 +25,7 @@ def in_repo(monkeypatch, tmp_path):
 
 def test_a_seed_moves_checkpoints_and_sets_the_seeds(in_repo):
     plan = Plan("small", None, 2)
-    derived = yaml.safe_load(plan.derive_training(Path("recipes/small/vae_eg_kkt.yaml")).read_text())
+    derived = load_recipe(plan.derive_training(Path("recipes/small/vae_eg_kkt.yaml")))  # as every command reads it
     assert derived["seed_everything"] == 2 and derived["data"]["seed"] == 2
     assert derived["data"]["dataset"] == "datasets/small"  # same data, same test scenarios
     assert derived["trainer"]["callbacks"][0]["init_args"]["dirpath"] == "runs/checkpoints/small/seed2/vae_eg_kkt"
@@ -38,11 +38,11 @@ def test_a_seed_moves_checkpoints_and_sets_the_seeds(in_repo):
 def test_a_variant_moves_data_checkpoints_and_evaluations(in_repo):
     plan = Plan("small", "compact", 0)
     assert plan.simulate_recipe() == Path("recipes/small/variants/compact/simulate.yaml")
-    sweep = yaml.safe_load(plan.derive_sweep(Path("recipes/small/sweeps/table1.yaml")).read_text())
+    sweep = load_recipe(plan.derive_sweep(Path("recipes/small/sweeps/table1.yaml")))
     assert sweep["dataset"] == "datasets/small-compact" and sweep["output_dir"] == "runs/eval/small-compact"
     assert sweep["preset"] == "small-compact" and sweep["train_seed"] == 0
     eg = next(c for c in sweep["cells"] if c["label"] == "EG")
-    derived = yaml.safe_load(Path(eg["recipe"]).read_text())  # the cell's recipe is derived as well
+    derived = load_recipe(eg["recipe"])  # the cell's recipe is derived as well
     assert derived["data"]["dataset"] == "datasets/small-compact"
     assert derived["trainer"]["callbacks"][0]["init_args"]["dirpath"] == "runs/checkpoints/small-compact/eg"
     from swarmcast.core.config import ConfigError

@@ -7,13 +7,13 @@ trainer:
   devices: 1
 model:
   row: DampedVelocity (3 m radio)
-  recipe: recipes/damped_velocity.yaml        # the predictor and its best.ckpt come from this recipe
+  recipe: damped_velocity.yaml        # the predictor and its best.ckpt come from this recipe
   channels:
   - class_path: RangeLimited
     init_args:
       radius: 3.0
-  output_dir: runs/eval/damped_velocity_range_limited
+  output_dir: ${cwd}/runs/eval/damped_velocity_range_limited
 data:
-  dataset: datasets/tiny
+  dataset: ${cwd}/datasets/tiny
   split: test
   scenarios_per_batch: 1

@@ -13,7 +13,7 @@ trainer:
   callbacks:
   - class_path: lightning.pytorch.callbacks.ModelCheckpoint
     init_args:
-      dirpath: runs/checkpoints/damped_velocity
+      dirpath: ${cwd}/runs/checkpoints/damped_velocity
       filename: best
       monitor: val/loss
       mode: min
@@ -25,6 +25,6 @@ model:
       tau: 2.0
   lr: 1.0e-2                     # one scalar parameter: a large step is fine
 data:
-  dataset: datasets/tiny
+  dataset: ${cwd}/datasets/tiny
   batch_size: 64
   successful_only: false

@@ -19,7 +19,7 @@ trainer:
   callbacks:
   - class_path: lightning.pytorch.callbacks.ModelCheckpoint
     init_args:
-      dirpath: runs/checkpoints/fusion_linear
+      dirpath: ${cwd}/runs/checkpoints/fusion_linear
       filename: best
       monitor: val/loss
       mode: min
@@ -37,6 +37,6 @@ model:
       message_source: encode           # training: encode every message in the same forward (fresh)
   lr: 1.0e-2
 data:
-  dataset: datasets/tiny
+  dataset: ${cwd}/datasets/tiny
   batch_size: 64
   successful_only: false

@@ -14,6 +14,6 @@ channel:
   class_path: RangeLimited       # the entry-point name; swarmcast passes n_neighbours from dmpc
   init_args:
     radius: 3.0
-output_dir: datasets/tiny_range_limited
+output_dir: ${cwd}/datasets/tiny_range_limited
 tracking:
   run_name: tiny-range-limited

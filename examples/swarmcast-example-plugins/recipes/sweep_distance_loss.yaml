@@ -10,17 +10,17 @@
 # MLflow experiment swarmcast-eval under runs/.
 sweep: distance_loss
 preset: example
-dataset: datasets/tiny
+dataset: ${cwd}/datasets/tiny
 split: test
 scenarios_per_batch: 1
-output_dir: runs/eval/example
+output_dir: ${cwd}/runs/eval/example
 cells:
 - label: DMPC
   reference: true
   predictor:
     class_path: Oracle
 - label: fusion over DistanceLoss
-  recipe: recipes/fusion_linear.yaml
+  recipe: fusion_linear.yaml
   channels:
   - class_path: DistanceLoss
     init_args:

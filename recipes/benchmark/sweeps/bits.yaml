@@ -3,10 +3,10 @@
 # numbers); the VAE rows send their L = 24 latent numbers. Bits per second per link are tagged per cell.
 sweep: bits
 preset: benchmark
-dataset: datasets/benchmark
+dataset: ${cwd}/datasets/benchmark
 split: test
 scenarios_per_batch: 32
-output_dir: runs/eval/benchmark
+output_dir: ${cwd}/runs/eval/benchmark
 axis: bits
 control: Oracle (stale)
 rows:
@@ -14,12 +14,12 @@ rows:
   predictor:
     class_path: Oracle
 - label: VAE (hold)
-  recipe: recipes/small/vae.yaml
+  recipe: ../../small/vae.yaml
   message_policy: hold
 - label: VAE + EG + KKT
-  recipe: recipes/small/vae_eg_kkt.yaml
+  recipe: ../../small/vae_eg_kkt.yaml
 - label: EG
-  recipe: recipes/small/eg.yaml
+  recipe: ../../small/eg.yaml
   only_points:
   - float32
 points:

@@ -3,10 +3,10 @@
 # (burst 1 alternates delivered and lost steps); i.i.d. loss 1/2 (mean burst 2) beside them.
 sweep: burst
 preset: benchmark
-dataset: datasets/benchmark
+dataset: ${cwd}/datasets/benchmark
 split: test
 scenarios_per_batch: 32
-output_dir: runs/eval/benchmark
+output_dir: ${cwd}/runs/eval/benchmark
 axis: burst
 control: Oracle (stale)
 rows:
@@ -14,14 +14,14 @@ rows:
   predictor:
     class_path: Oracle
 - label: VAE (hold)
-  recipe: recipes/small/vae.yaml
+  recipe: ../../small/vae.yaml
   message_policy: hold
 - label: VAE + EG + KKT
-  recipe: recipes/small/vae_eg_kkt.yaml
+  recipe: ../../small/vae_eg_kkt.yaml
 - label: VAE + EG + KKT (cutoff)
-  recipe: recipes/small/vae_eg_kkt_cutoff.yaml
+  recipe: ../../small/vae_eg_kkt_cutoff.yaml
 - label: EG
-  recipe: recipes/small/eg.yaml
+  recipe: ../../small/eg.yaml
   only_points:
   - none
 points:

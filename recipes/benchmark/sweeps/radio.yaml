@@ -6,10 +6,10 @@
 # swarmcast sweep --config recipes/benchmark/sweeps/radio.yaml
 sweep: radio
 preset: benchmark
-dataset: datasets/benchmark
+dataset: ${cwd}/datasets/benchmark
 split: test
 scenarios_per_batch: 32
-output_dir: runs/eval/benchmark
+output_dir: ${cwd}/runs/eval/benchmark
 axis: delivery
 control: Oracle (stale)
 rows:

@@ -3,10 +3,10 @@
 # VAE decoding and holding its last message, the paper's VAE + EG + KKT, and EG (no messages: flown once).
 sweep: rate
 preset: benchmark
-dataset: datasets/benchmark
+dataset: ${cwd}/datasets/benchmark
 split: test
 scenarios_per_batch: 32
-output_dir: runs/eval/benchmark
+output_dir: ${cwd}/runs/eval/benchmark
 axis: rate
 control: Oracle (stale)
 rows:
@@ -14,14 +14,14 @@ rows:
   predictor:
     class_path: Oracle
 - label: VAE (hold)
-  recipe: recipes/small/vae.yaml
+  recipe: ../../small/vae.yaml
   message_policy: hold
 - label: VAE + EG + KKT
-  recipe: recipes/small/vae_eg_kkt.yaml
+  recipe: ../../small/vae_eg_kkt.yaml
 - label: VAE + EG + KKT (cutoff)
-  recipe: recipes/small/vae_eg_kkt_cutoff.yaml
+  recipe: ../../small/vae_eg_kkt_cutoff.yaml
 - label: EG
-  recipe: recipes/small/eg.yaml
+  recipe: ../../small/eg.yaml
   only_points:
   - '1'
 points:

@@ -1,13 +1,13 @@
 # Tables V/VI: VAE + EG + KKT with a message every 4, 2 or 1 steps (1.25, 2.5, 5 Hz).
 sweep: frequency
 preset: paper
-dataset: datasets/paper
+dataset: ${cwd}/datasets/paper
 split: test
 scenarios_per_batch: 10
-output_dir: runs/eval/paper
+output_dir: ${cwd}/runs/eval/paper
 defaults:
   row: VAE + EG + KKT
-  recipe: recipes/paper/vae_eg_kkt.yaml
+  recipe: ../vae_eg_kkt.yaml
 cells:
 - label: '1.25'
   tags:

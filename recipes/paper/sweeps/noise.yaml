@@ -1,13 +1,13 @@
 # Tables IX/X: VAE + EG + KKT with sensing noise sigma (m) on every drone's position.
 sweep: noise
 preset: paper
-dataset: datasets/paper
+dataset: ${cwd}/datasets/paper
 split: test
 scenarios_per_batch: 10
-output_dir: runs/eval/paper
+output_dir: ${cwd}/runs/eval/paper
 defaults:
   row: VAE + EG + KKT
-  recipe: recipes/paper/vae_eg_kkt.yaml
+  recipe: ../vae_eg_kkt.yaml
 cells:
 - label: '0.032'
   noise: 0.032

@@ -1,13 +1,13 @@
 # Tables VII/VIII: VAE + EG + KKT under i.i.d. packet loss per directed link and step.
 sweep: packet_loss
 preset: paper
-dataset: datasets/paper
+dataset: ${cwd}/datasets/paper
 split: test
 scenarios_per_batch: 10
-output_dir: runs/eval/paper
+output_dir: ${cwd}/runs/eval/paper
 defaults:
   row: VAE + EG + KKT
-  recipe: recipes/paper/vae_eg_kkt.yaml
+  recipe: ../vae_eg_kkt.yaml
 cells:
 - label: 1/2
   tags:

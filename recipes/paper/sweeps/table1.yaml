@@ -2,30 +2,30 @@
 # swarmcast sweep --config recipes/paper/sweeps/table1.yaml
 sweep: table1
 preset: paper
-dataset: datasets/paper
+dataset: ${cwd}/datasets/paper
 split: test
 scenarios_per_batch: 10
-output_dir: runs/eval/paper
+output_dir: ${cwd}/runs/eval/paper
 cells:
 - label: DMPC
   reference: true
   predictor:
     class_path: Oracle
 - label: CV
-  recipe: recipes/paper/cv.yaml
+  recipe: ../cv.yaml
 - label: LIA
-  recipe: recipes/paper/lia.yaml
+  recipe: ../lia.yaml
 - label: Y-Net
-  recipe: recipes/paper/ynet.yaml
+  recipe: ../ynet.yaml
 - label: EG
-  recipe: recipes/paper/eg.yaml
+  recipe: ../eg.yaml
 - label: VAE
-  recipe: recipes/paper/vae.yaml
+  recipe: ../vae.yaml
 - label: EG + KKT
-  recipe: recipes/paper/eg_kkt.yaml
+  recipe: ../eg_kkt.yaml
 - label: VAE + EG
-  recipe: recipes/paper/vae_eg.yaml
+  recipe: ../vae_eg.yaml
 - label: VAE + KKT
-  recipe: recipes/paper/vae_kkt.yaml
+  recipe: ../vae_kkt.yaml
 - label: VAE + EG + KKT
-  recipe: recipes/paper/vae_eg_kkt.yaml
+  recipe: ../vae_eg_kkt.yaml

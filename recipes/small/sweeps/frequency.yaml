@@ -1,13 +1,13 @@
 # Tables V/VI: VAE + EG + KKT with a message every 4, 2 or 1 steps (1.25, 2.5, 5 Hz).
 sweep: frequency
 preset: small
-dataset: datasets/small
+dataset: ${cwd}/datasets/small
 split: test
 scenarios_per_batch: 8
-output_dir: runs/eval/small
+output_dir: ${cwd}/runs/eval/small
 defaults:
   row: VAE + EG + KKT
-  recipe: recipes/small/vae_eg_kkt.yaml
+  recipe: ../vae_eg_kkt.yaml
 cells:
 - label: '1.25'
   tags:

@@ -1,34 +1,34 @@
 # Tables III/IV: VAE + EG + KKT with latent size L (bandwidth); DMPC sends the full 48 numbers.
 sweep: latent
 preset: small
-dataset: datasets/small
+dataset: ${cwd}/datasets/small
 split: test
 scenarios_per_batch: 8
-output_dir: runs/eval/small
+output_dir: ${cwd}/runs/eval/small
 defaults:
   row: VAE + EG + KKT
-  recipe: recipes/small/vae_eg_kkt.yaml
+  recipe: ../vae_eg_kkt.yaml
 cells:
 - label: '6'
   tags:
     latent_dim: '6'
-  recipe: recipes/small/vae_eg_kkt_L6.yaml
+  recipe: ../vae_eg_kkt_L6.yaml
 - label: '18'
   tags:
     latent_dim: '18'
-  recipe: recipes/small/vae_eg_kkt_L18.yaml
+  recipe: ../vae_eg_kkt_L18.yaml
 - label: '24'
   tags:
     latent_dim: '24'
-  recipe: recipes/small/vae_eg_kkt.yaml
+  recipe: ../vae_eg_kkt.yaml
 - label: '30'
   tags:
     latent_dim: '30'
-  recipe: recipes/small/vae_eg_kkt_L30.yaml
+  recipe: ../vae_eg_kkt_L30.yaml
 - label: '42'
   tags:
     latent_dim: '42'
-  recipe: recipes/small/vae_eg_kkt_L42.yaml
+  recipe: ../vae_eg_kkt_L42.yaml
 - label: DMPC (48)
   reference: true
   row: DMPC

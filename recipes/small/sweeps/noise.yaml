@@ -1,13 +1,13 @@
 # Tables IX/X: VAE + EG + KKT with sensing noise sigma (m) on every drone's position.
 sweep: noise
 preset: small
-dataset: datasets/small
+dataset: ${cwd}/datasets/small
 split: test
 scenarios_per_batch: 8
-output_dir: runs/eval/small
+output_dir: ${cwd}/runs/eval/small
 defaults:
   row: VAE + EG + KKT
-  recipe: recipes/small/vae_eg_kkt.yaml
+  recipe: ../vae_eg_kkt.yaml
 cells:
 - label: '0.032'
   noise: 0.032

@@ -1,13 +1,13 @@
 # Tables VII/VIII: VAE + EG + KKT under i.i.d. packet loss per directed link and step.
 sweep: packet_loss
 preset: small
-dataset: datasets/small
+dataset: ${cwd}/datasets/small
 split: test
 scenarios_per_batch: 8
-output_dir: runs/eval/small
+output_dir: ${cwd}/runs/eval/small
 defaults:
   row: VAE + EG + KKT
-  recipe: recipes/small/vae_eg_kkt.yaml
+  recipe: ../vae_eg_kkt.yaml
 cells:
 - label: 1/2
   tags:

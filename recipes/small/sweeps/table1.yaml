@@ -2,30 +2,30 @@
 # swarmcast sweep --config recipes/small/sweeps/table1.yaml
 sweep: table1
 preset: small
-dataset: datasets/small
+dataset: ${cwd}/datasets/small
 split: test
 scenarios_per_batch: 8
-output_dir: runs/eval/small
+output_dir: ${cwd}/runs/eval/small
 cells:
 - label: DMPC
   reference: true
   predictor:
     class_path: Oracle
 - label: CV
-  recipe: recipes/small/cv.yaml
+  recipe: ../cv.yaml
 - label: LIA
-  recipe: recipes/small/lia.yaml
+  recipe: ../lia.yaml
 - label: Y-Net
-  recipe: recipes/small/ynet.yaml
+  recipe: ../ynet.yaml
 - label: EG
-  recipe: recipes/small/eg.yaml
+  recipe: ../eg.yaml
 - label: VAE
-  recipe: recipes/small/vae.yaml
+  recipe: ../vae.yaml
 - label: EG + KKT
-  recipe: recipes/small/eg_kkt.yaml
+  recipe: ../eg_kkt.yaml
 - label: VAE + EG
-  recipe: recipes/small/vae_eg.yaml
+  recipe: ../vae_eg.yaml
 - label: VAE + KKT
-  recipe: recipes/small/vae_kkt.yaml
+  recipe: ../vae_kkt.yaml
 - label: VAE + EG + KKT
-  recipe: recipes/small/vae_eg_kkt.yaml
+  recipe: ../vae_eg_kkt.yaml

@@ -1,13 +1,13 @@
 # Tables V/VI: VAE + EG + KKT with a message every 4, 2 or 1 steps (1.25, 2.5, 5 Hz).
 sweep: frequency
 preset: tiny
-dataset: datasets/tiny
+dataset: ${cwd}/datasets/tiny
 split: test
 scenarios_per_batch: 1
-output_dir: runs/eval/tiny
+output_dir: ${cwd}/runs/eval/tiny
 defaults:
   row: VAE + EG + KKT
-  recipe: recipes/tiny/vae_eg_kkt.yaml
+  recipe: ../vae_eg_kkt.yaml
 cells:
 - label: '2.5'
   tags:

@@ -1,22 +1,22 @@
 # Tables III/IV: VAE + EG + KKT with latent size L (bandwidth); DMPC sends the full 48 numbers.
 sweep: latent
 preset: tiny
-dataset: datasets/tiny
+dataset: ${cwd}/datasets/tiny
 split: test
 scenarios_per_batch: 1
-output_dir: runs/eval/tiny
+output_dir: ${cwd}/runs/eval/tiny
 defaults:
   row: VAE + EG + KKT
-  recipe: recipes/tiny/vae_eg_kkt.yaml
+  recipe: ../vae_eg_kkt.yaml
 cells:
 - label: '6'
   tags:
     latent_dim: '6'
-  recipe: recipes/tiny/vae_eg_kkt_L6.yaml
+  recipe: ../vae_eg_kkt_L6.yaml
 - label: '24'
   tags:
     latent_dim: '24'
-  recipe: recipes/tiny/vae_eg_kkt.yaml
+  recipe: ../vae_eg_kkt.yaml
 - label: DMPC (48)
   reference: true
   row: DMPC

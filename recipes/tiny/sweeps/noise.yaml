@@ -1,13 +1,13 @@
 # Tables IX/X: VAE + EG + KKT with sensing noise sigma (m) on every drone's position.
 sweep: noise
 preset: tiny
-dataset: datasets/tiny
+dataset: ${cwd}/datasets/tiny
 split: test
 scenarios_per_batch: 1
-output_dir: runs/eval/tiny
+output_dir: ${cwd}/runs/eval/tiny
 defaults:
   row: VAE + EG + KKT
-  recipe: recipes/tiny/vae_eg_kkt.yaml
+  recipe: ../vae_eg_kkt.yaml
 cells:
 - label: '0.016'
   noise: 0.016

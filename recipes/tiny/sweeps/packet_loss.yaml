@@ -1,13 +1,13 @@
 # Tables VII/VIII: VAE + EG + KKT under i.i.d. packet loss per directed link and step.
 sweep: packet_loss
 preset: tiny
-dataset: datasets/tiny
+dataset: ${cwd}/datasets/tiny
 split: test
 scenarios_per_batch: 1
-output_dir: runs/eval/tiny
+output_dir: ${cwd}/runs/eval/tiny
 defaults:
   row: VAE + EG + KKT
-  recipe: recipes/tiny/vae_eg_kkt.yaml
+  recipe: ../vae_eg_kkt.yaml
 cells:
 - label: 1/4
   tags:

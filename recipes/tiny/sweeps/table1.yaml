@@ -2,30 +2,30 @@
 # swarmcast sweep --config recipes/tiny/sweeps/table1.yaml
 sweep: table1
 preset: tiny
-dataset: datasets/tiny
+dataset: ${cwd}/datasets/tiny
 split: test
 scenarios_per_batch: 1
-output_dir: runs/eval/tiny
+output_dir: ${cwd}/runs/eval/tiny
 cells:
 - label: DMPC
   reference: true
   predictor:
     class_path: Oracle
 - label: CV
-  recipe: recipes/tiny/cv.yaml
+  recipe: ../cv.yaml
 - label: LIA
-  recipe: recipes/tiny/lia.yaml
+  recipe: ../lia.yaml
 - label: Y-Net
-  recipe: recipes/tiny/ynet.yaml
+  recipe: ../ynet.yaml
 - label: EG
-  recipe: recipes/tiny/eg.yaml
+  recipe: ../eg.yaml
 - label: VAE
-  recipe: recipes/tiny/vae.yaml
+  recipe: ../vae.yaml
 - label: EG + KKT
-  recipe: recipes/tiny/eg_kkt.yaml
+  recipe: ../eg_kkt.yaml
 - label: VAE + EG
-  recipe: recipes/tiny/vae_eg.yaml
+  recipe: ../vae_eg.yaml
 - label: VAE + KKT
-  recipe: recipes/tiny/vae_kkt.yaml
+  recipe: ../vae_kkt.yaml
 - label: VAE + EG + KKT
-  recipe: recipes/tiny/vae_eg_kkt.yaml
+  recipe: ../vae_eg_kkt.yaml

@@ -7,7 +7,7 @@ __base__: ../../simulate.yaml
 dmpc:
   n_neighbours: 12
   collision_neighbours: comm
-output_dir: datasets/large-k12
+output_dir: ${cwd}/datasets/large-k12
 tracking:
   experiment: swarmcast-simulate
   run_name: large-k12-oracle

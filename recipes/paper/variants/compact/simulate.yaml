@@ -8,6 +8,6 @@ scenario:
 channel:
   class_path: Ideal
   init_args: {neighbour_rule: closest_approach, comm_range: .inf, lookahead: 1.6}
-output_dir: datasets/paper-compact
+output_dir: ${cwd}/datasets/paper-compact
 tracking:
   run_name: paper-compact-oracle

@@ -8,6 +8,6 @@ scenario:
 channel:
   class_path: Ideal
   init_args: {neighbour_rule: closest_approach, comm_range: .inf, lookahead: 1.6}
-output_dir: datasets/small-compact
+output_dir: ${cwd}/datasets/small-compact
 tracking:
   run_name: small-compact-oracle
