@@ -94,11 +94,11 @@ class SwarmcastLightningCLI(LightningCLI):
 
 
 def merged_config_args(argv: list[str], scratch: Path | None = None) -> tuple[list[str], str | None]:
-    """Replace every ``--config X`` by one file holding X with its ``__base__`` chain merged
-    (:func:`swarmcast.core.recipes.resolve_recipe`); returns ``(argv, __task__)``."""
-
-
-
+    """Replace every ``--config X`` by one file holding X with its ``__base__`` chain merged and its
+    paths resolved (:func:`swarmcast.core.recipes.resolve_recipe`: relative to the file that wrote
+    them, ``${cwd}/`` to the current folder), so the temporary file's own folder never matters;
+    the other arguments (command-line overrides) pass as typed, relative to the current folder.
+    Returns ``(argv, __task__)``."""
     out: list[str] = []
     task: str | None = None
     i = 0

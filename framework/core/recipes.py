@@ -81,7 +81,8 @@ def resolve_path(value: str, folder: str | Path, where: str = "path") -> str:
 
 def _map_paths(data: Any, change: Callable[[str, str], str], where: str = "") -> Any:
     """A copy of ``data`` with ``change(value, field)`` applied to every :data:`PATH_FIELDS` string
-    (``init_from``'s ``{child: path}`` values too; ``ckpt_path``'s words such as ``last`` are kept)."""
+    (``init_from``'s ``{child: path}`` values too; ``ckpt_path``'s words such as ``last`` are kept;
+    ``tags`` mappings are labels, never paths)."""
     if isinstance(data, list):
         return [_map_paths(v, change, f"{where}[{n}]") for n, v in enumerate(data)]
     if not isinstance(data, dict):
@@ -94,6 +95,8 @@ def _map_paths(data: Any, change: Callable[[str, str], str], where: str = "") ->
             out[key] = value if words else change(value, name)
         elif key == "init_from" and isinstance(value, dict):
             out[key] = {k: change(v, f"{name}.{k}") if isinstance(v, str) else v for k, v in value.items()}
+        elif key == "tags":
+            out[key] = copy.deepcopy(value)
         else:
             out[key] = _map_paths(value, change, name)
     return out
@@ -180,7 +183,8 @@ def _layers(path: Path, chain: list[Path]) -> tuple[list[dict[str, Any]], str | 
 
 
 def resolve_recipe(path: str | Path) -> tuple[dict[str, Any], str | None]:
-    """``(merged mapping, __task__ or None)`` of the recipe at ``path`` (``ConfigError`` if bad)."""
+    """``(merged mapping, __task__ or None)`` of the recipe at ``path``, its paths resolved layer by layer
+    (:func:`resolve_paths`; ``ConfigError`` if bad)."""
     layers, task = _layers(Path(path), [])
     merged: dict[str, Any] = {}
     for layer in layers:

@@ -71,13 +71,13 @@ def test_cwd_means_the_current_folder_and_absolute_paths_stay(package: Path, tmp
     recipe = write(package / "r.yaml", {"output_dir": "${cwd}/runs/eval/x", "runs_dir": "${cwd}",
                                         "dataset": "/srv/data/d", "ckpt_path": "last",
                                         "trainer": {"default_root_dir": "s3://bucket/runs"},
-                                        "tags": {"note": "datasets/not-a-path"}})
+                                        "tags": {"dataset": "datasets/a-label"}})
     merged = load_recipe(recipe)
     assert merged["output_dir"] == "runs/eval/x" and merged["runs_dir"] == "."
     assert Path(merged["output_dir"]).resolve() == tmp_path / "elsewhere" / "runs" / "eval" / "x"
     assert merged["dataset"] == "/srv/data/d" and merged["ckpt_path"] == "last"
     assert merged["trainer"]["default_root_dir"] == "s3://bucket/runs"
-    assert merged["tags"] == {"note": "datasets/not-a-path"}  # not a path field: untouched
+    assert merged["tags"] == {"dataset": "datasets/a-label"}  # tags are labels, never paths
     assert {"dataset", "output_dir", "recipe", "runs_dir", "dirpath", "checkpoint", "ckpt_path"} <= PATH_FIELDS
 
 
