@@ -262,3 +262,57 @@ class Channel(Transform):
     A sensing model (role ``sensing``) is built as ``cls(sigma=σ)`` and writes
     ``("agents","pos_measured")``.
     """
+
+
+def _not_keys(cls: type, attr: str) -> str | None:
+    """A problem if the class attribute ``attr`` is not a list/tuple of keys (``str`` or tuple of ``str``)."""
+    value = cls.__dict__.get(attr, getattr(cls, attr, None))
+    if isinstance(value, property) or value is None:
+        return None  # set per instance (in ``__init__``): only a built plugin can tell
+    ok = isinstance(value, list | tuple) and all(
+        isinstance(k, str) or (isinstance(k, tuple) and k and all(isinstance(p, str) for p in k)) for k in value)
+    return None if ok else (f"{cls.__name__}.{attr} = {value!r} is not a list of keys; declare keys as strings or "
+                            "tuples of strings, e.g. [('pred', 'mean')] (swarmcast.core.keys)")
+
+
+def _lacks(cls: type, base: type, method: str) -> bool:
+    return getattr(cls, method, None) is getattr(base, method, None)
+
+
+def contract_problems(cls: type) -> list[str]:
+    """What a plugin class breaks of its written contract, found without building it: missing methods
+    (a :class:`MessagePredictor` without ``encode``/``decode``, a predictor or controller without
+    ``forward``) and declared keys that are not keys, each with its fix. Classes that derive from none
+    of the contract bases are not judged here (the registry's base check is the caller's).
+
+    >>> class NoDecode(MessagePredictor):
+    ...     latent_dim = 4
+    ...     def encode(self, td):
+    ...         return td
+    >>> print(*contract_problems(NoDecode))  # doctest: +ELLIPSIS
+    NoDecode is a MessagePredictor but does not implement decode(); add `def decode(self, tensordict)` ...
+    >>> contract_problems(Predictor)
+    []
+    """
+    if cls in (Predictor, MessagePredictor, FusedPredictor, Controller, Channel):
+        return []
+    problems: list[str] = []
+    if issubclass(cls, MessagePredictor):
+        for method, side in (("encode", "sender side: encoder_in_keys -> ('message', 'z')"),
+                             ("decode", "receiver side: decoder_in_keys -> ('pred', 'mean'|'std')")):
+            if _lacks(cls, MessagePredictor, method):
+                problems.append(f"{cls.__name__} is a MessagePredictor but does not implement {method}(); add "
+                                f"`def {method}(self, tensordict)` ({side}; docs/plugins.md)")
+        attrs: tuple[str, ...] = ("in_keys", "out_keys", "encoder_in_keys", "decoder_in_keys", "decoder_out_keys")
+        missing = [k for k in (keys.PRED_MEAN, keys.PRED_STD) if k not in tuple(cls.decoder_out_keys or ())]
+        if not problems and not _not_keys(cls, "decoder_out_keys") and missing:
+            problems.append(f"{cls.__name__}.decoder_out_keys lacks {missing}; decode() must write ('pred', 'mean') "
+                            "and ('pred', 'std')")
+    elif issubclass(cls, Predictor | Controller):
+        attrs = ("in_keys", "out_keys")
+        if _lacks(cls, TensorDictModuleBase, "forward"):
+            problems.append(f"{cls.__name__} does not implement forward(); add `def forward(self, tensordict)` "
+                            "that reads its in_keys and writes its out_keys")
+    else:
+        return []
+    return problems + [p for p in (_not_keys(cls, attr) for attr in attrs) if p is not None]

@@ -9,7 +9,8 @@ with the entry-point name equal to the class name::
 
 Discovery reads metadata only, lazily, on first use (never at import), so ``swarmcast`` imports fast
 and a broken third-party package cannot break it. A plugin that fails to load (import error, name
-mismatch, wrong base class, the same name declared by two distributions) is recorded with status
+mismatch, wrong base class, a method or key its contract needs, see
+:func:`swarmcast.core.contracts.contract_problems`, the same name declared twice) is recorded with status
 ``'error'``, warned about once with :class:`PluginLoadWarning`, and fails only when asked for: then
 :meth:`Registry.get` raises :class:`PluginError` naming the entry point, the distribution and the
 original error.
@@ -34,6 +35,7 @@ import importlib
 import importlib.metadata as metadata
 import inspect
 import re
+import sys
 import threading
 import warnings
 from collections.abc import Iterable
@@ -215,7 +217,10 @@ class Registry:
             )
         if self.base is not None and not issubclass(obj, self.base):
             return f"{_qualified(obj)} is not a subclass of the expected base {_qualified(self.base)}"
-        return None
+        # A class deriving from a contract imported its module; one that does not is not judged (no torch import).
+        contracts = sys.modules.get("swarmcast.core.contracts")
+        problems = contracts.contract_problems(obj) if contracts is not None else []
+        return "; ".join(problems) or None
 
     def _warn_once(self, record: PluginRecord) -> None:
         if record.status != "error" or id(record) in self._warned:
