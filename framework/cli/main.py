@@ -13,12 +13,16 @@ import argparse
 import os
 import signal
 import sys
+import warnings
 from collections.abc import Sequence
+from pathlib import Path
 
 LIGHTNING_COMMANDS = ("fit", "validate", "test", "predict")
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from swarmcast.cli.plugins import EXIT_HELP  # the registry only: no torch
+
     parser = argparse.ArgumentParser(
         prog="swarmcast", description="Control-aware trajectory prediction for DMPC drone swarms.",
         epilog="A recipe, dataset, plugin or checkpoint problem is one line on stderr (exit status 2); "
@@ -87,7 +91,9 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--out", help="also write the numbers to this JSON file")
     plugins = sub.add_parser("plugins", help="list registered plugins (predictors, controllers, channels)")
     plugins_sub = plugins.add_subparsers(dest="plugins_command", metavar="ACTION")
-    lst = plugins_sub.add_parser("list", help="name, kind, distribution, version and load status")
+    lst = plugins_sub.add_parser("list", help="name, kind, distribution, version and load status",
+                                 description="Every registered plugin, loaded and checked against its contract. "
+                                 + EXIT_HELP)
     lst.add_argument("--kind", action="append", choices=["predictors", "controllers", "channels"])
     return parser
 
@@ -123,6 +129,7 @@ def _simulate(args: argparse.Namespace) -> int:
 
     cfg = load_simulate_config(args.config, out=args.out, seed=args.seed, scenarios=args.scenarios,
                                steps=args.steps)
+    preflight_plugins(args.config)
     check_output_dir(cfg.output_dir, "--out" if args.out is not None else f"{args.config}: output_dir")
     if args.devices is not None:
         cfg.trainer.devices = args.devices
@@ -175,6 +182,7 @@ def _sweep(args: argparse.Namespace) -> int:
     from swarmcast.experiments.sweeps import load_sweep, run_sweep
 
     cfg = load_sweep(args.config, [r.strip() for r in args.rows.split(",")] if args.rows else None)
+    preflight_plugins(args.config)
     cfg.devices = args.devices or cfg.devices
     cfg.strategy = args.strategy or cfg.strategy
     cfg.runs_dir = args.runs or cfg.runs_dir
@@ -212,6 +220,7 @@ def _reproduce(args: argparse.Namespace) -> int:
         print(f"swarmcast reproduce: unknown sweeps {unknown} for --preset {args.preset}; known: {', '.join(known)}",
               file=sys.stderr)
         return 2
+    preflight_plugins(*_preset_recipes(args.preset))
     try:
         report, claim_holds = reproduce(args.preset, sweeps, args.runs, seeds=tuple(args.seeds),
                                         variant=args.variant)
@@ -236,11 +245,45 @@ def _reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
-def _plugins(args: argparse.Namespace) -> int:
-    from swarmcast.cli.plugins import list_plugins
+def preflight_plugins(*recipes: str | os.PathLike) -> None:
+    """Every plugin the recipes will build checked against its contract, channels built on a two-scenario
+    batch, before any data is set up (:mod:`swarmcast.core.preflight`; a problem is one line, exit 2)."""
+    from swarmcast.core.preflight import preflight
 
-    print(list_plugins(args.kind))
-    return 0
+    preflight(*recipes, built_checks={"channels": _check_channel})
+
+
+def _check_channel(cls: type, init_args: dict) -> None:
+    try:
+        cls(**init_args)
+    except Exception:  # noqa: BLE001 - a rejected argument: its builder says so, naming the recipe's field
+        return
+    import logging
+
+    import torch
+
+    from swarmcast.testing import check_channel
+
+    torchrl, level = logging.getLogger("torchrl"), logging.getLogger("torchrl").level
+    torchrl.setLevel(logging.WARNING)  # its "check_env_specs succeeded!" is our check's, not the command's
+    try:
+        with torch.random.fork_rng(devices=[]):  # the check seeds the global RNG; the command's own draws stay
+            check_channel(cls, init_args)
+    finally:
+        torchrl.setLevel(level)
+
+
+def _preset_recipes(preset: str) -> list[Path]:
+    from swarmcast.experiments.reproduce import TRAINS_WITH, recipes_dir
+
+    folders = [recipes_dir(preset), *([recipes_dir(TRAINS_WITH[preset])] if preset in TRAINS_WITH else [])]
+    return sorted(path for folder in folders for path in folder.rglob("*.yaml"))
+
+
+def _plugins(args: argparse.Namespace) -> int:
+    from swarmcast.cli.plugins import print_plugins
+
+    return print_plugins(args.kind)  # 1 if one is broken, like python -m swarmcast.cli.plugins
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -271,6 +314,10 @@ def _main(argv: Sequence[str] | None = None) -> int:
     # Small batched factorisations (the QP solvers) run several times slower with 2 intra-op threads
     # than with 1 on small CPUs; scale out with ranks instead. Set OMP_NUM_THREADS to override.
     os.environ.setdefault("OMP_NUM_THREADS", "1")
+    from swarmcast.core.registry import PluginLoadWarning
+
+    # The registry warns of a broken plugin just before the PluginError it raises: the error is the one line.
+    warnings.filterwarnings("ignore", category=PluginLoadWarning)
     argv = list(sys.argv[1:] if argv is None else argv)
     show_traceback = "--traceback" in argv or os.environ.get("SWARMCAST_TRACEBACK", "") not in ("", "0")
     argv = [a for a in argv if a != "--traceback"]
@@ -293,6 +340,8 @@ def _lightning(argv: list[str]) -> int:
     if task == "closed_loop":
         if args and args[0] != "test":
             raise SystemExit(f"swarmcast {args[0]}: closed-loop recipes run with `swarmcast test`")
+        if recipe:
+            preflight_plugins(recipe)
         from swarmcast.eval.cli import ClosedLoopCLI
 
         ClosedLoopCLI(args=args)

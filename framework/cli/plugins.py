@@ -53,25 +53,39 @@ def _join(cells: Sequence[str], widths: Sequence[int]) -> str:
     return "  ".join([*padded, cells[-1]]).rstrip()
 
 
-def list_plugins(kinds: Iterable[Kind] | None = None) -> str:
-    """Load every plugin of ``kinds`` (default: all) and return the table of their status."""
+#: Exit status of ``swarmcast plugins list`` and ``python -m swarmcast.cli.plugins`` when a listed plugin
+#: is broken (status ``error``): the table is still printed whole, so CI can gate on it.
+BROKEN_STATUS = 1
+EXIT_HELP = f"Exit status {BROKEN_STATUS} if any listed plugin is broken (status error), else 0."
+
+
+def _records(kinds: Iterable[Kind] | None) -> list[PluginRecord]:
     records: list[PluginRecord] = []
     for kind in kinds if kinds is not None else KINDS:
         # The table shows each error; a PluginLoadWarning per broken plugin would only repeat it.
         records.extend(registry(kind).load_all(warn=False))
-    return format_plugin_table(records)
+    return records
+
+
+def list_plugins(kinds: Iterable[Kind] | None = None) -> str:
+    """Load every plugin of ``kinds`` (default: all) and return the table of their status."""
+    return format_plugin_table(_records(kinds))
+
+
+def print_plugins(kinds: Iterable[Kind] | None = None) -> int:
+    """Print the table of ``kinds``; the exit status (:data:`BROKEN_STATUS` if any is broken, else 0)."""
+    records = _records(kinds)
+    print(format_plugin_table(records))
+    return BROKEN_STATUS if any(r.status == "error" for r in records) else 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Print the plugin table; exit status 1 if any plugin is broken (useful in CI)."""
-    parser = argparse.ArgumentParser(prog="swarmcast plugins", description=__doc__.splitlines()[0])
+    """Print the plugin table; the exit status of :func:`print_plugins` (useful in CI)."""
+    parser = argparse.ArgumentParser(prog="swarmcast plugins", description=__doc__.splitlines()[0],
+                                     epilog=EXIT_HELP)
     parser.add_argument("--kind", action="append", choices=KINDS, help="only this kind (repeatable)")
     args = parser.parse_args(argv)
-    kinds: list[Kind] | None = args.kind
-    table = list_plugins(kinds)
-    print(table)
-    broken = any(r.status == "error" for k in (kinds or KINDS) for r in registry(k).records())
-    return 1 if broken else 0
+    return print_plugins(args.kind)
 
 
 if __name__ == "__main__":

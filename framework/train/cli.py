@@ -26,6 +26,7 @@ from swarmcast.core.contracts import Predictor, message_codec
 from swarmcast.core.lightning_cli import SwarmcastLightningCLI, default_logger, lightning_args, run_name
 from swarmcast.core.lightning_cli import config_get as _get
 from swarmcast.core.output import is_verbose
+from swarmcast.core.preflight import preflight
 from swarmcast.core.registry import plugin_versions
 from swarmcast.core.store import StoreClient, process_tags
 from swarmcast.core.tracking import (
@@ -167,6 +168,7 @@ class SwarmcastCLI(SwarmcastLightningCLI):
 
     def before_instantiate_classes(self) -> None:
         sub = self.config.get(self.subcommand, self.config) if self.subcommand else self.config
+        preflight(sub, where=self.recipe or "config")  # every plugin's contract, before any data or run
         if self.subcommand == "fit":
             _refuse_unmonitored_checkpoint(sub, self.recipe or "config")
         # The store made safe for concurrent processes; resuming from a checkpoint continues the
