@@ -65,7 +65,8 @@ def build_parser() -> argparse.ArgumentParser:
     tables.add_argument("--runs", default="runs", help="runs folder holding mlflow.db")
     tables.add_argument("--format", choices=["markdown", "latex"], default="markdown")
     tables.add_argument("--latex", dest="format", action="store_const", const="latex", help="same as --format latex")
-    tables.add_argument("--out", help="folder for tables.md and tables.tex (default runs/report/<preset>)")
+    tables.add_argument("--out", help="folder for tables.md and tables.tex (default runs/report/<preset>; with "
+                        "--sweep only where --out is given)")
     rep = sub.add_parser("reproduce", help="dataset → training of every row → closed loop → sweeps → tables",
                          description="The whole paper pipeline for one preset, skipping work already done.")
     rep.add_argument("--preset", choices=["tiny", "small", "paper", "benchmark"], default="tiny",
@@ -153,12 +154,12 @@ def _simulate(args: argparse.Namespace) -> int:
         print(f"dataset {result.dataset} is already complete for this config (hash "
               f"{result.manifest['config_hash']}); nothing to do. Use --out for a new dataset.")
         return 0
-    print(format_simulate_summary(result))
+    print(format_simulate_summary(result, runs_dir=cfg.tracking.runs_dir))
     return 0
 
 
-def format_simulate_summary(result) -> str:
-    from swarmcast.core.tracking import default_tracking_uri
+def format_simulate_summary(result, runs_dir: str = "runs") -> str:
+    from swarmcast.core.tracking import default_tracking_uri, tracker_backend
 
     lines = [f"dataset: {result.dataset.resolve()}  (manifest.json, shards/)"]
     for split, summary in result.metrics.items():
@@ -172,7 +173,11 @@ def format_simulate_summary(result) -> str:
             f"{summary['distance/max_distance']:.3f} m, min obstacle {summary['distance/min_obstacle_distance']:.3f} m")
     if result.report_dir is not None:
         lines.append(f"plots and config: {result.report_dir.resolve()}")
-    if result.run_id is not None:
+    if result.run_id is not None and tracker_backend() == "wandb":  # the run line names the tracker used
+        runs = os.path.abspath(runs_dir)
+        lines.append(f"W&B run {result.run_id} in {runs}/wandb (offline unless WANDB_MODE says otherwise); upload "
+                     f"with: wandb sync {runs}/wandb/offline-run-*")
+    elif result.run_id is not None:
         uri = result.tracking_uri or default_tracking_uri()
         lines.append(f"MLflow run {result.run_id} in {uri}; browse with: mlflow ui --backend-store-uri {uri}")
     return "\n".join(lines)
@@ -200,10 +205,16 @@ def _sweep(args: argparse.Namespace) -> int:
 
 
 def _tables(args: argparse.Namespace) -> int:
-    from swarmcast.experiments.tables import build_tables, sweep_table
+    from swarmcast.experiments.tables import build_tables, latest_records, sweep_table
 
     if args.sweep:
         print(sweep_table(args.runs, args.sweep, args.preset, args.format))
+        if args.out and latest_records(args.runs, args.preset, args.sweep):
+            from swarmcast.core.files import atomic_write_text  # each replaced whole (a sibling, then a rename)
+
+            for name, fmt in (("tables.md", "markdown"), ("tables.tex", "latex")):
+                atomic_write_text(Path(args.out) / name, sweep_table(args.runs, args.sweep, args.preset, fmt) + "\n")
+            print(f"\nwritten: {Path(args.out) / 'tables.md'}, {Path(args.out) / 'tables.tex'}")
         return 0
     preset = args.preset or "tiny"
     print(build_tables(args.runs, preset, args.out or os.path.join(args.runs, "report", preset), args.format))

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import json
 import math
 import statistics
 from pathlib import Path
@@ -27,6 +26,7 @@ from typing import Any, Literal
 
 from swarmcast.core.files import atomic_write_text
 from swarmcast.experiments import stats
+from swarmcast.experiments.records import load_records, refuse_if_damaged, unreadable_notes
 from swarmcast.experiments.paper import (
     COSTS,
     ORDERINGS,
@@ -52,25 +52,6 @@ def format_value(values: list[float], digits: int = 3) -> str:
     if len(values) == 1:
         return f"{values[0]:.{digits}f}"
     return f"{statistics.mean(values):.{digits}f} ± {statistics.stdev(values):.{digits}f}"
-
-
-def load_records(runs_dir: str | Path) -> list[dict[str, Any]]:
-    """Every finished sweep record indexed in ``<runs_dir>/sweeps.jsonl`` (latest last; unreadable or
-    missing records are skipped)."""
-
-    index = Path(runs_dir) / "sweeps.jsonl"
-    if not index.is_file():
-        return []
-    records = []
-    for line in index.read_text().splitlines():
-        try:
-            entry = json.loads(line)
-            record = json.loads(Path(entry["record"]).read_text())
-            record["_path"] = str(entry["record"])
-            records.append(record)
-        except (ValueError, KeyError, OSError):
-            continue
-    return records
 
 
 def latest_records(runs_dir: str | Path, preset: str | None, sweep: str) -> dict[int, dict[str, Any]]:
@@ -358,10 +339,11 @@ def sweep_table(runs_dir: str | Path, sweep: str, preset: str | None = None, fmt
     """The table of one sweep by name (a paper sweep is formatted as the paper's table)."""
     cells = collect(runs_dir, preset, sweep)
     if not cells:
+        refuse_if_damaged(runs_dir, preset, [sweep], f"sweep {sweep!r} in {runs_dir}/sweeps.jsonl")
         return f"no finished run of sweep {sweep!r} in {runs_dir}/sweeps.jsonl; run `swarmcast sweep` first"
     if sweep in SWEEPS and preset is not None:
         return build_tables(runs_dir, preset, fmt=fmt, only=(sweep,))
-    read = read_lines(preset, [sweep])
+    read = read_lines(preset, [sweep]) + unreadable_notes(runs_dir, preset, [sweep])
     table = custom_table(sweep, cells, fmt, collect_cells(runs_dir, preset, sweep))
     return "\n".join([*(read if fmt == "markdown" else [f"% {line}" for line in read]), "", table])
 
@@ -552,9 +534,11 @@ def build_tables(runs_dir: str | Path, preset: str, out_dir: str | Path | None =
         if table is not None:
             parts[kind].append(table)
     if not parts["markdown"]:
+        refuse_if_damaged(runs_dir, preset, list(only) if only else None, f"preset {preset!r}'s sweeps")
         return (f"no finished sweep for preset {preset!r} in {runs_dir}/sweeps.jsonl; run `swarmcast reproduce "
                 f"--preset {preset}` (or `swarmcast sweep --config recipes/{preset}/sweeps/table1.yaml`) first")
     read = read_lines(preset, [sweep for sweep, cells in found.items() if cells])
+    read += unreadable_notes(runs_dir, preset, list(found))
     parts["markdown"].insert(0, "\n".join(read))
     parts["latex"].insert(0, "\n".join(f"% {line}" for line in read))
     regimes = sorted({r for sweep in found for r in REGIMES.get((preset, sweep), [])})
