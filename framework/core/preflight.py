@@ -44,7 +44,7 @@ from swarmcast.core.config import ConfigError
 from swarmcast.core.contracts import Channel, Controller, Predictor, contract_problems
 from swarmcast.core.files import atomic_write_text
 from swarmcast.core.recipes import resolve_recipe
-from swarmcast.core.registry import KINDS, Kind, PluginError, registry, resolve_class_path
+from swarmcast.core.registry import KINDS, Kind, PluginError, check_spec, registry
 
 #: ``check(cls, init_args)``: raises ``AssertionError`` naming the rule the built plugin breaks.
 BuiltCheck = Callable[[type, dict[str, Any]], None]
@@ -71,7 +71,7 @@ def _plugin_class(class_path: Any) -> tuple[Kind, type] | None:
         cls: Any = registry(kind).get(class_path)
     elif isinstance(class_path, str):
         try:
-            cls = resolve_class_path("predictors", class_path)  # a dotted path: imported, no base asked
+            cls = check_spec({"class_path": class_path}, None)  # a dotted path: imported, no base asked
         except PluginError:
             return None
     else:
