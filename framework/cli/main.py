@@ -267,7 +267,7 @@ def preflight_plugins(*recipes: str | os.PathLike) -> None:
 def _check_channel(cls: type, init_args: dict) -> None:
     try:
         cls(**init_args)
-    except Exception:  # noqa: BLE001 - a rejected argument: its builder says so, naming the recipe's field
+    except Exception:
         return
     import logging
 

@@ -26,7 +26,6 @@ from typing import Any, Literal
 
 from swarmcast.core.files import atomic_write_text
 from swarmcast.experiments import stats
-from swarmcast.experiments.records import load_records, refuse_if_damaged, unreadable_notes
 from swarmcast.experiments.paper import (
     COSTS,
     ORDERINGS,
@@ -37,6 +36,7 @@ from swarmcast.experiments.paper import (
     Comparison,
     paper_reference_total,
 )
+from swarmcast.experiments.records import load_records, refuse_if_damaged, unreadable_notes
 
 Format = Literal["markdown", "latex"]
 Verdict = Literal["agrees", "disagrees", "inconclusive", "not measured"]

@@ -7,7 +7,6 @@ One real sweep (the oracle, one 3-step scenario) is flown once for the module; e
 
 from __future__ import annotations
 
-import json
 import os
 import shutil
 import subprocess
