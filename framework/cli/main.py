@@ -267,7 +267,7 @@ def preflight_plugins(*recipes: str | os.PathLike) -> None:
 def _check_channel(cls: type, init_args: dict) -> None:
     try:
         cls(**init_args)
-    except Exception:
+    except Exception:  # a rejected argument: its builder says so, naming the recipe's field
         return
     import logging
 
