@@ -13,12 +13,16 @@ import argparse
 import os
 import signal
 import sys
+import warnings
 from collections.abc import Sequence
+from pathlib import Path
 
 LIGHTNING_COMMANDS = ("fit", "validate", "test", "predict")
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from swarmcast.cli.plugins import EXIT_HELP  # the registry only: no torch
+
     parser = argparse.ArgumentParser(
         prog="swarmcast", description="Control-aware trajectory prediction for DMPC drone swarms.",
         epilog="A recipe, dataset, plugin or checkpoint problem is one line on stderr (exit status 2); "
@@ -61,7 +65,8 @@ def build_parser() -> argparse.ArgumentParser:
     tables.add_argument("--runs", default="runs", help="runs folder holding mlflow.db")
     tables.add_argument("--format", choices=["markdown", "latex"], default="markdown")
     tables.add_argument("--latex", dest="format", action="store_const", const="latex", help="same as --format latex")
-    tables.add_argument("--out", help="folder for tables.md and tables.tex (default runs/report/<preset>)")
+    tables.add_argument("--out", help="folder for tables.md and tables.tex (default runs/report/<preset>; with "
+                        "--sweep only where --out is given)")
     rep = sub.add_parser("reproduce", help="dataset → training of every row → closed loop → sweeps → tables",
                          description="The whole paper pipeline for one preset, skipping work already done.")
     rep.add_argument("--preset", choices=["tiny", "small", "paper", "benchmark"], default="tiny",
@@ -87,7 +92,9 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--out", help="also write the numbers to this JSON file")
     plugins = sub.add_parser("plugins", help="list registered plugins (predictors, controllers, channels)")
     plugins_sub = plugins.add_subparsers(dest="plugins_command", metavar="ACTION")
-    lst = plugins_sub.add_parser("list", help="name, kind, distribution, version and load status")
+    lst = plugins_sub.add_parser("list", help="name, kind, distribution, version and load status",
+                                 description="Every registered plugin, loaded and checked against its contract. "
+                                 + EXIT_HELP)
     lst.add_argument("--kind", action="append", choices=["predictors", "controllers", "channels"])
     return parser
 
@@ -123,6 +130,7 @@ def _simulate(args: argparse.Namespace) -> int:
 
     cfg = load_simulate_config(args.config, out=args.out, seed=args.seed, scenarios=args.scenarios,
                                steps=args.steps)
+    preflight_plugins(args.config)
     check_output_dir(cfg.output_dir, "--out" if args.out is not None else f"{args.config}: output_dir")
     if args.devices is not None:
         cfg.trainer.devices = args.devices
@@ -146,12 +154,12 @@ def _simulate(args: argparse.Namespace) -> int:
         print(f"dataset {result.dataset} is already complete for this config (hash "
               f"{result.manifest['config_hash']}); nothing to do. Use --out for a new dataset.")
         return 0
-    print(format_simulate_summary(result))
+    print(format_simulate_summary(result, runs_dir=cfg.tracking.runs_dir))
     return 0
 
 
-def format_simulate_summary(result) -> str:
-    from swarmcast.core.tracking import default_tracking_uri
+def format_simulate_summary(result, runs_dir: str = "runs") -> str:
+    from swarmcast.core.tracking import default_tracking_uri, tracker_backend
 
     lines = [f"dataset: {result.dataset.resolve()}  (manifest.json, shards/)"]
     for split, summary in result.metrics.items():
@@ -165,7 +173,11 @@ def format_simulate_summary(result) -> str:
             f"{summary['distance/max_distance']:.3f} m, min obstacle {summary['distance/min_obstacle_distance']:.3f} m")
     if result.report_dir is not None:
         lines.append(f"plots and config: {result.report_dir.resolve()}")
-    if result.run_id is not None:
+    if result.run_id is not None and tracker_backend() == "wandb":  # the run line names the tracker used
+        runs = os.path.abspath(runs_dir)
+        lines.append(f"W&B run {result.run_id} in {runs}/wandb (offline unless WANDB_MODE says otherwise); upload "
+                     f"with: wandb sync {runs}/wandb/offline-run-*")
+    elif result.run_id is not None:
         uri = result.tracking_uri or default_tracking_uri()
         lines.append(f"MLflow run {result.run_id} in {uri}; browse with: mlflow ui --backend-store-uri {uri}")
     return "\n".join(lines)
@@ -175,6 +187,7 @@ def _sweep(args: argparse.Namespace) -> int:
     from swarmcast.experiments.sweeps import load_sweep, run_sweep
 
     cfg = load_sweep(args.config, [r.strip() for r in args.rows.split(",")] if args.rows else None)
+    preflight_plugins(args.config)
     cfg.devices = args.devices or cfg.devices
     cfg.strategy = args.strategy or cfg.strategy
     cfg.runs_dir = args.runs or cfg.runs_dir
@@ -192,10 +205,16 @@ def _sweep(args: argparse.Namespace) -> int:
 
 
 def _tables(args: argparse.Namespace) -> int:
-    from swarmcast.experiments.tables import build_tables, sweep_table
+    from swarmcast.experiments.tables import build_tables, latest_records, sweep_table
 
     if args.sweep:
         print(sweep_table(args.runs, args.sweep, args.preset, args.format))
+        if args.out and latest_records(args.runs, args.preset, args.sweep):
+            from swarmcast.core.files import atomic_write_text  # each replaced whole (a sibling, then a rename)
+
+            for name, fmt in (("tables.md", "markdown"), ("tables.tex", "latex")):
+                atomic_write_text(Path(args.out) / name, sweep_table(args.runs, args.sweep, args.preset, fmt) + "\n")
+            print(f"\nwritten: {Path(args.out) / 'tables.md'}, {Path(args.out) / 'tables.tex'}")
         return 0
     preset = args.preset or "tiny"
     print(build_tables(args.runs, preset, args.out or os.path.join(args.runs, "report", preset), args.format))
@@ -212,6 +231,7 @@ def _reproduce(args: argparse.Namespace) -> int:
         print(f"swarmcast reproduce: unknown sweeps {unknown} for --preset {args.preset}; known: {', '.join(known)}",
               file=sys.stderr)
         return 2
+    preflight_plugins(*_preset_recipes(args.preset))
     try:
         report, claim_holds = reproduce(args.preset, sweeps, args.runs, seeds=tuple(args.seeds),
                                         variant=args.variant)
@@ -236,11 +256,45 @@ def _reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
-def _plugins(args: argparse.Namespace) -> int:
-    from swarmcast.cli.plugins import list_plugins
+def preflight_plugins(*recipes: str | os.PathLike) -> None:
+    """Every plugin the recipes will build checked against its contract, channels built on a two-scenario
+    batch, before any data is set up (:mod:`swarmcast.core.preflight`; a problem is one line, exit 2)."""
+    from swarmcast.core.preflight import preflight
 
-    print(list_plugins(args.kind))
-    return 0
+    preflight(*recipes, built_checks={"channels": _check_channel})
+
+
+def _check_channel(cls: type, init_args: dict) -> None:
+    try:
+        cls(**init_args)
+    except Exception:  # a rejected argument: its builder says so, naming the recipe's field
+        return
+    import logging
+
+    import torch
+
+    from swarmcast.testing import check_channel
+
+    torchrl, level = logging.getLogger("torchrl"), logging.getLogger("torchrl").level
+    torchrl.setLevel(logging.WARNING)  # its "check_env_specs succeeded!" is our check's, not the command's
+    try:
+        with torch.random.fork_rng(devices=[]):  # the check seeds the global RNG; the command's own draws stay
+            check_channel(cls, init_args)
+    finally:
+        torchrl.setLevel(level)
+
+
+def _preset_recipes(preset: str) -> list[Path]:
+    from swarmcast.experiments.reproduce import TRAINS_WITH, recipes_dir
+
+    folders = [recipes_dir(preset), *([recipes_dir(TRAINS_WITH[preset])] if preset in TRAINS_WITH else [])]
+    return sorted(path for folder in folders for path in folder.rglob("*.yaml"))
+
+
+def _plugins(args: argparse.Namespace) -> int:
+    from swarmcast.cli.plugins import print_plugins
+
+    return print_plugins(args.kind)  # 1 if one is broken, like python -m swarmcast.cli.plugins
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -271,6 +325,10 @@ def _main(argv: Sequence[str] | None = None) -> int:
     # Small batched factorisations (the QP solvers) run several times slower with 2 intra-op threads
     # than with 1 on small CPUs; scale out with ranks instead. Set OMP_NUM_THREADS to override.
     os.environ.setdefault("OMP_NUM_THREADS", "1")
+    from swarmcast.core.registry import PluginLoadWarning
+
+    # The registry warns of a broken plugin just before the PluginError it raises: the error is the one line.
+    warnings.filterwarnings("ignore", category=PluginLoadWarning)
     argv = list(sys.argv[1:] if argv is None else argv)
     show_traceback = "--traceback" in argv or os.environ.get("SWARMCAST_TRACEBACK", "") not in ("", "0")
     argv = [a for a in argv if a != "--traceback"]
@@ -293,6 +351,8 @@ def _lightning(argv: list[str]) -> int:
     if task == "closed_loop":
         if args and args[0] != "test":
             raise SystemExit(f"swarmcast {args[0]}: closed-loop recipes run with `swarmcast test`")
+        if recipe:
+            preflight_plugins(recipe)
         from swarmcast.eval.cli import ClosedLoopCLI
 
         ClosedLoopCLI(args=args)
