@@ -2,10 +2,13 @@
 
 import os
 import signal
+import tempfile
 
 import pytest
 
 os.environ.setdefault("MPLBACKEND", "Agg")
+# The plugin preflight caches its passes; the suite keeps its cache out of the user's ~/.cache.
+os.environ.setdefault("SWARMCAST_CACHE_DIR", tempfile.mkdtemp(prefix="swarmcast-test-cache-"))
 # The fault tests stop child processes with SIGINT. A shell that starts the suite in the background
 # (`make test &`, many CI runners) ignores SIGINT, and an ignored signal is inherited through exec, so
 # the children would never see their Ctrl-C. A handler (unlike SIG_IGN) is reset to the default at
