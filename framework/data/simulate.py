@@ -209,10 +209,16 @@ def prepare_dataset_dir(cfg: SimulateConfig) -> tuple[Path, dict[str, Any], bool
         "config_hash": digest, "config": cfg.dataset_mapping(), "seeds": split_seeds(cfg),
         "shard_size": cfg.simulation.shard_size,
         "shards": {split: sum(1 for j in jobs if j["split"] == split) for split in cfg.simulation.splits},
-        "versions": package_versions(), "code": code_fingerprint(), "regime": regime,
+        "versions": package_versions(), "code": dataset_code(cfg), "regime": regime,
     }
     write_manifest(root, manifest)
     return root, manifest, False
+
+
+def dataset_code(cfg: SimulateConfig) -> str:
+    """The code fingerprint of a dataset: the framework and the plugins simulating it (recorded as ``code``)."""
+    return code_fingerprint([cfg.channel.class_path, cfg.predictor.class_path, cfg.controller.class_path,
+                             cfg.sensing.class_path])
 
 
 def channel_regime(cfg: SimulateConfig) -> dict[str, Any] | None:

@@ -314,7 +314,9 @@ class ClosedLoopEval(L.LightningModule):
         hp["noise"] = cfg.sensing.sigma if hp.get("noise") is None else float(hp["noise"])
         hp["channels"] = hp.get("channels") or [to_mapping(cfg.channel)]
         hp["steps"] = cfg.simulation.steps
-        hp["code"] = code_fingerprint()
+        inner = getattr(self.build_predictor(), "predictor", self.build_predictor())
+        hp["code"] = code_fingerprint([type(inner), cfg.controller.class_path, cfg.sensing.class_path,
+                                       *(spec.get("class_path") for spec in hp["channels"] if isinstance(spec, dict))])
         return config_hash(hp)
 
     # --- Lightning hooks ---------------------------------------------------------------------

@@ -39,7 +39,7 @@ from swarmcast.core.fingerprint import code_fingerprint
 from swarmcast.core.recipes import checkpoint_dir, load_recipe
 from swarmcast.core.tracking import tracked_run
 from swarmcast.data.manifest import read_manifest
-from swarmcast.data.simulate import run_simulate
+from swarmcast.data.simulate import dataset_code, run_simulate
 from swarmcast.data.simulate_config import load_simulate_config
 from swarmcast.experiments.claims import message_rows_check
 from swarmcast.experiments.frontier import write_frontier
@@ -175,7 +175,10 @@ def _stamp(recipe: Path) -> str:
     merged = load_recipe(recipe)
     dataset = (merged.get("data") or {}).get("dataset")
     digest = read_manifest(dataset).get("config_hash") if dataset and Path(dataset, "manifest.json").is_file() else ""
-    return config_hash({"recipe": merged, "dataset": digest, "code": code_fingerprint()})
+    model = merged.get("model") or {}
+    plugins = [spec.get("class_path") for spec in [model.get("predictor"), *(model.get("channels") or [])]
+               if isinstance(spec, dict)]
+    return config_hash({"recipe": merged, "dataset": digest, "code": code_fingerprint(plugins)})
 
 
 def backup(folder: Path) -> Path:
@@ -225,9 +228,9 @@ def _simulate(recipe: Path, runs_dir: str, log: list[str]) -> None:
     result = run_simulate(cfg)
     _say(log, f"dataset {result.dataset}: " + ("already complete" if result.already_complete else "simulated"))
     simulated_by = read_manifest(result.dataset).get("code")
-    if result.already_complete and simulated_by != code_fingerprint():
+    if result.already_complete and simulated_by != dataset_code(cfg):
         _say(log, f"dataset {result.dataset}: simulated by other code ({simulated_by or 'unrecorded'}, now "
-                  f"{code_fingerprint()}); reused — move the folder aside to resimulate it")
+                  f"{dataset_code(cfg)}); reused — move the folder aside to resimulate it")
 
 
 def reproduce(preset: Preset, sweeps: tuple[str, ...] | None = None, runs_dir: str = "runs",

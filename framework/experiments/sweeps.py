@@ -216,7 +216,9 @@ def _cell_tags(args: dict[str, Any], module: Any, dataset_hash: str, seed: int) 
             "latent_dim": str(codec.latent_dim) if codec is not None else "", "loss": trained_with,
             "noise": str(module.sigma(module._sim_config())),
             "channel": "+".join(_describe(spec) for spec in channels),
-            "seed": str(seed), "dataset_hash": dataset_hash, "git_sha": git_sha(), "code": code_fingerprint(),
+            "seed": str(seed), "dataset_hash": dataset_hash, "git_sha": git_sha(),
+            "code": code_fingerprint([type(inner), module._sim_config().controller.class_path,
+                                      module._sim_config().sensing.class_path, *(s.get("class_path") for s in channels)]),
             "job": "closed_loop_eval"}
     for spec in channels:
         for name, value in (spec.get("init_args") or {}).items():

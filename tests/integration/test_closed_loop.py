@@ -81,7 +81,7 @@ def test_a_cell_of_other_code_is_simulated_again(workdir, monkeypatch):
 
     monkeypatch.setattr(ClosedLoopEval, "run_episodes", counting)
     # As if the sources had changed: the cell hash reads the fingerprint the eval task imported.
-    monkeypatch.setattr(task, "code_fingerprint", lambda: "0" * 16)
+    monkeypatch.setattr(task, "code_fingerprint", lambda *plugins: "0" * 16)
     again = _evaluate(workdir, row="CV other code", predictor=cv)
     assert again.cell_hash() != first.cell_hash()
     assert simulated, "the episodes of other code were reused"
