@@ -55,7 +55,7 @@ from swarmcast.predictors.closed_loop_predictor import (
     MessagePolicy,
     PredictionErrorProbe,
 )
-from swarmcast.predictors.weights import build_predictor, trained_predictor
+from swarmcast.predictors.weights import build_predictor, trained_predictor, weights_stamp
 from swarmcast.qp.solve import Backend
 from swarmcast.sim.comm import regime
 from swarmcast.sim.metrics import MetricsConfig, episode_metrics
@@ -304,11 +304,7 @@ class ClosedLoopEval(L.LightningModule):
         if hp.get("recipe"):
             hp["recipe_content"] = load_recipe(hp["recipe"])
         info = self._info or {}
-        stamps = []
-        for path in filter(None, str(info.get("checkpoint", "")).split(";")):
-            stat = Path(path).stat()
-            stamps.append([path, stat.st_size, int(stat.st_mtime)])
-        hp["weights"] = stamps
+        hp["weights"] = [weights_stamp(path) for path in filter(None, str(info.get("checkpoint", "")).split(";"))]
         hp["dataset"] = self._dm.dataset_hash
         cfg = self._sim_config()
         hp["noise"] = cfg.sensing.sigma if hp.get("noise") is None else float(hp["noise"])

@@ -13,6 +13,9 @@ Example:
 
 from __future__ import annotations
 
+import functools
+import hashlib
+import os
 import pickle
 from pathlib import Path
 from typing import Any
@@ -30,6 +33,31 @@ TRAINED_IN_TAG = "swarmcast.trained_in"  # a test/validate/predict run: the MLfl
 
 class CheckpointError(ConfigError):
     """A checkpoint that cannot be used (missing, not a checkpoint, unsafe, another predictor)."""
+
+
+def weights_stamp(path: str | Path) -> list[Any]:
+    """``[path, size, sha256]`` of a weights file: what a cached result computed with it records.
+
+    Stamped by content, not by modification time (a file rewritten within the same second, or with
+    its time restored, is seen); the digest is cached by ``(path, size, mtime_ns, ctime_ns)`` (a
+    write or ``os.utime`` always moves the change time, which no user call can set back).
+
+    >>> import tempfile
+    >>> with tempfile.NamedTemporaryFile() as f:
+    ...     _ = f.write(b"w"); f.flush(); weights_stamp(f.name)[1:]
+    [1, '50e721e49c013f00c62cf59f2163542a9d8df02464efeb615d31051b0fddc326']
+    """
+    stat = os.stat(path)
+    return [str(path), stat.st_size, _file_sha256(str(path), stat.st_size, stat.st_mtime_ns, stat.st_ctime_ns)]
+
+
+@functools.lru_cache(maxsize=256)
+def _file_sha256(path: str, size: int, mtime_ns: int, ctime_ns: int) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as file:
+        for block in iter(lambda: file.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
 
 
 def load_checkpoint(path: str | Path, where: str = "checkpoint") -> dict[str, Any]:
