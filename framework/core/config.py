@@ -20,6 +20,7 @@ import dataclasses
 import difflib
 import hashlib
 import json
+import math
 import types
 import typing
 from pathlib import Path
@@ -128,15 +129,26 @@ def _coerce(value: Any, tp: Any, where: str) -> Any:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             if isinstance(value, str):
                 try:
-                    return float(value)  # YAML reads "1e4" as a string
+                    number = float(value)  # YAML reads "1e4" as a string
                 except ValueError:
                     pass
+                else:
+                    return _finite(number, where)
             raise ConfigError(f"{where} must be a number, got {value!r}")
-        return float(value)
+        return _finite(float(value), where)
     if tp is str:
         if not isinstance(value, str):
             raise ConfigError(f"{where} must be a string, got {value!r}")
         return value
+    return value
+
+
+def _finite(value: float, where: str) -> float:
+    """``value`` if finite; a config number is never inf or NaN (YAML reads ``.inf``, ``.nan`` and an
+    overflowing literal such as ``1.0e400`` as such, and one of them poisons every QP or seed)."""
+    if not math.isfinite(value):
+        raise ConfigError(f"{where} = {value!r} is not a finite number (YAML reads .inf, .nan and literals beyond "
+                          "1.8e308 as such); write a finite value")
     return value
 
 
