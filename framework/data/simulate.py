@@ -274,6 +274,7 @@ def finalise(cfg: SimulateConfig, root: Path, manifest: dict[str, Any]) -> Simul
         per_split[split]["episode/qp_failures"] = float(episodes[keys.EPISODE_QP_FAILURES].sum())
         stats += _episode_stats(split, episodes, metrics)
         all_metrics[split], all_episodes[split] = metrics, episodes
+    check_solved(root, cfg, all_episodes, all_metrics)
     manifest.update({
         "episodes": {s: int(c) for s, c in cfg.simulation.splits.items()},
         "successes": {s: int(m["success"].sum()) for s, m in all_metrics.items()},
@@ -286,6 +287,27 @@ def finalise(cfg: SimulateConfig, root: Path, manifest: dict[str, Any]) -> Simul
 
     uri = cfg.tracking.uri or default_tracking_uri(cfg.tracking.runs_dir)
     return SimulateResult(root, manifest, per_split, run_id, report_dir, tracking_uri=uri)
+
+
+def check_solved(root: Path, cfg: SimulateConfig, episodes: dict[str, Any], metrics: dict[str, Any]) -> None:
+    """:class:`DatasetError` if an episode's every QP failed or its cost is not finite: such a dataset
+    is not the oracle's, so it is not marked complete (it stays in progress; a rerun says the same).
+
+    A few failed QPs among many are normal (the step keeps the previous plan) and pass."""
+    bad, solves, failed, first = 0, 0, 0, ""
+    for split, eps in episodes.items():
+        fails = eps[keys.EPISODE_QP_FAILURES]
+        per_episode = cfg.simulation.steps * eps[keys.SCENARIO_N_AGENTS]
+        broken = (fails >= per_episode) | ~torch.isfinite(metrics[split]["total"])
+        solves, failed, bad = solves + int(per_episode.sum()), failed + int(fails.sum()), bad + int(broken.sum())
+        if broken.any() and not first:
+            i = int(broken.nonzero()[0, 0])
+            first = (f"{split} seed {int(eps[keys.SCENARIO_SEED][i])}: {int(fails[i])} of {int(per_episode[i])} "
+                     f"QPs failed, cost {float(metrics[split]['total'][i]):g}")
+    if bad:
+        raise DatasetError(f"{root}: {bad} episodes have every QP failed or a non-finite cost (first: {first}; "
+                           f"{failed} of {solves} QPs failed in all); not marked complete: check the recipe's dmpc "
+                           "and model settings, then simulate into a new folder (--out)")
 
 
 def _log_run(cfg, root, manifest, per_split, all_metrics, all_episodes) -> tuple[str | None, Path | None]:
