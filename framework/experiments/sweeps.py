@@ -91,6 +91,9 @@ class SweepConfig:
             self.cells = [*self.cells, *grid_cells(self)]
 
     def validate(self) -> None:
+        if self.scenarios_per_batch < 1:
+            raise ValueError(f"scenarios_per_batch must be >= 1 (scenarios flown in one env batch), got "
+                             f"{self.scenarios_per_batch}")
         if bool(self.rows) != bool(self.points):
             raise ValueError(f"sweep {self.sweep}: a grid needs both rows and points (got {len(self.rows)} rows, "
                              f"{len(self.points)} points)")
