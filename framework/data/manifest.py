@@ -19,12 +19,16 @@ from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any
 
+from swarmcast.core.config import config_hash
 from swarmcast.core.files import atomic_write_text
 from swarmcast.core.registry import plugin_versions
 
 FORMAT_NAME = "swarmcast-dataset"
 FORMAT_VERSION = 1
 MANIFEST = "manifest.json"
+#: The config sections that determine a dataset's content: the manifest's ``config`` and the hash of
+#: exactly these (``config_hash``, also sealed into every shard's marker).
+CONFIG_SECTIONS = ("simulation", "scenario", "dmpc", "model", "sensing", "channel", "predictor", "controller")
 
 
 class DatasetError(ValueError):
@@ -65,7 +69,33 @@ def read_manifest(root: str | Path) -> dict[str, Any]:
     if int(data.get("format_version", -1)) > FORMAT_VERSION:
         raise DatasetError(f"{path} has format_version {data['format_version']}, newer than this swarmcast "
                            f"({FORMAT_VERSION}); upgrade swarmcast")
+    _check_sealed(path, data)
     return data
+
+
+def _check_sealed(path: Path, data: dict[str, Any]) -> None:
+    """The manifest's ``config`` must hash to its ``config_hash``, and that hash must be the one the
+    shards' markers were sealed with (written beside the shards' files, so an edit of the manifest's
+    config, with or without its hash, does not pass): otherwise the config no longer describes the
+    episodes, and loaders would take the edited one as the truth."""
+    fix = "restore the manifest.json the dataset was written with, or simulate the dataset again into a new folder"
+    if "config" not in data or "config_hash" not in data:
+        return
+    recomputed = config_hash({k: data["config"][k] for k in CONFIG_SECTIONS if k in data["config"]})
+    if recomputed != data["config_hash"]:
+        raise DatasetError(f"{path}: its config does not hash to its config_hash {data['config_hash']} (it hashes "
+                           f"to {recomputed}): the manifest was edited; {fix}")
+    sealed = set()
+    for marker in sorted(path.parent.glob("shards/*/[0-9]*/.complete"))[:64]:
+        try:
+            record = json.loads(marker.read_text(errors="replace"))
+        except (OSError, json.JSONDecodeError):
+            continue  # a damaged or legacy marker: the shard check names it
+        if isinstance(record, dict) and record.get("dataset"):
+            sealed.add(record["dataset"])
+    if sealed and data["config_hash"] not in sealed:
+        raise DatasetError(f"{path}: its config_hash {data['config_hash']} is not the one its shards were written "
+                           f"with ({', '.join(sorted(sealed))}): the manifest was edited; {fix}")
 
 
 #: Top-level manifest fields the loaders index, and the JSON type each must have.

@@ -97,16 +97,18 @@ def shard_problem(root: str | Path, split: str, index: int, manifest: dict[str, 
 
     Checks, in order: the marker exists and is readable; it belongs to this dataset (config hash);
     its seeds are the ones the manifest assigns to this shard; the files' sha256 matches the
-    marker's (skipped with ``check_contents=False``). Legacy markers (no record) pass the first
-    three checks and are verified by the episodes' own seeds on load instead."""
+    marker's (skipped with ``check_contents=False``). A legacy one-word marker (no record) is a
+    problem: nothing could tell its files from zeros or another dataset's, so ``swarmcast
+    simulate`` rerun on the folder moves such a shard aside and simulates it again."""
     path = shard_dir(root, split, index)
     if not (path / COMPLETE).is_file():
         return "missing or unfinished (no completion marker)"
     marker = _read_marker(path)
     if marker is None:
         return f"its marker {path / COMPLETE} is unreadable"
-    if not marker:
-        return None
+    if not marker:  # no checksum, seeds or dataset: a zero-filled or foreign shard would pass, so it is not used
+        return (f"its marker {path / COMPLETE} is a legacy one-word {LEGACY_MARKER!r} without a checksum, so its "
+                "content cannot be verified")
     manifest = manifest if manifest is not None else read_manifest(root)
     if marker.get("dataset") and marker["dataset"] != manifest.get("config_hash"):
         return (f"it belongs to another dataset (config hash {marker['dataset']}, this dataset's is "

@@ -22,6 +22,7 @@ from typing import Any
 from swarmcast.core.config import ConfigError, config_hash, from_mapping, to_mapping
 from swarmcast.core.recipes import load_recipe
 from swarmcast.core.registry import ComponentSpec
+from swarmcast.data.manifest import CONFIG_SECTIONS
 from swarmcast.dmpc.problem import DMPCConfig
 from swarmcast.qp.solve import Backend
 from swarmcast.sim.dynamics import ModelConfig
@@ -115,8 +116,7 @@ class SimulateConfig:
     def dataset_mapping(self) -> dict[str, Any]:
         """The part of the config that determines the dataset's content (hashed into the manifest)."""
         full = to_mapping(self)
-        return {k: full[k] for k in ("simulation", "scenario", "dmpc", "model", "sensing", "channel", "predictor",
-                                     "controller")}
+        return {k: full[k] for k in CONFIG_SECTIONS}
 
     def dataset_hash(self) -> str:
         return config_hash(self.dataset_mapping())

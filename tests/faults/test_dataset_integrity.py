@@ -151,3 +151,50 @@ def test_a_kill_while_finalising_leaves_the_dataset_unfinished_and_a_rerun_finis
     assert res.returncode == 0, res.stderr
     assert read_manifest(out)["status"] == "complete"
     assert (report / "train_top_view.png").is_file() and (report / "config.yaml").is_file()
+
+
+def _edit_manifest(root: Path, rehash: bool) -> None:
+    from swarmcast.core.config import config_hash
+    from swarmcast.data.manifest import CONFIG_SECTIONS
+
+    path = root / "manifest.json"
+    manifest = json.loads(path.read_text())
+    manifest["config"]["dmpc"]["q_eft"] = 7.0  # not what simulated these episodes
+    if rehash:  # and its hash made to match: the shards' markers still hold the original
+        manifest["config_hash"] = config_hash({k: manifest["config"][k] for k in CONFIG_SECTIONS})
+    path.write_text(json.dumps(manifest))
+
+
+@pytest.mark.parametrize("rehash", [False, True], ids=["config only", "config and its hash"])
+def test_an_edited_manifest_config_is_refused_on_load(dataset, capsys, rehash):
+    from swarmcast.cli.main import main
+
+    recipe, root, _ = dataset
+    _edit_manifest(root, rehash)
+    expected = "is not the one its shards were written with" if rehash else "does not hash to its config_hash"
+    with pytest.raises(DatasetError, match=expected):
+        load_episodes(root, "train")
+    capsys.readouterr()
+    assert main(["simulate", "--config", str(recipe), "--out", str(root), "--no-progress"]) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and str(root / "manifest.json") in lines[0] and expected in lines[0], lines
+    assert "the manifest was edited; restore the manifest.json" in lines[0]
+
+
+@pytest.mark.parametrize("damage", ["zero-filled", "foreign"])
+def test_a_legacy_ok_marker_does_not_switch_the_shard_checks_off(dataset, built, capsys, damage):
+    recipe, root, original = dataset
+    target = shard_dir(root, "train", 1)
+    if damage == "zero-filled":
+        for file in target.rglob("*.memmap"):
+            file.write_bytes(bytes(file.stat().st_size))
+    else:  # the same shard of a dataset of other scenarios
+        shutil.rmtree(target)
+        shutil.copytree(shard_dir(built[2], "train", 1), target)
+    (target / COMPLETE).write_text("ok\n")  # the one-word marker of datasets written before checksums
+    with pytest.raises(DatasetError, match="legacy one-word 'ok' without a checksum"):
+        load_episodes(root, "train")
+    out = simulate(recipe, root, capsys)  # the rerun moves it aside and simulates it again
+    assert "train/00001" in out and "simulating it again" in out
+    assert_same_episodes(root, original)
+    assert json.loads((target / COMPLETE).read_text())["sha256"]  # a checksummed marker now
