@@ -18,8 +18,10 @@ Example:
 from __future__ import annotations
 
 import datetime as dt
+import errno
 import json
 import os
+import re
 import shutil
 from pathlib import Path
 from typing import Any
@@ -65,11 +67,20 @@ def write_shard(root: str | Path, split: str, index: int, episodes: TensorDictBa
     tmp = final.parent / f".tmp-{index:05d}-{os.getpid()}"
     if tmp.exists():  # our own leftover from a killed attempt with the same pid
         shutil.rmtree(tmp)
-    tmp.parent.mkdir(parents=True, exist_ok=True)
-    episodes.memmap(tmp, num_threads=0)
-    marker = {"sha256": folder_digest(tmp), "seeds": [int(s) for s in episodes[keys.SCENARIO_SEED].tolist()],
-              "dataset": dataset_hash}
-    (tmp / COMPLETE).write_text(json.dumps(marker) + "\n")
+    try:
+        tmp.parent.mkdir(parents=True, exist_ok=True)
+        _reserve(tmp, episodes)
+        episodes.memmap(tmp, num_threads=0)
+        marker = {"sha256": folder_digest(tmp), "seeds": [int(s) for s in episodes[keys.SCENARIO_SEED].tolist()],
+                  "dataset": dataset_hash}
+        (tmp / COMPLETE).write_text(json.dumps(marker) + "\n")
+    except OSError as err:
+        shutil.rmtree(tmp, ignore_errors=True)  # our own half-written temporary folder
+        if err.errno in (errno.ENOSPC, errno.EDQUOT):
+            raise DatasetError(f"dataset {root}: the disk is full (no space left for shard {split}/{index:05d}); "
+                               "free some space (or simulate into a folder on a larger disk with --out), then rerun "
+                               "the same command: the finished shards are kept") from err
+        raise
     if final.exists():  # an unfinished shard of a killed run (no marker): never complete data
         shutil.rmtree(final)
     try:
@@ -77,6 +88,49 @@ def write_shard(root: str | Path, split: str, index: int, episodes: TensorDictBa
     except OSError:  # another rank finished the same shard first
         shutil.rmtree(tmp, ignore_errors=True)
     return final
+
+
+def _reserve(tmp: Path, episodes: TensorDictBase) -> None:
+    """Claim the shard's bytes on disk before it is memory-mapped: writing through a memory map on a
+    full file system is a SIGBUS (a bare "Bus error"), a real write is an ``OSError(ENOSPC)``."""
+    need = sum(t.numel() * t.element_size() for t in episodes.values(True, True)) + (1 << 16)
+    tmp.mkdir()
+    reserve = tmp / ".reserve"
+    fd = os.open(reserve, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    try:
+        if hasattr(os, "posix_fallocate"):
+            os.posix_fallocate(fd, 0, need)
+        else:  # pragma: no cover - not Linux
+            os.pwrite(fd, bytes(need), 0)
+    finally:
+        os.close(fd)
+        reserve.unlink()
+
+
+def clean_leftovers(root: str | Path) -> list[Path]:
+    """Remove the temporary shard folders (``shards/<split>/.tmp-<index>-<pid>``) of runs that are no
+    longer alive (killed, or stopped by a full disk); a live process's (another rank's) are kept, and
+    nothing but these folders is touched. Returns what was removed."""
+    removed = []
+    for path in sorted(Path(root).glob("shards/*/.tmp-*")):
+        match = re.fullmatch(r"\.tmp-\d{5}-(\d+)", path.name)
+        if match is None or not path.is_dir() or path.is_symlink() or _alive(int(match[1])):
+            continue
+        shutil.rmtree(path, ignore_errors=True)
+        removed.append(path)
+    return removed
+
+
+def _alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return False  # ours, from before (a pid reused by this run): not being written now
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
 
 
 def _read_marker(path: Path) -> dict[str, Any] | None:

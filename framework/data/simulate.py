@@ -55,7 +55,7 @@ from swarmcast.data.manifest import (
     read_manifest,
     write_manifest,
 )
-from swarmcast.data.shards import damaged_shards, load_episodes, move_aside, shard_complete, write_shard
+from swarmcast.data.shards import clean_leftovers, damaged_shards, load_episodes, move_aside, shard_complete, write_shard
 from swarmcast.data.simulate_config import SimulateConfig, split_seeds
 from swarmcast.sim.comm import recorded_regime
 from swarmcast.sim.metrics import MetricsConfig, episode_metrics, summarise
@@ -193,6 +193,7 @@ def prepare_dataset_dir(cfg: SimulateConfig) -> tuple[Path, dict[str, Any], bool
                 f"{digest}); pass --out with a new folder, or delete {root} to rebuild it")
         if regime is not None:  # a dataset begun before graph delivery must not be resumed with it
             check_delivery(manifest, root, cfg.channel.class_path or "channel", str(regime["delivery"]))
+        clean_leftovers(root)  # the temporary shard folders of a dead run (killed, or a full disk)
         damaged = damaged_shards(root, manifest, shard_jobs(cfg))
         if damaged:
             _repair(root, manifest, damaged)
