@@ -23,7 +23,7 @@ can take hours); ``swarmcast reproduce`` names the difference in one line.
 Example:
     >>> from swarmcast.core.fingerprint import code_fingerprint
     >>> digest = code_fingerprint()
-    >>> len(digest), digest == code_fingerprint(), digest == code_fingerprint([None, int])
+    >>> len(digest), digest == code_fingerprint(), digest == code_fingerprint([None])
     (16, True, True)
 """
 

@@ -256,6 +256,10 @@ def test_evaluation_on_a_dataset_of_other_scenarios_is_refused(workdir, tmp_path
     other.mkdir(parents=True)
     manifest = read_manifest(workdir / "datasets/tiny")
     manifest["config"]["scenario"]["n_agents_range"] = [10, 14]
+    from swarmcast.core.config import config_hash
+    from swarmcast.data.manifest import CONFIG_SECTIONS
+
+    manifest["config_hash"] = config_hash({k: manifest["config"][k] for k in CONFIG_SECTIONS})  # a consistent one
     write_manifest(other, manifest)
     recipe = tmp_path / "eg.yaml"
     recipe.write_text(yaml.safe_dump({"__base__": str(REPO / "recipes/tiny/eg.yaml"),
