@@ -55,7 +55,7 @@ from swarmcast.data.manifest import (
     read_manifest,
     write_manifest,
 )
-from swarmcast.data.shards import damaged_shards, load_episodes, move_aside, shard_complete, write_shard
+from swarmcast.data.shards import clean_leftovers, damaged_shards, load_episodes, move_aside, shard_complete, write_shard
 from swarmcast.data.simulate_config import SimulateConfig, split_seeds
 from swarmcast.sim.comm import recorded_regime
 from swarmcast.sim.metrics import MetricsConfig, episode_metrics, summarise
@@ -193,6 +193,7 @@ def prepare_dataset_dir(cfg: SimulateConfig) -> tuple[Path, dict[str, Any], bool
                 f"{digest}); pass --out with a new folder, or delete {root} to rebuild it")
         if regime is not None:  # a dataset begun before graph delivery must not be resumed with it
             check_delivery(manifest, root, cfg.channel.class_path or "channel", str(regime["delivery"]))
+        clean_leftovers(root)  # the temporary shard folders of a dead run (killed, or a full disk)
         damaged = damaged_shards(root, manifest, shard_jobs(cfg))
         if damaged:
             _repair(root, manifest, damaged)
@@ -209,10 +210,16 @@ def prepare_dataset_dir(cfg: SimulateConfig) -> tuple[Path, dict[str, Any], bool
         "config_hash": digest, "config": cfg.dataset_mapping(), "seeds": split_seeds(cfg),
         "shard_size": cfg.simulation.shard_size,
         "shards": {split: sum(1 for j in jobs if j["split"] == split) for split in cfg.simulation.splits},
-        "versions": package_versions(), "code": code_fingerprint(), "regime": regime,
+        "versions": package_versions(), "code": dataset_code(cfg), "regime": regime,
     }
     write_manifest(root, manifest)
     return root, manifest, False
+
+
+def dataset_code(cfg: SimulateConfig) -> str:
+    """The code fingerprint of a dataset: the framework and the plugins simulating it (recorded as ``code``)."""
+    return code_fingerprint([cfg.channel.class_path, cfg.predictor.class_path, cfg.controller.class_path,
+                             cfg.sensing.class_path])
 
 
 def channel_regime(cfg: SimulateConfig) -> dict[str, Any] | None:
@@ -268,6 +275,7 @@ def finalise(cfg: SimulateConfig, root: Path, manifest: dict[str, Any]) -> Simul
         per_split[split]["episode/qp_failures"] = float(episodes[keys.EPISODE_QP_FAILURES].sum())
         stats += _episode_stats(split, episodes, metrics)
         all_metrics[split], all_episodes[split] = metrics, episodes
+    check_solved(root, cfg, all_episodes, all_metrics)
     manifest.update({
         "episodes": {s: int(c) for s, c in cfg.simulation.splits.items()},
         "successes": {s: int(m["success"].sum()) for s, m in all_metrics.items()},
@@ -280,6 +288,27 @@ def finalise(cfg: SimulateConfig, root: Path, manifest: dict[str, Any]) -> Simul
 
     uri = cfg.tracking.uri or default_tracking_uri(cfg.tracking.runs_dir)
     return SimulateResult(root, manifest, per_split, run_id, report_dir, tracking_uri=uri)
+
+
+def check_solved(root: Path, cfg: SimulateConfig, episodes: dict[str, Any], metrics: dict[str, Any]) -> None:
+    """:class:`DatasetError` if an episode's every QP failed or its cost is not finite: such a dataset
+    is not the oracle's, so it is not marked complete (it stays in progress; a rerun says the same).
+
+    A few failed QPs among many are normal (the step keeps the previous plan) and pass."""
+    bad, solves, failed, first = 0, 0, 0, ""
+    for split, eps in episodes.items():
+        fails = eps[keys.EPISODE_QP_FAILURES]
+        per_episode = cfg.simulation.steps * eps[keys.SCENARIO_N_AGENTS]
+        broken = (fails >= per_episode) | ~torch.isfinite(metrics[split]["total"])
+        solves, failed, bad = solves + int(per_episode.sum()), failed + int(fails.sum()), bad + int(broken.sum())
+        if broken.any() and not first:
+            i = int(broken.nonzero()[0, 0])
+            first = (f"{split} seed {int(eps[keys.SCENARIO_SEED][i])}: {int(fails[i])} of {int(per_episode[i])} "
+                     f"QPs failed, cost {float(metrics[split]['total'][i]):g}")
+    if bad:
+        raise DatasetError(f"{root}: {bad} episodes have every QP failed or a non-finite cost (first: {first}; "
+                           f"{failed} of {solves} QPs failed in all); not marked complete: check the recipe's dmpc "
+                           "and model settings, then simulate into a new folder (--out)")
 
 
 def _log_run(cfg, root, manifest, per_split, all_metrics, all_episodes) -> tuple[str | None, Path | None]:
