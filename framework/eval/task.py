@@ -25,6 +25,7 @@ Example:
 from __future__ import annotations
 
 import copy
+import inspect
 import json
 from pathlib import Path
 from typing import Any
@@ -36,12 +37,12 @@ from torch.utils.data import DataLoader
 
 from swarmcast.core import keys
 from swarmcast.core.config import ConfigError, config_hash, from_mapping, to_mapping
-from swarmcast.core.contracts import message_codec
+from swarmcast.core.contracts import Predictor, controller_context, message_codec
 from swarmcast.core.files import atomic_write_text, set_aside
 from swarmcast.core.fingerprint import code_fingerprint
 from swarmcast.core.output import HookBar, is_verbose
 from swarmcast.core.recipes import load_recipe
-from swarmcast.core.registry import check_spec, instantiate
+from swarmcast.core.registry import check_spec, instantiate, plugin_versions
 from swarmcast.core.tracking import git_sha, logger_figure, tag_logger
 from swarmcast.data.features import FeatureConfig
 from swarmcast.data.manifest import DatasetError, check_delivery, read_manifest
@@ -57,7 +58,7 @@ from swarmcast.predictors.closed_loop_predictor import (
 )
 from swarmcast.predictors.weights import build_predictor, trained_predictor
 from swarmcast.qp.solve import Backend
-from swarmcast.sim.comm import regime
+from swarmcast.sim.comm import recorded_regime, regime
 from swarmcast.sim.metrics import MetricsConfig, episode_metrics
 from swarmcast.sim.quantize import FLOAT_BITS, check_bits
 from swarmcast.sim.rollout import build_rollout, build_transforms, run_episodes, to_episodes
@@ -118,7 +119,12 @@ class ClosedLoopEval(L.LightningModule):
             predictor (the oracle, constant velocity, a plugin); env-level predictors (reading
             ``("message",·)``) run as they are, per-sample ones through ``ClosedLoopPredictor``.
         channels: channel transforms after the sensing model, as class_path specs (default: the
-            dataset's channel); ``n_neighbours`` defaults to the dataset's DMPC's.
+            dataset's channel). Every regime argument a spec leaves out (``n_neighbours``,
+            ``comm_range``, ``neighbour_rule``, ``lookahead``, ``delivery``) takes the dataset's
+            channel's value; a spec that sets another regime value is refused (``delivery`` excepted).
+        controller: the controller every drone flies, a ``{"class_path", "init_args"}`` spec of the
+            ``controllers`` kind (default: the dataset's controller, the one ``swarmcast simulate``
+            flew); built with the dataset's DMPC problem, drone model, ``backend`` and solver options.
         noise: sensing σ (m); default the dataset's.
         fresh_age, max_message_age: see ``ClosedLoopPredictor``.
         bits, z_limit: bits per latent number on the radio (``None`` = float32) over
@@ -142,7 +148,7 @@ class ClosedLoopEval(L.LightningModule):
                  message_encoding: MessageEncoding = "once", backend: Backend = "condensed",
                  output_dir: str = "runs/eval/default",
                  steps: int | None = None, tags: dict[str, str] | None = None,
-                 allow_untrained: bool = False) -> None:
+                 allow_untrained: bool = False, controller: dict[str, Any] | None = None) -> None:
         super().__init__()
         if (recipe is None) == (predictor is None):
             raise ConfigError(f"model: give exactly one of recipe (a trained row) or predictor (a class_path "
@@ -166,6 +172,8 @@ class ClosedLoopEval(L.LightningModule):
         self._dm: ScenarioDataModule | None = None
         self._cell_hash: str | None = None
         self._regime: dict[str, Any] | None = None
+        self._channels: list = []
+        self._controller_class: type | None = None
         self._bar = HookBar()
 
     # --- building ----------------------------------------------------------------------------
@@ -180,7 +188,8 @@ class ClosedLoopEval(L.LightningModule):
         self._dm = datamodule
         self._cell_hash, self._regime = None, None
         self.build_predictor()
-        self.build_transforms(self._sim_config())
+        self._channels = self.build_transforms(self._sim_config())[1:]
+        self.build_controller(self._sim_config())
 
     def _sim_config(self):
         dm = self._dm
@@ -257,18 +266,69 @@ class ClosedLoopEval(L.LightningModule):
         predictor = self.build_predictor()
         return message_codec(getattr(predictor, "predictor", predictor)) is None
 
+    def controller_spec(self, cfg) -> Any:
+        """The cell's controller spec: its own ``controller``, else the dataset's (what simulate flew)."""
+        return copy.deepcopy(self.hparams.controller) if self.hparams.controller else cfg.controller
+
+    def build_controller(self, cfg) -> Any:
+        """The cell's controller, built once up front the way the rollout builds it (fails early, one
+        :class:`~swarmcast.core.registry.PluginError` naming ``model.controller``)."""
+        spec = self.controller_spec(cfg)
+        if self.hparams.controller is not None and not isinstance(spec, dict):
+            raise ConfigError(f"model.controller must be {{class_path: Name, init_args: {{...}}}}, got {spec!r}")
+        controller = instantiate(spec, "controllers", role="controller",
+                                 where="model.controller" if self.hparams.controller else "dataset controller",
+                                 context=controller_context(cfg.dmpc, cfg.model, self.hparams.backend,
+                                                            cfg.simulation.solver_options))
+        self._controller_class = type(controller)
+        return controller
+
+    @property
+    def controller_name(self) -> str:
+        """The class name of the controller this cell flies (``""`` before :meth:`prepare`)."""
+        return "" if self._controller_class is None else self._controller_class.__name__
+
+    def plugin_classes(self) -> list[type]:
+        """Every plugin class this cell flies: the predictor and the predictors inside it, the
+        sensing model and channels, the controller (framework classes, e.g. the closed-loop wrapper,
+        left out). Call after :meth:`prepare`."""
+        found = [type(m) for m in self.build_predictor().modules() if isinstance(m, Predictor)]
+        found += [type(c) for c in self.build_transforms(self._sim_config())]
+        found += [self._controller_class] if self._controller_class is not None else []
+        return [cls for cls in dict.fromkeys(found) if cls.__module__.split(".")[0] != "swarmcast"]
+
+    def plugin_tags(self) -> dict[str, str]:
+        """``{"plugin.<Class>": "dist==version"}`` for every plugin of :meth:`plugin_classes`
+        (``unregistered`` for a class reached by dotted path only)."""
+        versions = plugin_versions()
+        return {f"plugin.{cls.__name__}": versions.get(cls.__name__, "unregistered")
+                for cls in sorted(self.plugin_classes(), key=lambda c: c.__name__)}
+
+    def channel_tags(self) -> dict[str, str]:
+        """``channel.<arg>`` of the cell's channels as they were built (the resolved regime, with
+        the values taken from the dataset, and ``delivery``), then the specs' other init_args; the
+        first channel that has an argument names it."""
+        tags: dict[str, str] = {}
+        for channel in self._channels:
+            for name, value in (recorded_regime(channel) or {}).items():
+                tags.setdefault(f"channel.{name}", str(value))
+        for spec in self.channel_specs(self._sim_config()):
+            for name, value in (spec.get("init_args") or {}).items():
+                tags.setdefault(f"channel.{name}", str(value))
+        return tags
+
     def sigma(self, cfg) -> float:
         return cfg.sensing.sigma if self.hparams.noise is None else float(self.hparams.noise)
 
     def dataset_regime(self, cfg) -> dict[str, Any]:
         """The communication regime the dataset was simulated in (its channel's neighbour count,
-        range, rule and lookahead, :func:`swarmcast.sim.comm.regime`); its channel is built once, by the
-        registry, and kept for this cell."""
+        range, rule, lookahead and delivery, :func:`swarmcast.sim.comm.recorded_regime`): the defaults
+        of every channel of the cell; the dataset's channel is built once, by the registry."""
 
         if getattr(self, "_regime", None) is None:
             channel = instantiate(cfg.channel, "channels", role="channel", where="dataset channel",
                                   defaults={"n_neighbours": cfg.dmpc.n_neighbours})
-            self._regime = regime(channel) or {"n_neighbours": cfg.dmpc.n_neighbours}
+            self._regime = recorded_regime(channel) or {"n_neighbours": cfg.dmpc.n_neighbours}
         return dict(self._regime)
     def build_transforms(self, cfg) -> list:
         """Sensing and channel transforms of this cell (built once up front to fail early). Channel
@@ -313,6 +373,9 @@ class ClosedLoopEval(L.LightningModule):
         cfg = self._sim_config()
         hp["noise"] = cfg.sensing.sigma if hp.get("noise") is None else float(hp["noise"])
         hp["channels"] = hp.get("channels") or [to_mapping(cfg.channel)]
+        hp["controller"] = hp.get("controller") or to_mapping(cfg.controller)
+        size = self._dm.scenarios_per_batch  # the scenarios and their env batches (max_scenarios, split)
+        hp["scenario_batches"] = [self._dm.seeds[i : i + size] for i in range(0, len(self._dm.seeds), size)]
         hp["steps"] = cfg.simulation.steps
         hp["code"] = code_fingerprint()
         return config_hash(hp)
@@ -371,7 +434,7 @@ class ClosedLoopEval(L.LightningModule):
         probe = PredictionErrorProbe()
         env, policy = build_rollout(
             scenarios, cfg.simulation.steps, predictor, model=cfg.model, dmpc=cfg.dmpc, sigma=self.sigma(cfg),
-            sensing=cfg.sensing.component(), channels=self.channel_specs(cfg), controller=cfg.controller,
+            sensing=cfg.sensing.component(), channels=self.channel_specs(cfg), controller=self.controller_spec(cfg),
             backend=self.hparams.backend, solver_options=cfg.simulation.solver_options, probes=[probe],
             channel_defaults=self.dataset_regime(cfg))
         torch.manual_seed(int(seeds[0]))  # sampled messages: reproducible per batch
@@ -405,7 +468,8 @@ class ClosedLoopEval(L.LightningModule):
         summary = summarise_records(records)
         cfg = self._sim_config()
         summary_tags = {"row": self.row, "cell_hash": self.cell_hash(), "predictor": self._info.get("predictor", ""),
-                        "dataset_hash": self._dm.dataset_hash, **self.message_tags(), **(self.hparams.tags or {})}
+                        "controller": self.controller_name, "dataset_hash": self._dm.dataset_hash,
+                        **self.message_tags(), **(self.hparams.tags or {})}
         atomic_write_text(self.out_dir / "summary.json",
                           json.dumps({"tags": summary_tags, "metrics": summary}, indent=1))
         self.summary = summary
@@ -415,7 +479,7 @@ class ClosedLoopEval(L.LightningModule):
 
 
             logger.log_metrics({k: v for k, v in summary.items() if v == v and abs(v) != float("inf")})
-            tag_logger(logger, {**summary_tags, "job": "closed_loop_eval", "git_sha": git_sha(),
+            tag_logger(logger, {**summary_tags, **self.plugin_tags(), "job": "closed_loop_eval", "git_sha": git_sha(),
                                 "checkpoint": self._info.get("checkpoint", "")[:5000]})
             for fig, name in self.figures(records, cfg):
                 logger_figure(logger, fig, name)
@@ -440,3 +504,12 @@ class ClosedLoopEval(L.LightningModule):
 
     def configure_optimizers(self) -> None:
         return None
+
+
+def eval_arguments() -> list[str]:
+    """The arguments of :class:`ClosedLoopEval` (a closed-loop recipe's ``model:``, a sweep cell's keys).
+
+    >>> "controller" in eval_arguments() and "channels" in eval_arguments()
+    True
+    """
+    return list(inspect.signature(ClosedLoopEval.__init__).parameters)[1:]

@@ -14,9 +14,9 @@ A sweep recipe (``recipes/<preset>/sweeps/*.yaml``)::
 Each cell is ``defaults`` deep-merged with the cell (minus ``label``) and run by
 ``trainer.test(ClosedLoopEval(...), ScenarioDataModule(...))`` under an ``MLFlowLogger`` whose run is
 a child of the sweep's parent run (MLflow: tag ``mlflow.parentRunId``; W&B: the sweep is a group and
-each cell a job type), tagged with sweep, cell, row,
-predictor, L, period, p_loss, noise, seed, dataset hash and git sha. A cell whose summary already
-holds the same cell hash (same recipe, weights, channel, noise, dataset) is skipped, so an
+each cell a job type), tagged with sweep, cell, row, predictor, controller, L, period, p_loss,
+noise, seed, dataset hash, git sha and ``plugin.<Name>`` versions. A cell whose summary already
+holds the same cell hash (same recipe, weights, channel, controller, noise, scenarios, dataset) is skipped, so an
 interrupted sweep resumes; a half-finished cell resumes per episode.
 
 Example:
@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import dataclasses
 import datetime as dt
+import difflib
 import json
 import re
 from pathlib import Path
@@ -55,7 +56,7 @@ from swarmcast.core.tracking import (
 )
 from swarmcast.eval.episodes import read_json_file
 from swarmcast.eval.summary import prediction_errors
-from swarmcast.eval.task import ClosedLoopEval, ScenarioDataModule
+from swarmcast.eval.task import ClosedLoopEval, ScenarioDataModule, eval_arguments
 from swarmcast.sim.bezier import PlanLayout
 from swarmcast.sim.plotting import animate_episode, distance_comparison, distances_per_method, error_vs_horizon
 from swarmcast.sim.quantize import bits_per_second
@@ -179,7 +180,33 @@ def load_sweep(path: str | Path, only_rows: list[str] | None = None) -> SweepCon
         cfg.validate()
     except ValueError as err:
         raise ConfigError(f"{path}: {err}") from err
+    check_cell_keys(cfg, str(path))
     return cfg
+
+
+#: What a cell takes besides the ``ClosedLoopEval`` arguments.
+CELL_KEYS = ("label", "reference")
+
+
+def check_cell_keys(cfg: SweepConfig, where: str) -> None:
+    """One :class:`ConfigError` naming ``where`` (the sweep file), the cell (or ``defaults``), the
+    unknown key, a close name and every valid key, for a key that is no ``ClosedLoopEval`` argument.
+
+    >>> cfg = SweepConfig(sweep="s", dataset="d", cells=[{"label": "A", "predictor": {}, "contoller": {}}])
+    >>> try:
+    ...     check_cell_keys(cfg, "s.yaml")
+    ... except ConfigError as err:
+    ...     print(str(err)[:78])
+    s.yaml: cell 'A': unknown key 'contoller' (did you mean 'controller'?); valid key
+    """
+    valid = [*CELL_KEYS, *eval_arguments()]
+    for name, keys in [("defaults", list(cfg.defaults)), *((f"cell {str(c.get('label'))!r}", list(c))
+                                                           for c in cfg.cells)]:
+        for key in keys:
+            if key not in valid:
+                close = difflib.get_close_matches(str(key), valid, n=1)
+                hint = f" (did you mean {close[0]!r}?)" if close else ""
+                raise ConfigError(f"{where}: {name}: unknown key {key!r}{hint}; valid keys: {', '.join(valid)}")
 
 
 def slug(label: str) -> str:
@@ -201,8 +228,10 @@ def cell_args(cfg: SweepConfig, cell: dict[str, Any]) -> dict[str, Any]:
 
 
 def _cell_tags(args: dict[str, Any], module: Any, dataset_hash: str, seed: int) -> dict[str, str]:
-    """Run tags of one cell: the row, the predictor and its message size, the training loss, each
-    channel by its own ``class_path`` and ``init_args`` (``channel.<arg>``), noise, seed, provenance."""
+    """Run tags of one cell: the row, the predictor and its message size, the training loss, the
+    controller (class name), each channel by its own ``class_path`` and ``init_args`` and its arguments
+    as built (``channel.<arg>``, the dataset's regime included), noise, seed, provenance and every
+    plugin's distribution (``plugin.<Name>``)."""
 
     channels = module.channel_specs(module._sim_config())
     predictor = module.build_predictor()
@@ -212,15 +241,14 @@ def _cell_tags(args: dict[str, Any], module: Any, dataset_hash: str, seed: int) 
     trained_with = "kkt" if float((recipe.get("model") or {}).get("kkt_beta", 0) or 0) > 0 else (
         "l2" if recipe else "none")
     tags = {**{k: str(v) for k, v in (args.get("tags") or {}).items()},
-            "row": str(args["row"]), "predictor": type(inner).__name__,
+            "row": str(args["row"]), "predictor": type(inner).__name__, "controller": module.controller_name,
             "latent_dim": str(codec.latent_dim) if codec is not None else "", "loss": trained_with,
             "noise": str(module.sigma(module._sim_config())),
             "channel": "+".join(_describe(spec) for spec in channels),
             "seed": str(seed), "dataset_hash": dataset_hash, "git_sha": git_sha(), "code": code_fingerprint(),
-            "job": "closed_loop_eval"}
-    for spec in channels:
-        for name, value in (spec.get("init_args") or {}).items():
-            tags.setdefault(f"channel.{name}", str(value))
+            "job": "closed_loop_eval", **module.plugin_tags()}
+    for name, value in module.channel_tags().items():
+        tags.setdefault(name, value)
     tags.setdefault("bits_per_second", f"{link_bits_per_second(module, predictor, channels):g}")
     return tags
 
@@ -263,6 +291,7 @@ def run_sweep(cfg: SweepConfig, show_progress: bool = True) -> list[dict[str, An
     datamodule = ScenarioDataModule(cfg.dataset, cfg.split, cfg.scenarios_per_batch, cfg.max_scenarios)
     datamodule.setup("test")
     seed = int(datamodule.sim_config.simulation.seed)
+    check_cell_keys(cfg, f"sweep {cfg.sweep}")
     modules, all_args = [], []
     for cell in cfg.cells:  # build every cell first: a bad cell fails before any work is done
         args = cell_args(cfg, cell)

@@ -346,10 +346,17 @@ def custom_table(sweep: str, cells: dict[str, list[dict[str, float]]], fmt: Form
                 format_value([m.get("pred/ade", math.nan) for m in runs])]
         rows.append(row + interval_columns(label, runs, info, notes))
     return _with_notes(_table(header, rows, fmt, f"Sweep {sweep} (costs in units of 1e5{INTERVAL_CAPTION})"),
-                       notes, fmt)
+                       notes, fmt, info)
 
 
-def _with_notes(table: str, notes: list[str], fmt: Format) -> str:
+def _with_notes(table: str, notes: list[str], fmt: Format, info: dict[str, Cell] | None = None) -> str:
+    """The table, then its notes; a table whose cells flew different controllers (``controller`` tags)
+    says which flew where."""
+    flown: dict[str, list[str]] = {}
+    for label, cell in (info or {}).items():
+        flown.setdefault(cell.tags.get("controller") or "the dataset's", []).append(label)
+    if len(flown) > 1:
+        notes = [*notes, "Controllers: " + "; ".join(f"{name} in {', '.join(cells)}" for name, cells in flown.items())]
     prefix = "% " if fmt == "latex" else ""
     return "\n".join([table, *(f"{prefix}{line}" for line in notes)])
 
@@ -412,7 +419,7 @@ def cost_table(sweep: str, cells: dict[str, list[dict[str, float]]], fmt: Format
                 format_value([100 * m.get("episode/success_rate", math.nan) for m in runs], 0) + " %"]
         rows.append(row + interval_columns(label, runs, info, notes))
     return _with_notes(_table(header, rows, fmt, f"Table {number.split('/')[0]} — {title}: control performance "
-                              f"(costs in units of 1e5; ours beside the paper's{INTERVAL_CAPTION})"), notes, fmt)
+                              f"(costs in units of 1e5; ours beside the paper's{INTERVAL_CAPTION})"), notes, fmt, info)
 
 
 def accounting_table(cells: dict[str, list[dict[str, float]]], fmt: Format = "markdown") -> str:

@@ -7,10 +7,10 @@ import pytest
 import torch
 from swarmcast.core import keys
 from swarmcast.core.registry import registry, resolve_class_path
-from swarmcast.testing import check_channel, check_predictor, tiny_env, tiny_samples
+from swarmcast.testing import check_channel, check_controller, check_predictor, tiny_env, tiny_samples
 from tensordict import TensorDict
 
-from swarmcast_example_plugins import DampedVelocity, DistanceLoss, LinearCodec, RangeLimited
+from swarmcast_example_plugins import DampedVelocity, DistanceLoss, LinearCodec, RangeLimited, WideDMPC
 from swarmcast_example_plugins.damped_velocity import DV_MEAN
 from swarmcast_example_plugins.linear_codec import LC_MEAN
 
@@ -44,9 +44,15 @@ def test_distance_loss_contract(init_args):
     check_channel(DistanceLoss, init_args)  # includes batch and global-RNG independence
 
 
+@pytest.mark.parametrize("init_args", [None, {"margin": 3.0, "warm_start": False}])
+def test_wide_dmpc_contract(init_args):
+    check_controller(WideDMPC, init_args)  # built as the framework builds it (with the DMPC problem)
+
+
 # --- registration: entry-point name = class name = YAML short class_path ----------------------------
 @pytest.mark.parametrize(("kind", "cls"), [("predictors", DampedVelocity), ("predictors", LinearCodec),
-                                           ("channels", RangeLimited), ("channels", DistanceLoss)])
+                                           ("channels", RangeLimited), ("channels", DistanceLoss),
+                                           ("controllers", WideDMPC)])
 def test_found_through_entry_points(kind, cls):
     assert registry(kind).get(cls.__name__) is cls
     assert resolve_class_path(kind, cls.__name__) is cls
@@ -55,6 +61,18 @@ def test_found_through_entry_points(kind, cls):
 
 
 # --- behaviour ----------------------------------------------------------------------------------------
+def test_wide_dmpc_widens_the_problem_it_is_given():
+    import dataclasses
+
+    from swarmcast.dmpc.problem import DMPCConfig
+
+    given = DMPCConfig(r_min=0.2, q_eft=50.0)
+    wide = WideDMPC(margin=2.5, config=given)
+    assert wide.config == dataclasses.replace(given, r_min=0.5) and given.r_min == 0.2  # a copy, not an edit
+    with pytest.raises(ValueError, match="margin"):
+        WideDMPC(margin=0.5)
+
+
 def test_damped_velocity_limits():
     samples = tiny_samples(16)
     slow = DampedVelocity(tau=1e6, learn_tau=False)(samples.clone())[keys.PRED_MEAN]
