@@ -1,8 +1,8 @@
 """The example plugin package (``examples/swarmcast-example-plugins``) installs for real and swarmcast
 finds it through its entry points: ``swarmcast plugins list``, the registry, the contract checks, a
 training recipe naming it by short ``class_path``, every Python snippet of ``docs/plugins.md``, and,
-end to end, its message predictor fused with its prior: trained by ``swarmcast fit`` and flown by a
-``swarmcast sweep`` cell over its random channel.
+end to end, its message predictor fused with its prior: trained by ``swarmcast fit`` and flown by
+``swarmcast sweep`` cells over its random channel, under the dataset's DMPC and under its own controller.
 
 The package is built from a copy of its folder (a setuptools build writes ``build/`` and
 ``*.egg-info`` next to the sources) and installed with ``pip --target`` into a temporary folder;
@@ -31,8 +31,10 @@ EXAMPLE = REPO / "examples" / "swarmcast-example-plugins"
 DOCS = REPO / "docs" / "plugins.md"
 DIST = "swarmcast-example-plugins"
 PLUGINS = {"DampedVelocity": ("predictors", "damped_velocity"), "LinearCodec": ("predictors", "linear_codec"),
-           "RangeLimited": ("channels", "range_limited"), "DistanceLoss": ("channels", "distance_loss")}
+           "RangeLimited": ("channels", "range_limited"), "DistanceLoss": ("channels", "distance_loss"),
+           "WideDMPC": ("controllers", "wide_dmpc")}
 FUSION_CELL = "fusion over DistanceLoss"
+WIDE_CELL = "fusion over DistanceLoss, WideDMPC"
 
 
 def _install(source: Path, target: Path) -> None:
@@ -81,7 +83,7 @@ def test_plugins_list_shows_the_example(site: Path, tmp_path: Path) -> None:
 def test_registry_resolves_and_contract_checks_pass(site: Path, tmp_path: Path) -> None:
     script = textwrap.dedent(f"""
         from swarmcast.core.registry import registry, resolve_class_path
-        from swarmcast.testing import check_channel, check_predictor
+        from swarmcast.testing import check_channel, check_controller, check_predictor
 
         for name, (kind, module) in {PLUGINS!r}.items():
             cls = registry(kind).get(name)
@@ -96,6 +98,7 @@ def test_registry_resolves_and_contract_checks_pass(site: Path, tmp_path: Path) 
                         {{"prior": {{"class_path": "DampedVelocity"}}, "observation": {{"class_path": "LinearCodec"}}}})
         check_channel(registry("channels").get("RangeLimited"))
         check_channel(registry("channels").get("DistanceLoss"))
+        check_controller(registry("controllers").get("WideDMPC"))
         print("contract ok")
     """)
     assert "contract ok" in _run(site, [sys.executable, "-c", script], cwd=tmp_path)
@@ -141,8 +144,9 @@ def _mlflow_tags(runs: Path, cell: str) -> dict[str, str]:
 def test_external_message_predictor_fits_and_runs_in_a_sweep_cell(site: Path, tmp_path: Path) -> None:
     """An external message predictor (LinearCodec) fused with an external prior (DampedVelocity) by
     swarmcast's BayesFusion is trained by ``swarmcast fit`` and flown in a ``swarmcast sweep`` cell over an
-    external random channel (DistanceLoss), next to the DMPC reference: the recipes name all three by
-    their entry-point names and nothing in swarmcast knows them."""
+    external random channel (DistanceLoss), next to the DMPC reference, once under the dataset's DMPC
+    and once under an external controller (WideDMPC, twice the safety radius): the recipes name all
+    four by their entry-point names and nothing in swarmcast knows them."""
     work = tmp_path / "work"
     work.mkdir()
     _run(site, [*_swarmcast(), "simulate", "--config", str(REPO / "recipes" / "tiny" / "simulate.yaml"),
@@ -157,7 +161,7 @@ def test_external_message_predictor_fits_and_runs_in_a_sweep_cell(site: Path, tm
     for path in sorted((work / "runs" / "eval" / "example" / "cells").glob("*/summary.json")):
         summary = json.loads(path.read_text())
         summaries[summary["tags"]["cell"]] = summary
-    assert set(summaries) == {"DMPC", FUSION_CELL}, sorted(summaries)
+    assert set(summaries) == {"DMPC", FUSION_CELL, WIDE_CELL}, sorted(summaries)
     for cell, summary in summaries.items():
         metrics = summary["metrics"]
         bad = {k: v for k, v in metrics.items() if not math.isfinite(v)}
@@ -170,3 +174,19 @@ def test_external_message_predictor_fits_and_runs_in_a_sweep_cell(site: Path, tm
     assert "DistanceLoss" in tags["channel"], tags
     assert tags["loss"] == "l2", tags  # trained by the recipe (the KKT loss would say kkt)
     assert _mlflow_tags(work / "runs", "DMPC")["predictor"] == "Oracle"
+
+    # The controller plugin flew: tagged by class and version, and its drones kept wider apart than
+    # the same predictor and channel under the dataset's DMPC (r_min 0.15 m, WideDMPC's 0.30 m).
+    pin = f"{DIST}==0.1.0"
+    wide = {**_mlflow_tags(work / "runs", WIDE_CELL), **summaries[WIDE_CELL]["tags"]}
+    assert wide["controller"] == "WideDMPC" and tags["controller"] == "DMPC", (wide, tags)
+    mlflow_wide = _mlflow_tags(work / "runs", WIDE_CELL)
+    for name in ("WideDMPC", "DistanceLoss", "DampedVelocity", "LinearCodec"):
+        assert mlflow_wide[f"plugin.{name}"] == pin, (name, mlflow_wide)
+    assert mlflow_wide["plugin.BayesFusion"].startswith("swarmcast==")
+    assert "plugin.WideDMPC" not in _mlflow_tags(work / "runs", FUSION_CELL)
+    closest = {c: summaries[c]["metrics"]["distance/min_distance"] for c in (FUSION_CELL, WIDE_CELL)}
+    assert closest[WIDE_CELL] > max(0.25, 1.3 * closest[FUSION_CELL]), closest
+    assert wide["cell_hash"] != tags["cell_hash"]
+    table = _run(site, [*_swarmcast(), "tables", "--sweep", "distance_loss", "--preset", "example"], cwd=work)
+    assert f"Controllers: DMPC in DMPC, {FUSION_CELL}; WideDMPC in {WIDE_CELL}" in table, table
