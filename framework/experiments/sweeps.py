@@ -196,8 +196,8 @@ def check_cell_keys(cfg: SweepConfig, where: str) -> None:
     >>> try:
     ...     check_cell_keys(cfg, "s.yaml")
     ... except ConfigError as err:
-    ...     print(str(err)[:78])
-    s.yaml: cell 'A': unknown key 'contoller' (did you mean 'controller'?); valid key
+    ...     print(str(err)[:72])
+    s.yaml: cell 'A': unknown key 'contoller' (did you mean 'controller'?);
     """
     valid = [*CELL_KEYS, *eval_arguments()]
     for name, keys in [("defaults", list(cfg.defaults)), *((f"cell {str(c.get('label'))!r}", list(c))

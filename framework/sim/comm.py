@@ -114,10 +114,18 @@ def channel_generator(seed: int, name: str) -> torch.Generator:
 
 
 def link_uniforms(generators: Sequence[torch.Generator], mask: torch.Tensor, draws: int = 1) -> torch.Tensor:
-    """``[S, draws, N, N]`` float64 U[0,1) per directed link among real drones (padding gets 1.0).
+    """``[S, draws, N(receiver), N(sender)]`` float64 U[0,1) per directed link among real drones
+    (padding gets 1.0, so ``u >= p`` never delivers to or from a padded slot for any ``p <= 1``).
 
-    Scenario ``s`` draws ``draws × n_s × n_s`` numbers from ``generators[s]`` (``n_s`` = its real
-    drones), so its pattern depends neither on the batch nor on the padded size ``N``.
+    ``draws`` independent draws per link and step (e.g. one for a loss, one for a burst state):
+    index ``[:, 0]`` for the first, which gives the ``[S, N, N]`` of a ``delivered`` hook. Scenario
+    ``s`` draws ``draws × n_s × n_s`` numbers from ``generators[s]`` (``n_s`` = its real drones), so
+    its pattern depends neither on the batch nor on the padded size ``N``.
+
+    >>> import torch
+    >>> u = link_uniforms([torch.Generator().manual_seed(0)], torch.tensor([[True, True, False]]), draws=2)
+    >>> tuple(u.shape), float(u[0, 0, 2, 0])
+    ((1, 2, 3, 3), 1.0)
     """
     S, N = mask.shape
     out = torch.ones(S, draws, N, N, dtype=torch.float64)

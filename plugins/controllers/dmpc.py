@@ -23,10 +23,25 @@ shape starts it cold); ``warm_start=False`` solves every QP cold::
             ("qp","planned_terms") [S,N,5] (migration, effort, safe-agent, safe-obstacle, cohesion over
             the horizon at the solution; NaN for a failed QP, 0 for padded drones)
 
+Construction: ``DMPC(backend="condensed", config=None, model=None, solver_options=None,
+warm_start=True)``. The framework builds it as ``DMPC(**init_args, **context)`` with the context of
+:func:`swarmcast.core.contracts.controller_context` (``config`` = the dataset's ``dmpc:`` section,
+``model``, ``backend``, ``solver_options``). ``config`` is a
+:class:`swarmcast.dmpc.problem.DMPCConfig`, a frozen dataclass (the cost weights and radii of
+:class:`swarmcast.sim.costs.CostWeights` plus the QP's bounds and options): copy it with changes by
+``dataclasses.replace(config, r_min=0.3)``, never in place. A controller that wraps this one takes
+``config`` (and ``**kwargs`` for the rest), changes its copy and passes both on (``WideDMPC`` in
+``examples/swarmcast-example-plugins``).
+
 Example:
+    >>> import dataclasses
+    >>> from swarmcast.dmpc.problem import DMPCConfig
     >>> from swarmcast_plugins.controllers.dmpc import DMPC
     >>> DMPC(backend="clarabel").backend
     'clarabel'
+    >>> wide = DMPC(config=dataclasses.replace(DMPCConfig(), r_min=0.3))
+    >>> wide.config.r_min, DMPCConfig().r_min
+    (0.3, 0.15)
 """
 
 from __future__ import annotations
@@ -67,7 +82,9 @@ class DMPC(Controller):
 
     Args:
         backend: QP backend name; ``solver_options`` are passed to it.
-        config: QP weights and options (:class:`swarmcast.dmpc.problem.DMPCConfig`), or a dict of them.
+        config: QP weights, radii and options (:class:`swarmcast.dmpc.problem.DMPCConfig`, a frozen
+            dataclass: ``dataclasses.replace`` makes a changed copy), or a dict of its fields;
+            default the paper's. Kept as ``self.config`` (validated).
         model: drone model (:class:`swarmcast.sim.dynamics.ModelConfig`), or a dict of its fields.
         warm_start: carry each drone's previous solution into its next QP (only for a backend whose
             capabilities declare ``warm_start``); ``False`` solves every step cold.
