@@ -196,7 +196,7 @@ def check_cell_keys(cfg: SweepConfig, where: str) -> None:
     >>> try:
     ...     check_cell_keys(cfg, "s.yaml")
     ... except ConfigError as err:
-    ...     print(str(err)[:72])
+    ...     print(str(err)[:71])
     s.yaml: cell 'A': unknown key 'contoller' (did you mean 'controller'?);
     """
     valid = [*CELL_KEYS, *eval_arguments()]
