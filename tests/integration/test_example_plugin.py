@@ -35,6 +35,7 @@ PLUGINS = {"DampedVelocity": ("predictors", "damped_velocity"), "LinearCodec": (
            "WideDMPC": ("controllers", "wide_dmpc")}
 FUSION_CELL = "fusion over DistanceLoss"
 WIDE_CELL = "fusion over DistanceLoss, WideDMPC"
+WIDE_ORACLE = "DMPC, WideDMPC"
 
 
 def _install(source: Path, target: Path) -> None:
@@ -161,7 +162,7 @@ def test_external_message_predictor_fits_and_runs_in_a_sweep_cell(site: Path, tm
     for path in sorted((work / "runs" / "eval" / "example" / "cells").glob("*/summary.json")):
         summary = json.loads(path.read_text())
         summaries[summary["tags"]["cell"]] = summary
-    assert set(summaries) == {"DMPC", FUSION_CELL, WIDE_CELL}, sorted(summaries)
+    assert set(summaries) == {"DMPC", FUSION_CELL, WIDE_ORACLE, WIDE_CELL}, sorted(summaries)
     for cell, summary in summaries.items():
         metrics = summary["metrics"]
         bad = {k: v for k, v in metrics.items() if not math.isfinite(v)}
@@ -175,8 +176,9 @@ def test_external_message_predictor_fits_and_runs_in_a_sweep_cell(site: Path, tm
     assert tags["loss"] == "l2", tags  # trained by the recipe (the KKT loss would say kkt)
     assert _mlflow_tags(work / "runs", "DMPC")["predictor"] == "Oracle"
 
-    # The controller plugin flew: tagged by class and version, and its drones kept wider apart than
-    # the same predictor and channel under the dataset's DMPC (r_min 0.15 m, WideDMPC's 0.30 m).
+    # The controller plugin flew: tagged by class and version; on the oracle's exact plans its drones
+    # keep wider apart than under the dataset's DMPC (r_min 0.15 m, WideDMPC's 0.30 m), and beside
+    # the example predictor and channel it flies another closed loop (another cost).
     pin = f"{DIST}==0.1.0"
     wide = {**_mlflow_tags(work / "runs", WIDE_CELL), **summaries[WIDE_CELL]["tags"]}
     assert wide["controller"] == "WideDMPC" and tags["controller"] == "DMPC", (wide, tags)
@@ -185,8 +187,10 @@ def test_external_message_predictor_fits_and_runs_in_a_sweep_cell(site: Path, tm
         assert mlflow_wide[f"plugin.{name}"] == pin, (name, mlflow_wide)
     assert mlflow_wide["plugin.BayesFusion"].startswith("swarmcast==")
     assert "plugin.WideDMPC" not in _mlflow_tags(work / "runs", FUSION_CELL)
-    closest = {c: summaries[c]["metrics"]["distance/min_distance"] for c in (FUSION_CELL, WIDE_CELL)}
-    assert closest[WIDE_CELL] > max(0.25, 1.3 * closest[FUSION_CELL]), closest
     assert wide["cell_hash"] != tags["cell_hash"]
+    assert summaries[WIDE_CELL]["metrics"]["cost/total"] != summaries[FUSION_CELL]["metrics"]["cost/total"]
+    closest = {c: summaries[c]["metrics"]["distance/min_distance"] for c in ("DMPC", WIDE_ORACLE)}
+    assert closest[WIDE_ORACLE] > max(0.25, 1.5 * closest["DMPC"]), closest
+    assert _mlflow_tags(work / "runs", WIDE_ORACLE)["controller"] == "WideDMPC"
     table = _run(site, [*_swarmcast(), "tables", "--sweep", "distance_loss", "--preset", "example"], cwd=work)
-    assert f"Controllers: DMPC in DMPC, {FUSION_CELL}; WideDMPC in {WIDE_CELL}" in table, table
+    assert f"Controllers: DMPC in DMPC, {FUSION_CELL}; WideDMPC in {WIDE_ORACLE}, {WIDE_CELL}" in table, table
