@@ -35,8 +35,8 @@ WRITTEN_BY = {
 }
 
 
-def rows() -> list[tuple[str, str, str, str, str, str]]:
-    """``(section, key tuple, constant, shape, unit, meaning + writer)`` of every key constant."""
+def rows() -> list[tuple[str, str, str, str, str, str, str]]:
+    """``(section, key tuple, constant, shape, unit, meaning, writer)`` of every key constant."""
     section, out = "", []
     for line in KEYS.read_text(encoding="utf-8").splitlines():
         if (head := SECTION.match(line)) is not None:
@@ -46,7 +46,8 @@ def rows() -> list[tuple[str, str, str, str, str, str]]:
             unit = next((u for u in UNITS if rest == u or rest.startswith(u + ",") or rest.startswith(u + " ")), "")
             meaning = rest[len(unit):].lstrip(", ").strip()
             writer = WRITTEN_BY.get(found["name"], WRITERS.get(section, ""))
-            out.append((section, repr(ast.literal_eval(found["key"])), found["name"], found["shape"] or "", unit, meaning, writer))
+            key = repr(ast.literal_eval(found["key"]))
+            out.append((section, key, found["name"], found["shape"] or "", unit, meaning, writer))
     return out
 
 
