@@ -107,7 +107,7 @@ def _top_levels(plugin: type | str | None) -> list[str]:
     return sorted(tops - set(SOURCE_PACKAGES))
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _package_digest(top: str) -> str:
     """The source of the top-level package (or module) ``top`` and its distributions' versions."""
     digest = hashlib.sha256()
@@ -144,7 +144,8 @@ def _hash_tree(digest: Any, package: str, root: Path, skip: tuple[str, ...] = ()
         try:
             digest.update(_code_of(path.read_text(encoding="utf-8")).encode())
         except (SyntaxError, UnicodeDecodeError, OSError) as exc:  # still a digest of what is there
-            digest.update(f"unparsed {type(exc).__name__}: {path.read_bytes().hex() if path.is_file() else ''}".encode())
+            raw = path.read_bytes().hex() if path.is_file() else ""
+            digest.update(f"unparsed {type(exc).__name__}: {raw}".encode())
 
 
 def _code_of(source: str) -> str:

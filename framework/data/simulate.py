@@ -55,7 +55,14 @@ from swarmcast.data.manifest import (
     read_manifest,
     write_manifest,
 )
-from swarmcast.data.shards import clean_leftovers, damaged_shards, load_episodes, move_aside, shard_complete, write_shard
+from swarmcast.data.shards import (
+    clean_leftovers,
+    damaged_shards,
+    load_episodes,
+    move_aside,
+    shard_complete,
+    write_shard,
+)
 from swarmcast.data.simulate_config import SimulateConfig, split_seeds
 from swarmcast.sim.comm import recorded_regime
 from swarmcast.sim.metrics import MetricsConfig, episode_metrics, summarise
