@@ -317,8 +317,9 @@ def lightning_logger(runs_dir: str | Path, experiment: str, run_name: str, tags:
 
 
 def prepare_logger_store(init_args: Any) -> None:
-    """Before a Lightning ``MLFlowLogger`` opens its run: the store's schema and the experiment made
-    race-free, and the experiment's orphaned runs marked ``KILLED`` (:mod:`swarmcast.core.store`)."""
+    """Before a Lightning ``MLFlowLogger`` opens its run: a server URI checked to answer
+    (:func:`check_tracking_uri`), the store's schema and the experiment made race-free, and the
+    experiment's orphaned runs marked ``KILLED`` (:mod:`swarmcast.core.store`)."""
 
     def get(key: str) -> Any:
         try:
@@ -328,6 +329,7 @@ def prepare_logger_store(init_args: Any) -> None:
 
     uri = get("tracking_uri") or os.environ.get("MLFLOW_TRACKING_URI")
     experiment = get("experiment_name") or "lightning_logs"
+    check_tracking_uri(str(uri) if uri else None)  # a server that does not answer: one line, before any work
     if not uri or not str(uri).startswith("sqlite"):
         return
     exp_id = prepare_store(str(uri), experiment, get("artifact_location"))

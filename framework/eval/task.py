@@ -197,9 +197,9 @@ class ClosedLoopEval(L.LightningModule):
             return self._predictor
 
         if self.hparams.recipe is not None:
-            self._check_dataset(self.hparams.recipe)
             predictor, info = trained_predictor(self.hparams.recipe, self.hparams.checkpoint,
                                                 allow_untrained=self.hparams.allow_untrained)
+            self._check_dataset(self.hparams.recipe, info.get("trained_on") or [])
         else:
             predictor = build_predictor(self.hparams.predictor)
             info = {"predictor": type(predictor).__name__, "checkpoint": "", "features": {}}
@@ -222,13 +222,20 @@ class ClosedLoopEval(L.LightningModule):
         self._predictor, self._info = predictor, info
         return predictor
 
-    def _check_dataset(self, recipe: str) -> None:
-        """The model must have been trained on scenarios like these (same scenario/DMPC/model config)."""
+    def _check_dataset(self, recipe: str, records: list[dict[str, Any]]) -> None:
+        """The model must have been trained on scenarios like these (same scenario/DMPC/model/channel
+        config): the datasets its checkpoints record (as fit resolved them, ``--data.dataset`` included),
+        else, for a checkpoint from before that record, the recipe's ``data.dataset``."""
 
-        trained_on = (load_recipe(recipe).get("data") or {}).get("dataset")
-        if not trained_on or not Path(trained_on, "manifest.json").is_file():
-            return
-        theirs = read_manifest(trained_on)["config"]
+        if not records:
+            trained_on = (load_recipe(recipe).get("data") or {}).get("dataset")
+            if not trained_on or not Path(trained_on, "manifest.json").is_file():
+                return
+            records = [{"path": trained_on, "config": read_manifest(trained_on)["config"]}]
+        for record in records:
+            self._check_trained_on(recipe, str(record.get("path", "?")), record.get("config") or {})
+
+    def _check_trained_on(self, recipe: str, trained_on: str, theirs: dict[str, Any]) -> None:
         mine = self._dm.manifest["config"]
         for section in ("scenario", "dmpc", "model", "channel"):
             if config_hash(theirs.get(section, {})) != config_hash(mine.get(section, {})):

@@ -14,6 +14,7 @@ Example:
 from __future__ import annotations
 
 import pickle
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -26,6 +27,8 @@ from swarmcast.core.registry import instantiate
 PREDICTOR_TAG = "swarmcast_predictor"  # the predictor class a checkpoint holds
 RUN_ID_TAG = "swarmcast_mlflow_run_id"  # resuming continues the same MLflow run
 TRAINED_IN_TAG = "swarmcast.trained_in"  # a test/validate/predict run: the MLflow run that trained its checkpoint
+DATASET_TAG = "swarmcast_dataset"  # the dataset a checkpoint was trained on: {"path", "hash", "config"}
+CHECKPOINT_MAGIC = (b"PK\x03\x04", b"\x80")  # a torch zip archive, or a legacy pickle
 
 
 class CheckpointError(ConfigError):
@@ -38,13 +41,22 @@ def load_checkpoint(path: str | Path, where: str = "checkpoint") -> dict[str, An
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"{where}: checkpoint {path} does not exist; train it first (swarmcast fit)")
+    with path.open("rb") as file:
+        head = file.read(4)
+    if not head.startswith(CHECKPOINT_MAGIC):
+        raise CheckpointError(f"{where}: {path} is not a checkpoint (it begins {head!r}; torch checkpoints are zip "
+                              "archives); point to a .ckpt written by swarmcast fit")
     try:
-        ckpt = torch.load(str(path), map_location="cpu", weights_only=True)
+        with warnings.catch_warnings():  # e.g. "Detected pickle protocol 4": the error below says it all
+            warnings.simplefilter("ignore")
+            ckpt = torch.load(str(path), map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as err:
-        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
-        raise CheckpointError(f"{where}: {path} holds objects other than weights ({first}); swarmcast loads "
-                              "checkpoints weights-only and will not run code from a file") from err
-    except (RuntimeError, EOFError, OSError, ValueError) as err:
+        lines = [line.strip() for line in str(err).splitlines()]
+        found = next((line for line in lines if "GLOBAL" in line or "Unsupported" in line), "")
+        raise CheckpointError(f"{where}: {path} holds objects other than weights{f' ({found})' if found else ''}; "
+                              "swarmcast loads checkpoints weights-only and will not run code from a file: point "
+                              "to a checkpoint written by swarmcast fit") from err
+    except Exception as err:  # noqa: BLE001 - a damaged file raises whatever the unpickler trips on
         first = str(err).strip().splitlines()[0].split(". ")[0] if str(err).strip() else ""
         raise CheckpointError(f"{where}: {path} is not a readable checkpoint ({type(err).__name__}: {first}); it "
                               "may be truncated: retrain it or point to another file") from err
@@ -58,8 +70,9 @@ def predictor_state(ckpt: dict[str, Any]) -> dict[str, Any]:
     return {k.removeprefix("predictor."): v for k, v in ckpt["state_dict"].items() if k.startswith("predictor.")}
 
 
-def load_weights(target: Any, path: str | Path, where: str = "checkpoint") -> None:
-    """Load a checkpoint's predictor weights into ``target`` (refusing another predictor class)."""
+def load_weights(target: Any, path: str | Path, where: str = "checkpoint") -> dict[str, Any]:
+    """Load a checkpoint's predictor weights into ``target`` (refusing another predictor class);
+    returns the checkpoint."""
     ckpt = load_checkpoint(path, where)
     saved = ckpt.get(PREDICTOR_TAG)
     if saved is not None and saved != type(target).__name__:
@@ -70,6 +83,7 @@ def load_weights(target: Any, path: str | Path, where: str = "checkpoint") -> No
     except RuntimeError as err:
         raise CheckpointError(f"{where}: {path} does not fit {type(target).__name__} as configured (different "
                               f"init_args?): {str(err).splitlines()[0]}") from err
+    return ckpt
 
 
 def build_predictor(spec: Any, where: str = "model.predictor") -> Any:
@@ -90,8 +104,9 @@ def trained_predictor(recipe_path: str | Path, checkpoint: str | Path | None = N
     switches it to what the closed loop runs (:meth:`~swarmcast.core.contracts.Predictor.for_closed_loop`).
     A predictor with trainable weights that loads none is a :class:`CheckpointError` unless
     ``allow_untrained`` (a sweep cell's ``allow_untrained: true``) or the recipe's ``model.allow_untrained``.
-    ``info`` = ``{"recipe", "checkpoint", "predictor", "features"}`` (features: the recipe's
-    ``data.features`` mapping, so the closed loop builds the inputs the model was trained on).
+    ``info`` = ``{"recipe", "checkpoint", "predictor", "features", "trained_on"}`` (features: the recipe's
+    ``data.features`` mapping, so the closed loop builds the inputs the model was trained on; trained_on:
+    the ``DATASET_TAG`` record of every loaded checkpoint that has one).
     """
 
     recipe = load_recipe(recipe_path)
@@ -105,8 +120,9 @@ def trained_predictor(recipe_path: str | Path, checkpoint: str | Path | None = N
     if checkpoint is None and trains and folder is not None:
         checkpoint = folder / "best.ckpt"
     loaded: list[str] = []
+    trained_on: list[dict[str, Any]] = []  # the datasets the loaded checkpoints were trained on (as fit resolved them)
     if checkpoint is not None:
-        load_weights(predictor, checkpoint, f"{recipe_path}")
+        trained_on.append(load_weights(predictor, checkpoint, f"{recipe_path}").get(DATASET_TAG))
         loaded.append(str(checkpoint))
     else:
         init_from = model.get("init_from")
@@ -116,7 +132,7 @@ def trained_predictor(recipe_path: str | Path, checkpoint: str | Path | None = N
             if target is None:
                 raise ConfigError(f"{recipe_path}: model.init_from names {sub!r}, which "
                                   f"{type(predictor).__name__} does not have")
-            load_weights(target, path, f"{recipe_path}: model.init_from")
+            trained_on.append(load_weights(target, path, f"{recipe_path}: model.init_from").get(DATASET_TAG))
             loaded.append(str(path))
     trainable = any(p.requires_grad for p in predictor.parameters())
     if trainable and not loaded and not (allow_untrained or model.get("allow_untrained", False)):
@@ -129,5 +145,5 @@ def trained_predictor(recipe_path: str | Path, checkpoint: str | Path | None = N
         predictor = predictor.for_closed_loop()
     features = ((recipe.get("data") or {}).get("features")) or {}
     info = {"recipe": str(recipe_path), "checkpoint": ";".join(loaded), "predictor": type(predictor).__name__,
-            "features": features}
+            "features": features, "trained_on": [r for r in trained_on if isinstance(r, dict)]}
     return predictor.eval(), info

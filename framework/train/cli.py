@@ -38,8 +38,15 @@ from swarmcast.core.tracking import (
 )
 from swarmcast.data.datamodule import PredictionDataModule
 from swarmcast.data.manifest import DatasetError
-from swarmcast.predictors.weights import RUN_ID_TAG, TRAINED_IN_TAG, CheckpointError, load_checkpoint
+from swarmcast.predictors.weights import (
+    PREDICTOR_TAG,
+    RUN_ID_TAG,
+    TRAINED_IN_TAG,
+    CheckpointError,
+    load_checkpoint,
+)
 from swarmcast.train.checkpoint_io import use_atomic_checkpoints
+from swarmcast.train.checkpoint_lock import first_rank, lock_checkpoint_folder
 from swarmcast.train.progress import StageProgress
 from swarmcast.train.task import PredictionTask
 
@@ -108,6 +115,8 @@ class SwarmcastCLI(SwarmcastLightningCLI):
 
     def __init__(self, args: list[str] | None = None, runs_dir: str = "runs", recipe: str | None = None) -> None:
         self.recipe = recipe
+        self._checkpoint: dict[str, Any] | None = None  # --ckpt_path, loaded weights-only before Lightning does
+        self._resumed: tuple[str | None, str] | None = None  # (tracking URI, run id) a fit resumes
         logger = default_logger(runs_dir, run_name=run_name(recipe))
         # The data module shards over ranks itself (evaluation without padding: exact gathered metrics).
         defaults: dict[str, Any] = {"logger": logger, "default_root_dir": str(Path(runs_dir) / "lightning"),
@@ -123,6 +132,9 @@ class SwarmcastCLI(SwarmcastLightningCLI):
 
     def instantiate_trainer(self, **kwargs: Any):
         self._refuse_untrained()  # the model just built, before the trainer exists
+        self._refuse_other_predictor()
+        if self._resumed is not None:  # only now, once the checkpoint is known to fit this model
+            _reopen_run(*self._resumed)
         trainer = use_atomic_checkpoints(super().instantiate_trainer(**kwargs))  # best.ckpt replaced whole
         sub = self.config.get(self.subcommand, self.config) if self.subcommand else self.config
         seed = sub.get("seed_everything") if hasattr(sub, "get") else None
@@ -157,6 +169,17 @@ class SwarmcastCLI(SwarmcastLightningCLI):
             return
         raise self._untrained_error(type(model.predictor).__name__, sub)
 
+    def _refuse_other_predictor(self) -> None:
+        """``--ckpt_path`` of another predictor class: one :class:`CheckpointError`, before the trainer
+        (so before a resumed run is reopened, or any data is read)."""
+        saved = (self._checkpoint or {}).get(PREDICTOR_TAG)
+        mine = type(self.model.predictor).__name__
+        if saved is not None and saved != mine:
+            sub = self.config.get(self.subcommand, self.config)
+            raise CheckpointError(
+                f"--ckpt_path: {_get(sub, 'ckpt_path')} holds a {saved} predictor but {self.recipe or 'the config'} "
+                f"builds {mine}; point --ckpt_path to a {mine} checkpoint or change model.predictor")
+
     def _untrained_error(self, predictor: str, sub: Any) -> CheckpointError:
         hint = _checkpoint_hint(_get(_get(sub, "trainer"), "callbacks"))
         return CheckpointError(
@@ -165,13 +188,22 @@ class SwarmcastCLI(SwarmcastLightningCLI):
             f"{hint or 'PATH/best.ckpt'} (train it first with swarmcast fit), set model.init_from, or pass "
             "--model.allow_untrained true if random weights are what you want")
 
+    def _parse_ckpt_path(self) -> None:
+        """``--ckpt_path`` loaded by us first (weights-only, a missing, truncated, text or unsafe file one
+        :class:`CheckpointError` naming it), then Lightning reads its hyperparameters from it."""
+        subcommand = self.config.get("subcommand")
+        ckpt = _get(self.config.get(subcommand) if subcommand else None, "ckpt_path")
+        if _is_local_checkpoint(ckpt):
+            self._checkpoint = load_checkpoint(str(ckpt), "--ckpt_path")
+        super()._parse_ckpt_path()
+
     def before_instantiate_classes(self) -> None:
         sub = self.config.get(self.subcommand, self.config) if self.subcommand else self.config
         if self.subcommand == "fit":
             _refuse_unmonitored_checkpoint(sub, self.recipe or "config")
+            _lock_checkpoint_folders(sub)
         # The store made safe for concurrent processes; resuming from a checkpoint continues the
         # MLflow run it came from (back to RUNNING: the killed process could not close it).
-        ckpt = _get(sub, "ckpt_path")
         logger = _get(_get(sub, "trainer"), "logger")
         if "MLFlowLogger" not in str(_get(logger, "class_path") or ""):
             return
@@ -180,13 +212,8 @@ class SwarmcastCLI(SwarmcastLightningCLI):
 
         init_args = _get(logger, "init_args")
         if init_args is not None:
-            prepare_logger_store(init_args)
-        if not ckpt or not Path(str(ckpt)).is_file():
-            return
-        try:
-            run_id = load_checkpoint(str(ckpt), "--ckpt_path").get(RUN_ID_TAG)
-        except CheckpointError:
-            return  # Lightning reports the unusable file itself, when it loads it
+            prepare_logger_store(init_args)  # an MLflow server that does not answer: one line, now
+        run_id = (self._checkpoint or {}).get(RUN_ID_TAG)
         if not run_id:
             return
         if init_args is None:
@@ -199,7 +226,23 @@ class SwarmcastCLI(SwarmcastLightningCLI):
             init_args["tags"] = {**tags, TRAINED_IN_TAG: run_id}
             return
         init_args["run_id"] = run_id
-        _reopen_run(_get(init_args, "tracking_uri"), run_id)
+        self._resumed = (_get(init_args, "tracking_uri"), str(run_id))  # reopened once the model is checked
+
+
+def _is_local_checkpoint(ckpt: Any) -> bool:
+    """A ``--ckpt_path`` naming a local file (not Lightning's ``last``/``best``/``hpc``/``registry`` or a URL)."""
+    text = str(ckpt or "")
+    return bool(text) and text not in ("last", "best", "hpc") and not text.startswith("registry") and "://" not in text
+
+
+def _lock_checkpoint_folders(sub: Any) -> None:
+    """Hold every ``ModelCheckpoint`` folder of this fit for the process (one fit per folder)."""
+    if not first_rank():
+        return
+    for _, init_args in _checkpoint_callbacks(_get(_get(sub, "trainer"), "callbacks")):
+        dirpath = _get(init_args, "dirpath")
+        if dirpath and "://" not in str(dirpath):
+            lock_checkpoint_folder(str(dirpath))
 
 
 def _reopen_run(uri: str | None, run_id: str) -> None:

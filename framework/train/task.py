@@ -25,6 +25,7 @@ Example:
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import lightning as L
@@ -39,7 +40,7 @@ from swarmcast.core.tracking import logger_figure
 from swarmcast.dmpc.kkt import KKTLayer
 from swarmcast.dmpc.problem import DMPCInputs
 from swarmcast.nn.losses import horizon_errors, kkt_loss, l2
-from swarmcast.predictors.weights import PREDICTOR_TAG, RUN_ID_TAG, CheckpointError, load_weights
+from swarmcast.predictors.weights import DATASET_TAG, PREDICTOR_TAG, RUN_ID_TAG, CheckpointError, load_weights
 from swarmcast.qp.solve import Backend
 from swarmcast.sim.plotting import use_agg
 
@@ -99,6 +100,24 @@ class PredictionTask(L.LightningModule):
         run_id = getattr(self.logger, "run_id", None)
         if run_id:
             checkpoint[RUN_ID_TAG] = run_id
+        trained_on = self.trained_on()
+        if trained_on is not None:
+            checkpoint[DATASET_TAG] = trained_on
+
+    #: The manifest sections a closed-loop evaluation compares with the dataset it flies.
+    DATASET_SECTIONS = ("scenario", "dmpc", "model", "channel")
+
+    def trained_on(self) -> dict[str, Any] | None:
+        """``{"path", "hash", "config"}`` of the dataset this run trains on, as the command resolved it
+        (``--data.dataset`` included), saved in every checkpoint: a closed-loop evaluation checks its
+        scenarios against it (``config``: the manifest's scenario, dmpc, model and channel sections)."""
+        datamodule = getattr(self._trainer, "datamodule", None) if self._trainer is not None else None
+        manifest = getattr(datamodule, "manifest", None)
+        if not isinstance(manifest, dict):
+            return None
+        config = manifest.get("config") or {}
+        return {"path": str(Path(datamodule.dataset).resolve()), "hash": str(manifest.get("config_hash", "")),
+                "config": {section: config.get(section, {}) for section in self.DATASET_SECTIONS}}
 
     def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         self._check_predictor_class(checkpoint)
