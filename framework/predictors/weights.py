@@ -56,7 +56,7 @@ def load_checkpoint(path: str | Path, where: str = "checkpoint") -> dict[str, An
         raise CheckpointError(f"{where}: {path} holds objects other than weights{f' ({found})' if found else ''}; "
                               "swarmcast loads checkpoints weights-only and will not run code from a file: point "
                               "to a checkpoint written by swarmcast fit") from err
-    except Exception as err:  # noqa: BLE001 - a damaged file raises whatever the unpickler trips on
+    except Exception as err:  # a damaged file raises whatever the unpickler trips on
         first = str(err).strip().splitlines()[0].split(". ")[0] if str(err).strip() else ""
         raise CheckpointError(f"{where}: {path} is not a readable checkpoint ({type(err).__name__}: {first}); it "
                               "may be truncated: retrain it or point to another file") from err

@@ -74,7 +74,7 @@ def test_every_other_path_that_loads_a_checkpoint_says_one_line(tmp_path, kind):
     from swarmcast.train.task import PredictionTask
 
     ckpt = _damaged(tmp_path, kind)
-    with pytest.raises(CheckpointError, match="model.init_from") as init_from:
+    with pytest.raises(CheckpointError, match=r"model\.init_from") as init_from:
         PredictionTask(build_predictor({"class_path": "VAE", "init_args": {"latent_dim": 4, "hidden": 8}}),
                        init_from=str(ckpt))
     recipe = tmp_path / "vae.yaml"

@@ -261,8 +261,14 @@ def test_evaluation_on_a_dataset_of_other_scenarios_is_refused(workdir, tmp_path
     recipe.write_text(yaml.safe_dump({"__base__": str(REPO / "recipes/tiny/eg.yaml"),
                                       "data": {"dataset": str(other)}}))
     from swarmcast.eval.task import ClosedLoopEval, ScenarioDataModule
+    from swarmcast.predictors.weights import PREDICTOR_TAG, build_predictor
 
-    module = ClosedLoopEval(row="EG", recipe=str(recipe), checkpoint=None)
+    # A checkpoint from before checkpoints recorded their dataset: the recipe's data.dataset is checked.
+    eg = build_predictor({"class_path": "EvolveGCN", "init_args": {"hidden": 32}})
+    old = tmp_path / "old.ckpt"
+    torch.save({"state_dict": {f"predictor.{k}": v for k, v in eg.state_dict().items()}, PREDICTOR_TAG: "EvolveGCN"},
+               old)
+    module = ClosedLoopEval(row="EG", recipe=str(recipe), checkpoint=str(old))
     dm = ScenarioDataModule(str(workdir / "datasets/tiny"))
     with pytest.raises(DatasetError, match="scenario settings differ"):
         module.prepare(dm)
