@@ -351,9 +351,11 @@ def _lightning(argv: list[str]) -> int:
     if task == "closed_loop":
         if args and args[0] != "test":
             raise SystemExit(f"swarmcast {args[0]}: closed-loop recipes run with `swarmcast test`")
+        from swarmcast.eval.cli import ClosedLoopCLI, check_recipe_keys
+
         if recipe:
+            check_recipe_keys(recipe)
             preflight_plugins(recipe)
-        from swarmcast.eval.cli import ClosedLoopCLI
 
         ClosedLoopCLI(args=args)
         return 0

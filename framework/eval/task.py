@@ -77,8 +77,13 @@ class ScenarioDataModule(L.LightningDataModule):
     def __init__(self, dataset: str, split: str = "test", scenarios_per_batch: int = 4,
                  max_scenarios: int | None = None) -> None:
         super().__init__()
-        if scenarios_per_batch < 1:
-            raise ValueError(f"data.scenarios_per_batch must be >= 1, got {scenarios_per_batch}")
+        if isinstance(scenarios_per_batch, bool) or not isinstance(scenarios_per_batch, int) or scenarios_per_batch < 1:
+            raise ConfigError(f"data.scenarios_per_batch must be an integer >= 1 (scenarios per env batch), "
+                              f"got {scenarios_per_batch!r}")
+        if max_scenarios is not None and (isinstance(max_scenarios, bool) or not isinstance(max_scenarios, int)
+                                          or max_scenarios < 1):
+            raise ConfigError(f"data.max_scenarios must be an integer >= 1 or null (all of the split), "
+                              f"got {max_scenarios!r}")
         self.dataset, self.split = dataset, split
         self.scenarios_per_batch, self.max_scenarios = scenarios_per_batch, max_scenarios
         self.manifest: dict[str, Any] | None = None

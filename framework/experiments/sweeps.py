@@ -4,9 +4,9 @@ A sweep recipe (``recipes/<preset>/sweeps/*.yaml``)::
 
     sweep: packet_loss            # which paper table it fills (see swarmcast.experiments.paper)
     preset: small
-    dataset: ${cwd}/datasets/small       # the scenarios (its test split); paths are relative to this file
+    dataset: ${cwd}/datasets/small      # the scenarios (its test split); paths are relative to this file
     scenarios_per_batch: 8
-    output_dir: ${cwd}/runs/eval/small   # cells write to <output_dir>/cells/<cell hash>/, reports to <output_dir>/<sweep>/
+    output_dir: ${cwd}/runs/eval/small  # cells: <output_dir>/cells/<cell hash>/, reports: <output_dir>/<sweep>/
     defaults: {row: "Fused + KKT", recipe: ../vae_eg_kkt.yaml}   # ClosedLoopEval args
     cells:
       - {label: "1/2", tags: {p_loss: "0.5"}, channels: [{class_path: Lossy, init_args: {p_loss: 0.5}}]}
