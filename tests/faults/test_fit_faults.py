@@ -2,6 +2,7 @@
 does not answer, two fits into one checkpoint folder, and weights trained on ``--data.dataset`` flown
 on other scenarios. Real subprocesses of the CLI, real files, a real sqlite store."""
 
+import json
 import os
 import shutil
 import signal
@@ -173,7 +174,8 @@ def test_a_second_fit_into_a_held_checkpoint_folder_is_refused_and_a_dead_holder
 def test_weights_fit_on_another_data_dataset_are_refused_on_the_recipe_s_scenarios(tiny, monkeypatch):
     """``--data.dataset`` on the command line: the checkpoint records the dataset fit used, and the
     closed loop checks that one, not the recipe's ``data.dataset`` (which matched: a silent pass)."""
-    from swarmcast.data.manifest import DatasetError, read_manifest, write_manifest
+    from swarmcast.core.config import config_hash
+    from swarmcast.data.manifest import CONFIG_SECTIONS, DatasetError, read_manifest, write_manifest
     from swarmcast.eval.task import ClosedLoopEval, ScenarioDataModule
     from swarmcast.predictors.weights import DATASET_TAG, load_checkpoint
 
@@ -183,6 +185,12 @@ def test_weights_fit_on_another_data_dataset_are_refused_on_the_recipe_s_scenari
     shutil.copytree(root / "datasets/tiny", other)
     manifest = read_manifest(other)
     manifest["config"]["channel"]["init_args"]["comm_range"] = 3.5  # another regime (the samples as they were)
+    # sealed again on purpose (a dataset of another regime, not an edited one): the config's new hash
+    # in the manifest and in every shard marker
+    sealed = config_hash({k: manifest["config"][k] for k in CONFIG_SECTIONS if k in manifest["config"]})
+    manifest["config_hash"] = sealed
+    for marker in other.glob("shards/*/[0-9]*/.complete"):
+        marker.write_text(json.dumps({**json.loads(marker.read_text()), "dataset": sealed}) + "\n")
     write_manifest(other, manifest)
     recipe = REPO / "recipes/tiny/vae.yaml"
     res = swarmcast(root, "fit", "--config", str(recipe), "--data.dataset", "datasets/other", *SHORT)

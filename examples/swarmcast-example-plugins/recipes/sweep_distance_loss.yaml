@@ -36,7 +36,7 @@ cells:
     init_args:
       margin: 2.0
 - label: fusion over DistanceLoss, WideDMPC
-  recipe: recipes/fusion_linear.yaml
+  recipe: fusion_linear.yaml
   channels:
   - class_path: DistanceLoss
     init_args:
