@@ -43,7 +43,7 @@ def lightning_interrupted(trainer: Any) -> bool:
     return bool(getattr(trainer, "interrupted", False))
 
 
-def was_interrupted(error: BaseException) -> bool:
+def was_interrupted(error: BaseException | None) -> bool:
     """Whether ``error`` is a user's or the system's stop (Ctrl-C, SIGTERM) rather than a failure."""
     return isinstance(error, KeyboardInterrupt | Terminated)
 

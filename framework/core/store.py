@@ -10,9 +10,10 @@ processes may start together on one ``runs/`` folder.
 Several processes write one sqlite file, so a write can meet ``database is locked``. The store is
 switched to write-ahead logging (readers never block a writer, and a reader an interrupted process
 left open cannot hold a writer off), every connection waits up to :data:`BUSY_TIMEOUT_S` for the
-lock, and the run lifecycle writes (create, tag, terminate, reopen, log) go through
-:class:`StoreClient`, which retries a locked write with backoff (:func:`retry_locked`) instead of
-failing the command.
+lock, and the run lifecycle writes (create, tag, terminate, reopen, log) and the reads around them
+go through :class:`StoreClient`, which retries a locked call with backoff (:func:`retry_locked`)
+instead of failing the command. sqlite's lock is not fair: a process the CPU runs slowly can wait
+many busy timeouts while others write in a loop, hence a retry budget of several of them.
 
 A run killed with SIGKILL (or by the OOM killer) cannot mark itself; every run we open carries the
 host and process id (:func:`process_tags`), and opening a run in an experiment marks that
@@ -38,6 +39,7 @@ import os
 import random
 import socket
 import sqlite3
+import sys
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -46,10 +48,13 @@ from typing import Any, TypeVar
 import mlflow
 import sqlalchemy
 
+from swarmcast.core.signals import was_interrupted
+
 HOST_TAG = "swarmcast.host"
 PID_TAG = "swarmcast.pid"
 BUSY_TIMEOUT_S = 60.0  # how long one sqlite statement waits for another process's lock
-RETRY_ENV = "SWARMCAST_STORE_RETRY_S"  # how long a locked lifecycle write is retried (default 30 s)
+RETRY_ENV = "SWARMCAST_STORE_RETRY_S"  # how long a locked lifecycle write is retried (default 180 s)
+STOP_RETRY_S = 10.0  # the retry budget while a stop unwinds
 LOCKED = ("database is locked", "database table is locked")
 _READY: set[str] = set()  # stores whose schema this process has already checked
 T = TypeVar("T")
@@ -71,11 +76,13 @@ def is_locked(error: BaseException | None) -> bool:
 
 
 def retry_budget() -> float:
-    """Seconds a locked lifecycle write is retried: ``SWARMCAST_STORE_RETRY_S``, else 30."""
+    """Seconds a locked lifecycle write is retried: ``SWARMCAST_STORE_RETRY_S``, else 180; at most
+    :data:`STOP_RETRY_S` while a Ctrl-C or SIGTERM unwinds (its runs are reaped by the next process
+    if the store still refuses, so a stop never waits minutes)."""
     try:
-        return max(0.0, float(os.environ.get(RETRY_ENV, "30")))
+        return max(0.0, float(os.environ.get(RETRY_ENV, "180")))
     except ValueError:
-        return 30.0
+        return 180.0
 
 
 def retry_locked(write: Callable[..., T], *args: Any, budget_s: float | None = None, **kwargs: Any) -> T:
@@ -92,7 +99,10 @@ def retry_locked(write: Callable[..., T], *args: Any, budget_s: float | None = N
     >>> retry_locked(flaky), len(calls)
     ('written', 3)
     """
-    deadline = time.monotonic() + (retry_budget() if budget_s is None else budget_s)
+    budget = retry_budget() if budget_s is None else budget_s
+    if was_interrupted(sys.exc_info()[1]):  # called while a stop unwinds: the stop goes first
+        budget = min(budget, STOP_RETRY_S)
+    deadline = time.monotonic() + budget
     delay = 0.05
     while True:
         try:
@@ -106,7 +116,7 @@ def retry_locked(write: Callable[..., T], *args: Any, budget_s: float | None = N
 
 #: The ``MlflowClient`` methods that write (or read back) a run's lifecycle, retried on a locked store.
 RETRIED_METHODS = ("create_experiment", "create_run", "get_run", "set_tag", "set_terminated", "update_run",
-                   "log_batch", "log_param")
+                   "log_batch", "log_param", "search_runs", "search_experiments", "get_experiment_by_name")
 
 
 class StoreClient(mlflow.tracking.MlflowClient):

@@ -97,7 +97,7 @@ def test_three_processes_writing_one_store_while_one_is_stopped_all_end_terminal
         procs[0].send_signal(stop)
         outputs = [p.communicate(timeout=300) for p in procs]
         code = 130 if stop == signal.SIGINT else 143
-        assert [p.returncode for p in procs] == [code, 0, 0], [err[-1500:] for _, err in outputs]
+        assert [p.returncode for p in procs] == [code, 0, 0], [err[-6000:] for _, err in outputs]
         for _, err in outputs:
             assert "Traceback" not in err and "locked" not in err, err[-3000:]
         assert len(outputs[0][1].strip().splitlines()) == 1, outputs[0][1]
@@ -251,3 +251,32 @@ def test_fit_trainers_write_checkpoints_through_the_atomic_io():
     own = type("Own", (TorchCheckpointIO,), {})()
     kept = use_atomic_checkpoints(L.Trainer(accelerator="cpu", logger=False, plugins=[own]))
     assert kept.strategy.checkpoint_io is own  # a recipe's own checkpoint plugin is left alone
+
+
+def test_a_locked_write_while_a_stop_unwinds_gives_up_after_the_stop_budget_not_the_full_one(monkeypatch):
+    """A Ctrl-C while another process holds the store must not wait the full retry budget (minutes):
+    the runs are left for the next process to reap."""
+    from swarmcast.core import store
+
+    monkeypatch.setenv(store.RETRY_ENV, "180")
+    monkeypatch.setattr(store, "STOP_RETRY_S", 0.5)
+    started = time.monotonic()
+    calls: list[float] = []
+
+    def always_locked() -> None:
+        calls.append(time.monotonic() - started)
+        if calls[-1] > 20:  # the full budget would run on: fail the test instead of waiting 180 s
+            raise RuntimeError("still retrying after 20 s")
+        raise sqlite3.OperationalError("database is locked")
+
+    try:
+        raise KeyboardInterrupt
+    except KeyboardInterrupt:
+        with pytest.raises(sqlite3.OperationalError, match="locked"):
+            store.retry_locked(always_locked)
+    assert len(calls) > 1 and calls[-1] < 5, calls
+    calls.clear()
+    started = time.monotonic()
+    with pytest.raises(sqlite3.OperationalError, match="locked"):  # no stop: the budget asked for
+        store.retry_locked(always_locked, budget_s=1.5)
+    assert calls[-1] >= 0.5, calls
