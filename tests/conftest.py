@@ -64,9 +64,11 @@ def simulate_short_tiny(root, steps: int = 25, splits: dict | None = None):
     return Path(root)
 
 
-def scenario_dataset(root, test_seeds: tuple[int, ...] = (100000,), max_agents: int = 8):
-    """``root/datasets/scenarios``: a complete dataset manifest with no shards (no simulation: instant),
-    enough for closed-loop evaluation, which simulates its episodes from the test seeds and the config."""
+def scenario_dataset(root, test_seeds: tuple[int, ...] = (100000,), max_agents: int = 8, min_agents: int = 6,
+                     channel=None, name: str = "scenarios"):
+    """``root/datasets/<name>``: a complete dataset manifest with no shards (no simulation: instant),
+    enough for closed-loop evaluation, which simulates its episodes from the test seeds and the config
+    (``channel``: the simulate recipe's channel spec, default the config's)."""
     import json
     from pathlib import Path
 
@@ -77,8 +79,10 @@ def scenario_dataset(root, test_seeds: tuple[int, ...] = (100000,), max_agents: 
     from swarmcast.sim.scenario import ScenarioConfig
 
     cfg = SimulateConfig()
-    cfg.scenario = ScenarioConfig(n_agents_range=(6, max_agents), max_agents=max_agents)
-    folder = Path(root) / "datasets" / "scenarios"
+    cfg.scenario = ScenarioConfig(n_agents_range=(min_agents, max_agents), max_agents=max_agents)
+    if channel is not None:
+        cfg.channel = channel
+    folder = Path(root) / "datasets" / name
     folder.mkdir(parents=True, exist_ok=True)
     manifest = {"format": FORMAT_NAME, "format_version": FORMAT_VERSION, "status": "complete",
                 "config": to_mapping(cfg), "config_hash": cfg.dataset_hash(),

@@ -24,24 +24,11 @@ COMM_RANGE = 3.0  # the dataset's channel: not the MessageChannel default (5 m)
 def dataset(tmp_path_factory) -> Path:
     """A complete manifest (no shards: closed loop simulates from the seeds) whose channel is
     ``Ideal(comm_range=3.0)``; three test scenarios of 6 drones."""
-    from swarmcast.core.config import to_mapping
+    from conftest import scenario_dataset
     from swarmcast.core.registry import ComponentSpec
-    from swarmcast.data.manifest import FORMAT_NAME, FORMAT_VERSION
-    from swarmcast.data.simulate import channel_regime
-    from swarmcast.data.simulate_config import SimulateConfig
-    from swarmcast.sim.scenario import ScenarioConfig
 
-    cfg = SimulateConfig()
-    cfg.scenario = ScenarioConfig(n_agents_range=(6, 6), max_agents=6)
-    cfg.channel = ComponentSpec("Ideal", {"comm_range": COMM_RANGE})
-    folder = tmp_path_factory.mktemp("sweep_cells") / "datasets" / "regime"
-    folder.mkdir(parents=True)
-    manifest = {"format": FORMAT_NAME, "format_version": FORMAT_VERSION, "status": "complete",
-                "config": to_mapping(cfg), "config_hash": cfg.dataset_hash(),
-                "seeds": {"train": [], "test": list(SEEDS)}, "shards": {"train": 0, "test": 0},
-                "regime": channel_regime(cfg)}
-    (folder / "manifest.json").write_text(json.dumps(manifest))
-    return folder
+    return scenario_dataset(tmp_path_factory.mktemp("sweep_cells"), SEEDS, max_agents=6, min_agents=6,
+                            channel=ComponentSpec("Ideal", {"comm_range": COMM_RANGE}), name="regime")
 
 
 def _sweep(root: Path, cells: list[dict], name: str = "cells", **extra) -> Path:
