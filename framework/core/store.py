@@ -80,9 +80,12 @@ def retry_budget() -> float:
     :data:`STOP_RETRY_S` while a Ctrl-C or SIGTERM unwinds (its runs are reaped by the next process
     if the store still refuses, so a stop never waits minutes)."""
     try:
-        return max(0.0, float(os.environ.get(RETRY_ENV, "180")))
+        budget = max(0.0, float(os.environ.get(RETRY_ENV, "180")))
     except ValueError:
-        return 180.0
+        budget = 180.0
+    if was_interrupted(sys.exc_info()[1]):  # called while a stop unwinds: the stop goes first
+        return min(budget, STOP_RETRY_S)
+    return budget
 
 
 def retry_locked(write: Callable[..., T], *args: Any, budget_s: float | None = None, **kwargs: Any) -> T:
@@ -99,10 +102,7 @@ def retry_locked(write: Callable[..., T], *args: Any, budget_s: float | None = N
     >>> retry_locked(flaky), len(calls)
     ('written', 3)
     """
-    budget = retry_budget() if budget_s is None else budget_s
-    if was_interrupted(sys.exc_info()[1]):  # called while a stop unwinds: the stop goes first
-        budget = min(budget, STOP_RETRY_S)
-    deadline = time.monotonic() + budget
+    deadline = time.monotonic() + (retry_budget() if budget_s is None else budget_s)
     delay = 0.05
     while True:
         try:

@@ -181,9 +181,7 @@ def test_simulate_refuses_an_out_it_cannot_write(capsys, tmp_path: Path):
     folder.mkdir()
     folder.chmod(0o555)
     try:
-        if os.access(folder, os.W_OK):  # root writes anyway: a file system nobody may write instead
-            if not Path("/sys").is_dir():
-                pytest.skip("needs a folder this user cannot write")
+        if os.access(folder, os.W_OK):  # root writes anyway: a file system nobody may write (Linux's sysfs)
             folder = Path("/sys/swarmcast-test-out")
         rc, err = run_cli(capsys, tmp_path, "simulate", "--config", recipe, "--out", folder / "ds", "--no-progress")
     finally:

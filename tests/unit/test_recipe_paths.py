@@ -56,14 +56,14 @@ def test_relative_paths_resolve_next_to_the_recipe_from_any_folder(package: Path
 
 
 def test_a_field_inherited_through_base_resolves_next_to_the_base(package: Path):
-    shared = package.parent / "shared"
-    write(shared / "base.yaml", {"data": {"dataset": "data/d", "batch_size": 8}, "output_dir": "out",
+    common = package.parent / "common"
+    write(common / "base.yaml", {"data": {"dataset": "data/d", "batch_size": 8}, "output_dir": "out",
                                  "runs_dir": "runs"})
-    leaf = write(package / "leaf.yaml", {"__base__": "../shared/base.yaml", "output_dir": "mine",
+    leaf = write(package / "leaf.yaml", {"__base__": "../common/base.yaml", "output_dir": "mine",
                                          "data": {"batch_size": 4}})
     merged = load_recipe(leaf)
-    assert merged["data"] == {"dataset": str(shared / "data" / "d"), "batch_size": 4}  # set by the base
-    assert merged["runs_dir"] == str(shared / "runs")
+    assert merged["data"] == {"dataset": str(common / "data" / "d"), "batch_size": 4}  # set by the base
+    assert merged["runs_dir"] == str(common / "runs")
     assert merged["output_dir"] == str(package / "mine")  # overridden by the leaf: next to the leaf
 
 
