@@ -29,6 +29,21 @@ from typing import Any
 import torch
 
 
+def process_alive(pid: int) -> bool:
+    """Whether a process ``pid`` exists on this host (another user's counts as alive).
+
+    >>> process_alive(os.getpid())
+    True
+    """
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
 def temporary_sibling(path: str | Path) -> Path:
     """A hidden name next to ``path`` with the same suffix (so writers that infer the format from
     it, like ``savefig``, still do): ``dir/.name.tmp<pid>.ext``."""

@@ -66,8 +66,10 @@ def code_fingerprint(plugins: Iterable[type | str | None] = ()) -> str:
     return _fingerprint(tuple(sorted({top for plugin in plugins for top in _top_levels(plugin)})))
 
 
-@functools.lru_cache(maxsize=64)
-def _fingerprint(tops: tuple[str, ...]) -> str:
+@functools.cache
+def _framework_digest() -> Any:
+    """The running digest of the framework's and first-party plugins' sources and the libraries'
+    versions: hashed once per process, copied for each set of other plugins."""
     digest = hashlib.sha256()
     for package in SOURCE_PACKAGES:
         root = Path(import_module(package).__file__ or "").parent
@@ -77,6 +79,12 @@ def _fingerprint(tops: tuple[str, ...]) -> str:
             digest.update(f"{name}=={version(name)}\0".encode())
         except PackageNotFoundError:
             digest.update(f"{name}==none\0".encode())
+    return digest
+
+
+@functools.lru_cache(maxsize=64)
+def _fingerprint(tops: tuple[str, ...]) -> str:
+    digest = _framework_digest().copy()
     for top in tops:
         digest.update(f"plugin:{top}\0{_package_digest(top)}\0".encode())
     return digest.hexdigest()[:16]
@@ -85,6 +93,7 @@ def _fingerprint(tops: tuple[str, ...]) -> str:
 def _clear() -> None:
     """Forget every cached digest (after editing sources in a test, or installing a distribution)."""
     _fingerprint.cache_clear()
+    _framework_digest.cache_clear()
     _package_digest.cache_clear()
     _distributions.cache_clear()
 

@@ -48,6 +48,7 @@ from typing import Any, TypeVar
 import mlflow
 import sqlalchemy
 
+from swarmcast.core.files import process_alive
 from swarmcast.core.signals import was_interrupted
 
 HOST_TAG = "swarmcast.host"
@@ -219,16 +220,6 @@ def prepare_store(uri: str, experiment: str | None = None, artifact_location: st
         return client.create_experiment(experiment, artifact_location=artifact_location)
 
 
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:  # another user's process: alive
-        return True
-    return True
-
-
 def reap_orphans(uri: str, experiment_id: str, keep: str | None = None) -> list[str]:
     """Mark as ``KILLED`` the ``RUNNING`` runs of ``experiment_id`` opened on this host by a process
     that no longer exists (all but ``keep``); returns their run ids."""
@@ -241,7 +232,7 @@ def reap_orphans(uri: str, experiment_id: str, keep: str | None = None) -> list[
     for run in runs:
         tags = run.data.tags
         pid = tags.get(PID_TAG, "")
-        if run.info.run_id == keep or tags.get(HOST_TAG) != host or not pid.isdigit() or _alive(int(pid)):
+        if run.info.run_id == keep or tags.get(HOST_TAG) != host or not pid.isdigit() or process_alive(int(pid)):
             continue
         try:
             client.set_terminated(run.info.run_id, "KILLED")

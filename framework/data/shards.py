@@ -30,7 +30,7 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 
 from swarmcast.core import keys
-from swarmcast.core.files import folder_digest
+from swarmcast.core.files import folder_digest, process_alive
 from swarmcast.data.manifest import DatasetError, read_manifest
 
 COMPLETE = ".complete"
@@ -122,15 +122,8 @@ def clean_leftovers(root: str | Path) -> list[Path]:
 
 
 def _alive(pid: int) -> bool:
-    if pid == os.getpid():
-        return False  # ours, from before (a pid reused by this run): not being written now
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
+    # ours, from before (a pid reused by this run): not being written now
+    return pid != os.getpid() and process_alive(pid)
 
 
 def _read_marker(path: Path) -> dict[str, Any] | None:

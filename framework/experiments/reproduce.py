@@ -177,10 +177,20 @@ def _stamp(recipe: Path) -> str:
     merged = load_recipe(recipe)
     dataset = (merged.get("data") or {}).get("dataset")
     digest = read_manifest(dataset).get("config_hash") if dataset and Path(dataset, "manifest.json").is_file() else ""
-    model = merged.get("model") or {}
-    plugins = [spec.get("class_path") for spec in [model.get("predictor"), *(model.get("channels") or [])]
-               if isinstance(spec, dict)]
+    plugins = list(_class_paths(merged.get("model") or {}))  # nested ones too (a fusion's EvolveGCN, VAE)
     return config_hash({"recipe": merged, "dataset": digest, "code": code_fingerprint(plugins)})
+
+
+def _class_paths(node: Any) -> Any:
+    """Every ``class_path`` in a (nested) recipe section, the outer ones first."""
+    if isinstance(node, dict):
+        if isinstance(node.get("class_path"), str):
+            yield node["class_path"]
+        for value in node.values():
+            yield from _class_paths(value)
+    elif isinstance(node, list):
+        for value in node:
+            yield from _class_paths(value)
 
 
 def backup(folder: Path) -> Path:

@@ -132,3 +132,23 @@ def test_editing_a_plugin_reached_through_a_dotted_class_path_changes_the_finger
     assert fingerprint.code_fingerprint(["fp_dotted_pkg.predictor.Mine"]) != before
     for name in [n for n in sys.modules if n.startswith("fp_dotted_pkg")]:
         sys.modules.pop(name)
+
+
+def test_a_training_stamp_covers_a_plugin_nested_inside_a_fusion(tmp_path, monkeypatch, fresh_cache):
+    """The stamp read only the top-level predictor and channels: a third-party prior inside a
+    BayesFusion could be edited and the cached training was reused."""
+    import yaml
+
+    package = tmp_path / "fp_nested_pkg"
+    package.mkdir()
+    (package / "__init__.py").write_text("")
+    (package / "prior.py").write_text("class Prior:\n    gain = 1.0\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    recipe = tmp_path / "row.yaml"
+    recipe.write_text(yaml.safe_dump({"model": {"predictor": {"class_path": "BayesFusion", "init_args": {
+        "prior": {"class_path": "fp_nested_pkg.prior.Prior"}}}}}))
+    before = reproduce._stamp(recipe)
+    (package / "prior.py").write_text("class Prior:\n    gain = 2.0\n")
+    fingerprint.code_fingerprint.cache_clear()
+    assert reproduce._stamp(recipe) != before
+    sys.modules.pop("fp_nested_pkg", None)
