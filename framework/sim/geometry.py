@@ -25,6 +25,8 @@ __all__ = ["ellipsoid_closest_point", "ellipsoid_distance", "ellipsoid_support_g
 # Line-search step lengths for the Newton ascent of ellipsoid_distance: 1, 1/2, ..., 2^-19. Trying all
 # of them at once keeps the loop free of data-dependent control flow.
 _LINE_SEARCH_STEPS = 20
+# The closest-point Newton loop checks for convergence of the whole batch every so many steps.
+_CONVERGENCE_CHECK = 4
 # Grid directions that seed that ascent (about 16 degrees apart).
 _START_DIRECTIONS = 128
 
@@ -90,7 +92,8 @@ def ellipsoid_closest_point(
     # climbs to it monotonically; the lower bound is such a start even when the root hugs the pole at
     # s = 0 (near the hard case).
     s = lo
-    for _ in range(iterations):
+    eps = torch.finfo(dtype).eps
+    for it in range(iterations):
         g, dg = secular(s)
         r = g.clamp_min(tiny).rsqrt()
         value = r - 1.0  # < 0 left of the root (g > 1), > 0 right of it
@@ -100,6 +103,11 @@ def ellipsoid_closest_point(
         newton = s - value / slope
         keep = torch.isfinite(newton) & (newton >= lo) & (newton <= hi)
         s = torch.where(keep, newton, 0.5 * (lo + hi))
+        # Every few steps: stop once every point sits at its root to rounding or in a collapsed bracket
+        # (Newton converges in ~6 steps from the lower bound; one host check per _CONVERGENCE_CHECK steps).
+        if it % _CONVERGENCE_CHECK == _CONVERGENCE_CHECK - 1 and it + 1 < iterations:
+            if bool(((value.abs() <= 4 * eps) | (hi - lo <= 4 * eps * hi)).all()):
+                break
 
     denom = shift + s.unsqueeze(-1)
     q_abs = torch.where(y_abs > 0, a2 * y_abs / denom.clamp_min(tiny), 0.0)

@@ -216,3 +216,18 @@ def test_ellipsoid_distance_exact_cases_and_overlap() -> None:
     # Batched with broadcasting.
     out = ellipsoid_distance(torch.zeros(4, 2, 3, dtype=F64), a, t64([0.0, 7.0, 0.0]), a)
     assert out.shape == (4, 2) and torch.allclose(out, torch.ones(4, 2, dtype=F64), atol=1e-10)
+
+
+def test_the_closest_point_loop_stops_early_only_at_convergence():
+    """The batched Newton loop exits once every point is converged: the answers equal a run of many
+    more steps (which cannot exit earlier than convergence either) to rounding, on random points
+    inside, outside and on the planes of symmetry."""
+    gen = torch.Generator().manual_seed(3)
+    p = torch.randn(400, 2, 16, 3, generator=gen, dtype=torch.float64) * 3
+    p[:40, :, :, 1] = 0.0  # on a plane of symmetry
+    c = torch.randn(400, 2, 1, 3, generator=gen, dtype=torch.float64)
+    a = 0.3 + 2 * torch.rand(400, 2, 1, 3, generator=gen, dtype=torch.float64)
+    long = ellipsoid_closest_point(p, c, a, iterations=80)
+    short = ellipsoid_closest_point(p, c, a)
+    for x, y in zip(short, long, strict=True):
+        assert (x - y).abs().max() <= 1e-12

@@ -1,7 +1,7 @@
 """The condensed solver's interior point: Mehrotra predictor–corrector on the reduced, row-scaled problem.
 
 :func:`interior_point` runs the batch in phases, each its own function: the starting point
-(:func:`_starting_point`), the residuals and merit from cached row products (:func:`_residuals_at`),
+(:func:`starting_point`), the residuals and merit from cached row products (:func:`_residuals_at`),
 the per-sample convergence, infeasibility and stall verdicts (:func:`_judge`), the compaction of the
 samples still running (:func:`_compact`), and one Newton step (:func:`_newton_step`: one
 factorisation, the affine predictor, Mehrotra's centring, the corrector, the step to the boundary).
@@ -144,7 +144,7 @@ def interior_point(
     (:func:`_judge`), at a check the compaction of the samples still running (:func:`_compact`), and
     one Newton step (:func:`_newton_step`). ``start`` warm-starts from an interior iterate.
     """
-    x = _starting_point(sys, opts.regularisation, start)
+    x = starting_point(sys, opts.regularisation, start)
     hscale, qscale, kappa = problem_scales(sys)
     pr = _Progress.start(sys, x, status < 0, hscale, qscale)
     for it in range(max_iter + 1):
@@ -175,7 +175,7 @@ def problem_scales(sys: ReducedSystem) -> tuple[Tensor, Tensor, Tensor]:
     return 1.0 + torch.maximum(amax(sys.hh), amax(sys.gg)), 1.0 + cost, cost.clamp_min(1.0)
 
 
-def _starting_point(
+def starting_point(
     sys: ReducedSystem, reg: float, start: tuple[Tensor, Tensor, Tensor, Tensor] | None
 ) -> _Iterate:
     """CVXOPT's starting point, or the warm start ``(y, s, T, L)`` (an interior iterate, ``T, L > 0``).

@@ -36,6 +36,10 @@ class CondensedOptions:
     - ``backward_damping``: ``δ`` in ``D = λ / (t + δ)`` of the backward's complementarity block.
     - ``warm_rounds``: solves of a warm start's guessed active set (the first on the guess, each
       further one after a primal–dual active-set correction); 1 takes the guess or falls back.
+    - ``warm_interior``: where a warm guess is rejected, start the interior point from the warm
+      start's point with its row slacks and multipliers lifted to at least ``warm_interior`` (times
+      ``κ`` for the multipliers) instead of the cold start; 0 starts those samples cold. A sample
+      that does not finish from there is rerun cold.
     """
 
     tol: float = 1e-9
@@ -52,3 +56,4 @@ class CondensedOptions:
     rank_tol: float = 1e-10
     backward_damping: float = 1e-8
     warm_rounds: int = 3
+    warm_interior: float = 0.3

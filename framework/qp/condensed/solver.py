@@ -48,7 +48,7 @@ from swarmcast.qp.condensed.interior_point import IPMResult, interior_point, mer
 from swarmcast.qp.condensed.options import CondensedOptions
 from swarmcast.qp.condensed.reduction import reduce_softqp
 from swarmcast.qp.condensed.system import ReducedSystem, amax, batched_mv, batched_rmv, polish, where_rows
-from swarmcast.qp.condensed.warm import WarmStart, warm_solve
+from swarmcast.qp.condensed.warm import WarmStart, warm_interior_start, warm_solve
 from swarmcast.qp.inputs import check_soft, prepare_dense
 from swarmcast.qp.residuals import dual_residual, objective, primal_residual
 from swarmcast.qp.solution import QPSolution, QPStatus
@@ -82,6 +82,9 @@ class _Core:
     warm: Tensor | None = None
 
 
+#: An interior starting point ``(y, s, T, L)`` of the reduced, scaled problem.
+_Start = tuple[Tensor, Tensor, Tensor, Tensor]
+
 _STATUS_WHY = {
     QPStatus.MAX_ITER: "iteration limit reached before the tolerances were met",
     QPStatus.INFEASIBLE: "hard constraints infeasible (Farkas certificate from diverging multipliers)",
@@ -102,16 +105,17 @@ def _polish_into(
 
 
 def _solve_reduced(
-    sys: ReducedSystem, status: Tensor, opts: CondensedOptions
+    sys: ReducedSystem, status: Tensor, opts: CondensedOptions, start: _Start | None = None
 ) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor, IPMResult]:
     """Interior point to ``polish_at``, polish, resume the rejected samples to ``tol``, polish again.
 
-    Returns the scaled ``y, s, T, L``, the ``[B]`` polished flags and the interior-point record.
+    ``start`` is an interior starting point ``(y, s, T, L)`` (default: the cold one). Returns the
+    scaled ``y, s, T, L``, the ``[B]`` polished flags and the interior-point record.
     """
     undecided = status < 0
     # Stop the interior point at polish_at, polish, and resume only the samples whose polish failed.
     early = opts.polish and opts.polish_at > opts.tol
-    ipm = interior_point(sys, status, opts, opts.polish_at if early else opts.tol, opts.max_iter)
+    ipm = interior_point(sys, status, opts, opts.polish_at if early else opts.tol, opts.max_iter, start=start)
     y, s_sc, T, L = ipm.y, ipm.s, ipm.T, ipm.L
     polished = torch.zeros_like(undecided)
     if opts.polish:
@@ -135,16 +139,18 @@ def _solve_reduced(
 
 
 def _solve_cold(
-    sys: ReducedSystem, status: Tensor, opts: CondensedOptions
+    sys: ReducedSystem, status: Tensor, opts: CondensedOptions, start: _Start | None = None
 ) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor, IPMResult]:
     """:func:`_solve_reduced` in cache-sized chunks of the batch (``opts.chunk_size``)."""
     B = sys.batch
     chunk = 96 * torch.get_num_threads() if opts.chunk_size is None else opts.chunk_size
     if not (chunk and B > chunk):
-        return _solve_reduced(sys, status, opts)
+        return _solve_reduced(sys, status, opts, start)
     # Chunks keep each iteration's vectors and rows in cache (~30 % faster at batch 1400 here).
     parts = [_solve_reduced(sys.subset(torch.arange(i, min(B, i + chunk), device=status.device)),
-                            status[i : i + chunk], opts) for i in range(0, B, chunk)]
+                            status[i : i + chunk], opts,
+                            None if start is None else tuple(t[i : i + chunk] for t in start))  # type: ignore[arg-type]
+             for i in range(0, B, chunk)]
     y, s_sc, T, L, polished = (torch.cat([p[j] for p in parts]) for j in range(5))
     ipm = IPMResult(*(torch.cat([getattr(p[5], f.name) for p in parts]) for f in dataclasses.fields(IPMResult)))
     return y, s_sc, T, L, polished, ipm
@@ -168,7 +174,20 @@ def _solve_warm(
     y, s_sc, T, L, polished = wy, ws, wT, wL, accepted.clone()
     rows = torch.nonzero(~accepted).flatten()
     if len(rows):
-        cy, cs, cT, cL, cpol, cold = _solve_cold(sys.subset(rows), status[rows], opts)
+        sub = sys.subset(rows)
+        start = warm_interior_start(sub, warm, rows, opts) if opts.warm_interior else None
+        cy, cs, cT, cL, cpol, cold = _solve_cold(sub, status[rows], opts, start)
+        if start is not None:
+            # A warm-started interior point that did not finish is rerun from the cold start.
+            again = torch.nonzero((status[rows] < 0) & ~cpol & ~cold.converged).flatten()
+            if len(again):
+                ay, as_, aT, aL, apol, acold = _solve_cold(sub.subset(again), status[rows][again], opts)
+                cy[again], cs[again], cT[again], cL[again], cpol[again] = ay, as_, aT, aL, apol
+                for f in dataclasses.fields(IPMResult):
+                    value = getattr(acold, f.name)
+                    if f.name == "iterations":
+                        value = value + cold.iterations[again]
+                    getattr(cold, f.name)[again] = value
         y, s_sc, T, L = (t.clone() for t in (y, s_sc, T, L))
         y[rows], s_sc[rows], T[rows], L[rows], polished[rows] = cy, cs, cT, cL, cpol
         for f in dataclasses.fields(IPMResult):

@@ -100,6 +100,9 @@ class RowBlock:
         if self.shared:
             return torch.mm(d, self.outer).view(B, self.k, self.k)
         assert self.Mt is not None
+        sparse = self._gram_sparse(d)
+        if sparse is not None:
+            return sparse
         if B <= _GRAM_CHUNK:
             return torch.bmm(self.Mt * d[:, None, :], self.M)
         H = d.new_empty(B, self.k, self.k)
@@ -108,6 +111,38 @@ class RowBlock:
             torch.bmm(self.Mt[i:j] * d[i:j, None, :], self.M[i:j], out=H[i:j])
         return H
 
+
+    def _gram_sparse(self, d: Tensor) -> Tensor | None:
+        """``Mᵀ diag(d) M`` reading only the rows with ``d ≠ 0`` (the polish's active sets: a few of
+        the DMPC QP's 130 soft rows), or ``None`` when most samples weight most rows (the interior
+        point). The samples that weight at most ``_SPARSE_GRAM_FRACTION`` of their rows have those rows
+        gathered to ``[b, c, k]`` (``c`` the most of them, zero-weight rows padding the others); the
+        few that weight more take the dense product."""
+        B = d.shape[0]
+        nz = d != 0
+        counts = nz.sum(-1)
+        small = counts <= _SPARSE_GRAM_FRACTION * self.m
+        n_small = int(small.sum())
+        if n_small < _SPARSE_GRAM_MIN_SHARE * B:
+            return None
+        H = d.new_zeros(B, self.k, self.k)
+        rows = torch.nonzero(small).flatten()
+        c = int(counts[rows].max()) if n_small else 0
+        if c:
+            idx = torch.topk(nz[rows].to(torch.int8), c, dim=-1, sorted=False).indices  # [b, c]
+            Mg = self.M[rows[:, None], idx]  # [b, c, k]
+            H[rows] = torch.bmm(Mg.mT * d[rows[:, None], idx][:, None, :], Mg)
+        if n_small < B:
+            big = torch.nonzero(~small).flatten()
+            assert self.Mt is not None
+            H[big] = torch.bmm(self.Mt[big] * d[big, None, :], self.M[big])
+        return H
+
+
+#: A sample's Gram product reads only its weighted rows when it weights at most this fraction of them,
+#: and the batch takes that path when at least ``_SPARSE_GRAM_MIN_SHARE`` of its samples do.
+_SPARSE_GRAM_FRACTION = 0.3
+_SPARSE_GRAM_MIN_SHARE = 0.5
 
 
 class UnitSplitRows(RowBlock):
@@ -285,7 +320,12 @@ class ReducedSystem:
         return Factor(U=U, info=info, D=D, D1K=D1K, Kinv=Kinv, Hh=Hh, Hs=Hs)
 
     def subset(self, rows: Tensor) -> ReducedSystem:
-        """The system of the batch samples ``rows [b]`` (shared tensors stay shared)."""
+        """The reduced system of the batch samples ``rows [b]`` for the solve (shared tensors stay shared).
+
+        The original ``Q, G, F, A`` are not gathered: only the full system's are read (the multipliers
+        of the equalities, the residuals, the backward), so a subset carries them with an empty batch
+        and any use of them fails loudly instead of costing a copy of ``F`` per subset.
+        """
         B = self.batch
 
         def take(t: Tensor) -> Tensor:
@@ -296,7 +336,8 @@ class ReducedSystem:
             return t[rows] if t.shape[0] == B else t
 
         kw = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
-        kw = {name: v.subset(rows) if isinstance(v, RowBlock) else take(v) for name, v in kw.items()}
+        kw = {name: (v.subset(rows) if isinstance(v, RowBlock)
+                     else v[:0] if name in _ORIGINALS else take(v)) for name, v in kw.items()}
         return ReducedSystem(**kw)
 
     def null_mv(self, y: Tensor) -> Tensor:
@@ -314,6 +355,10 @@ class ReducedSystem:
             return x.new_zeros(B, 0)
         Yx = batched_rmv(self.Y.expand(B, *self.Y.shape[-2:]), x)
         return torch.linalg.solve_triangular(self.R.expand(B, p, p), Yx.unsqueeze(-1), upper=True).squeeze(-1)
+
+
+#: The original problem data of a :class:`ReducedSystem` (not carried by its subsets).
+_ORIGINALS = frozenset({"Q", "G", "F", "A"})
 
 
 # Up to this batch size (CPU), factorise with a loop of LAPACK calls: torch's batched Cholesky zeroes
@@ -429,6 +474,37 @@ def _active_weight(sys: ReducedSystem) -> Tensor:
     return (1e6 * (1.0 + diag)).expand(sys.batch)
 
 
+def polish_round(
+    sys: ReducedSystem, y: Tensor, s: Tensor, lam: Tensor, act: Tensor, tol: Tensor, refine: int = 3
+) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
+    """One active-set solve of :func:`polish`: the regularised KKT system with ``D = 1/δ`` on the rows
+    ``act [B, m]`` and ``refine`` refinement steps from ``(y, s, λ)`` (``λ`` zero off ``act``).
+
+    Returns the refined ``y, s, λ``, the row slacks ``t = h - a(y, s) [B, m]`` and ``[B]`` whether the
+    primal violation, negative multipliers and stationarity are below ``tol [B, 3]``.
+    """
+    D = torch.where(act, _active_weight(sys)[:, None], 0.0)
+    fac = sys.factor(D)
+    zero = torch.zeros_like(D)
+    for it in range(refine + 1):
+        ry, rs, r = kkt_residuals(sys, y, s, lam)
+        if it == refine:
+            break
+        r = torch.where(act, r, 0.0)
+        st = eliminate(sys, fac, r, zero, ry, rs)
+        y, s, lam = y + st.dy, s + st.ds, lam + D * (st.da + r)
+    t = -r
+    ok = (
+        (fac.info == 0)
+        & (amax(t.clamp_max(0.0)) <= tol[:, 0])
+        & (amax(lam.clamp_max(0.0)) <= tol[:, 1])
+        & (torch.maximum(amax(ry), amax(rs)) <= tol[:, 2])
+        & torch.isfinite(y).all(-1)
+        & torch.isfinite(lam).all(-1)
+    )
+    return y, s, lam, t, ok
+
+
 def polish(
     sys: ReducedSystem, y: Tensor, s: Tensor, T: Tensor, L: Tensor, kappa: Tensor, tol: Tensor,
     rounds: int = 3, refine: int = 3, active: Tensor | None = None,
@@ -452,25 +528,7 @@ def polish(
     # Each round works on the samples not yet accepted only (their data gathered once per round).
     idx, cur = torch.arange(y.shape[0], device=y.device), sys
     for rnd in range(rounds):
-        D = torch.where(act, _active_weight(cur)[:, None], 0.0)
-        fac = cur.factor(D)
-        zero = torch.zeros_like(D)
-        for it in range(refine + 1):
-            ry, rs, r = kkt_residuals(cur, y, s, lam)
-            if it == refine:
-                break
-            r = torch.where(act, r, 0.0)
-            st = eliminate(cur, fac, r, zero, ry, rs)
-            y, s, lam = y + st.dy, s + st.ds, lam + D * (st.da + r)
-        t = -r
-        ok = (
-            (fac.info == 0)
-            & (amax(t.clamp_max(0.0)) <= tol[:, 0])
-            & (amax(lam.clamp_max(0.0)) <= tol[:, 1])
-            & (torch.maximum(amax(ry), amax(rs)) <= tol[:, 2])
-            & torch.isfinite(y).all(-1)
-            & torch.isfinite(lam).all(-1)
-        )
+        y, s, lam, t, ok = polish_round(cur, y, s, lam, act, tol, refine)
         done = idx[ok]
         for buf, val in zip(out, (y, s, t.clamp_min(0.0), lam.clamp_min(0.0)), strict=True):
             buf[done] = val[ok]

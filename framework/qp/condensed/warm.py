@@ -29,9 +29,9 @@ import dataclasses
 
 import torch
 
-from swarmcast.qp.condensed.interior_point import merit, problem_scales
+from swarmcast.qp.condensed.interior_point import merit, problem_scales, starting_point
 from swarmcast.qp.condensed.options import CondensedOptions
-from swarmcast.qp.condensed.system import ReducedSystem, Tensor, amax, polish
+from swarmcast.qp.condensed.system import ReducedSystem, RowBlock, Tensor, amax, polish_round
 from swarmcast.qp.solution import QPSolution
 
 #: A multiplier counts as active above this fraction of ``1 + ‖λ‖∞`` of its sample.
@@ -69,26 +69,131 @@ class WarmStart:
                 and tuple(self.active.shape) == (batch, m) and tuple(self.usable.shape) == (batch,))
 
 
+def _scaled(sys: ReducedSystem, x: Tensor, lam: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """``(y, s', L)``: a solution ``x = [w; s]`` and its multipliers in the reduced, scaled variables
+    (``w = w_p + N y``, ``s' = s / ν_s``, rows divided by their ``ν``)."""
+    mh, ms = sys.hard.m, sys.soft.m
+    n = sys.w_p.shape[-1]
+    y = sys.null_rmv(x[:, :n] - sys.w_p)
+    s = x[:, n:] / sys.nu_s
+    L = torch.cat([lam[:, :mh] * sys.nu_h, lam[:, mh : mh + ms] * sys.nu_s, lam[:, mh + ms :] * sys.nu_s], -1)
+    return y, s, L
+
+
+def warm_interior_start(
+    sys: ReducedSystem, warm: WarmStart, rows: Tensor, opts: CondensedOptions
+) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """The interior point's start for the samples ``rows [b]`` (``sys`` is their system) whose warm
+    guess was rejected: the warm start's point with its row slacks lifted to ``≥ θ`` and multipliers to
+    ``≥ θκ`` (``θ = opts.warm_interior``), the cold start where the warm start is not usable."""
+    dev = sys.qN.device
+    x, lam = warm.x.to(dev)[rows], warm.ineq_dual.to(dev)[rows]
+    usable = warm.usable.to(dev)[rows] & torch.isfinite(x).all(-1) & torch.isfinite(lam).all(-1)
+    y, s, L = _scaled(sys, torch.where(usable[:, None], x, 0.0), torch.where(usable[:, None], lam, 0.0))
+    _, _, kappa = problem_scales(sys)
+    theta = opts.warm_interior
+    T = (sys.rhs - sys.rows(y, s)).clamp_min(theta)
+    L = torch.maximum(L, theta * kappa[:, None])
+    if not bool(usable.all()):
+        cold = starting_point(sys, opts.regularisation, None)
+        y, s, T, L = (torch.where(usable.view(-1, *([1] * (a.dim() - 1))), a, b)
+                      for a, b in ((y, cold.y), (s, cold.s), (T, cold.T), (L, cold.L)))
+    return y, s, T, L
+
+
 def warm_solve(
     sys: ReducedSystem, warm: WarmStart, undecided: Tensor, opts: CondensedOptions
 ) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
     """Solve the guessed active set of every sample and verify it; returns the scaled ``y, s, T, L``
     of the reduced problem and ``[B]`` accepted (only ``undecided`` usable samples can be)."""
-    mh, ms = sys.hard.m, sys.soft.m
-    n = sys.w_p.shape[-1]
     dev = sys.qN.device
     x, lam = warm.x.to(dev), warm.ineq_dual.to(dev)
     usable = warm.usable.to(dev) & undecided & torch.isfinite(x).all(-1) & torch.isfinite(lam).all(-1)
     x = torch.where(usable[:, None], x, 0.0)
     lam = torch.where(usable[:, None], lam, 0.0)
-    # Scaled variables: w = w_p + N y (N orthonormal), s' = s / ν_s, rows divided by their ν.
-    y = sys.null_rmv(x[:, :n] - sys.w_p)
-    s = x[:, n:] / sys.nu_s
-    L = torch.cat([lam[:, :mh] * sys.nu_h, lam[:, mh : mh + ms] * sys.nu_s, lam[:, mh + ms :] * sys.nu_s], -1)
+    y, s, L = _scaled(sys, x, lam)
     hscale, qscale, kappa = problem_scales(sys)
     tol = opts.tol * torch.stack([hscale, qscale, qscale], -1)
-    y, s, T, L, ok = polish(sys, y, s, torch.zeros_like(L), L, kappa, tol, rounds=max(1, opts.warm_rounds),
-                            active=warm.active.to(dev) & usable[:, None])
+    y, s, T, L, ok = polish_gathered(sys, y, s, L, warm.active.to(dev) & usable[:, None], kappa, tol,
+                                     rounds=max(1, opts.warm_rounds))
     # The same exact check as a cold polished answer (residuals and complementarity at the point).
     ok = ok & usable & (merit(sys, y, s, T, L, hscale, qscale) <= 100 * opts.tol)
     return y, s, T, L, ok
+
+
+def polish_gathered(
+    sys: ReducedSystem, y: Tensor, s: Tensor, L: Tensor, active: Tensor, kappa: Tensor, tol: Tensor,
+    rounds: int = 3, refine: int = 3,
+) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
+    """The polish of :func:`~swarmcast.qp.condensed.system.polish` from the guess ``active [B, m]``,
+    each round solved on the soft rows the guess can move only.
+
+    A soft row whose own row is inactive and whose slack sits at ``s = 0`` (``s ≥ 0`` active: most of
+    the DMPC QP's 130) has ``s = 0``, ``λ₁ = 0`` and ``λ₂ = c₁`` in its equality system and adds nothing
+    to the others, so each round gathers the remaining soft rows (``[B, c]``, padded with inert rows)
+    and runs :func:`~swarmcast.qp.condensed.system.polish_round` on that smaller system. The dropped
+    rows are put back, and every row is checked for feasibility, on the full system once per round;
+    the rejected samples get the same primal–dual active-set correction as ``polish``, over all rows
+    (a dropped row that the iterate violates enters the next round). Returns what ``polish`` does.
+    """
+    mh, ms = sys.hard.m, sys.soft.m
+    B = sys.batch
+    m = mh + 2 * ms
+    out = [y.clone(), s.clone(), torch.zeros_like(L), L.clone()]
+    accepted = torch.zeros(B, dtype=torch.bool, device=y.device)
+    act, lam = active, torch.where(active, L, 0.0)
+    idx, cur = torch.arange(B, device=y.device), sys
+    for rnd in range(rounds):
+        keep = act[:, mh : mh + ms] | ~act[:, mh + ms :]
+        sub, cols, valid = _gather_soft_rows(cur, keep)
+        c = cols.shape[1]
+
+        def gather(t: Tensor, pad: float) -> Tensor:
+            return torch.where(valid, t.gather(1, cols), pad)
+
+        act_g = torch.cat([act[:, :mh], gather(act[:, mh : mh + ms], False), gather(act[:, mh + ms :], True)], -1)
+        lam_g = torch.cat([lam[:, :mh], gather(lam[:, mh : mh + ms], 0.0), gather(lam[:, mh + ms :], 1.0)], -1)
+        yg, sg, lg, _, ok = polish_round(sub, y, gather(s, 0.0), lam_g, act_g, tol, refine)
+        # Back to every row: the dropped soft rows have s = 0, λ₁ = 0, λ₂ = c₁ (stationarity in s).
+        y = yg
+        s = torch.zeros_like(s).scatter_(1, cols, torch.where(valid, sg, 0.0))
+        c1 = cur.c1s.expand(len(idx), ms)
+        lam = torch.cat([lg[:, :mh],
+                         torch.zeros_like(s).scatter_(1, cols, torch.where(valid, lg[:, mh : mh + c], 0.0)),
+                         c1.clone().scatter_(1, cols, torch.where(valid, lg[:, mh + c :], c1.gather(1, cols)))], -1)
+        t = cur.rhs - cur.rows(y, s)
+        ok = ok & (amax(t.clamp_max(0.0)) <= tol[:, 0])
+        done = idx[ok]
+        for buf, val in zip(out, (y, s, t.clamp_min(0.0), lam.clamp_min(0.0)), strict=True):
+            buf[done] = val[ok]
+        accepted[done] = True
+        if rnd == rounds - 1 or bool(ok.all()):
+            break
+        act = (lam - kappa[:, None] * t) > 0
+        lam = torch.where(act, lam.clamp_min(0.0), 0.0)
+        rest = torch.nonzero(~ok).flatten()
+        idx, cur = idx[rest], cur.subset(rest)
+        y, s, lam, act, kappa, tol = y[rest], s[rest], lam[rest], act[rest], kappa[rest], tol[rest]
+    assert out[2].shape[-1] == m
+    return (*out, accepted)
+
+
+def _gather_soft_rows(sys: ReducedSystem, keep: Tensor) -> tuple[ReducedSystem, Tensor, Tensor]:
+    """The system restricted to the soft rows ``keep [B, ms]`` of each sample: ``(system, cols [B, c],
+    valid [B, c])``, ``c`` the most rows a sample keeps. A padding slot (``valid`` False) is an inert row
+    ``0·y - s ≤ 1`` with unit slack costs; the original ``Q, G, F, A`` are not carried."""
+    B, ms = keep.shape
+    c = int(keep.sum(-1).max()) if B else 0
+    cols = torch.topk(keep.to(torch.int8), c, dim=-1).indices if c else keep.new_zeros(B, 0, dtype=torch.int64)
+    valid = keep.gather(1, cols)
+    M = sys.soft.M if not sys.soft.shared else sys.soft.M.expand(B, *sys.soft.M.shape)
+    Mg = M[torch.arange(B, device=keep.device)[:, None], cols] * valid[..., None]
+
+    def gather(t: Tensor, pad: float) -> Tensor:
+        return torch.where(valid, t.expand(B, ms).gather(1, cols), pad)
+
+    sub = dataclasses.replace(
+        sys, soft=RowBlock(Mg, shared=False), nu_s=gather(sys.nu_s, 1.0), gg=gather(sys.gg, 1.0),
+        c1s=gather(sys.c1s, 1.0), c2s=gather(sys.c2s, 1.0),
+        Q=sys.Q[:0], G=sys.G[:0], F=sys.F[:0], A=sys.A[:0])
+    return sub, cols, valid

@@ -122,3 +122,26 @@ def test_a_few_bound_rows_among_many_dense_rows_stay_one_dense_block():
     M[:, 0, 2] = 1.0  # one unit row of ten
     assert type(UnitSplitRows.from_rows(M)) is RowBlock
     assert isinstance(UnitSplitRows.from_rows(M, min_fraction=0.1), UnitSplitRows)
+
+
+def test_a_gram_product_of_sparse_weights_reads_only_the_weighted_rows_and_is_exact():
+    """The polish weights a few rows per sample: the gathered Gram product equals ``Mᵀ diag(d) M``,
+    with samples that weight many rows (the dense product) mixed into the same batch."""
+    import torch
+
+    from swarmcast.qp.condensed.system import RowBlock
+
+    gen = torch.Generator().manual_seed(5)
+    B, m, k = 40, 130, 27
+    M = torch.randn(B, m, k, generator=gen, dtype=torch.float64)
+    d = torch.rand(B, m, generator=gen, dtype=torch.float64)
+    d = torch.where(torch.rand(B, m, generator=gen) < 0.06, d, 0.0)
+    d[3] = torch.rand(m, generator=gen, dtype=torch.float64)  # one sample weights every row
+    d[4] = 0.0  # and one none
+    rows = RowBlock(M, shared=False)
+    assert rows._gram_sparse(d) is not None  # the gathered path is the one taken
+    expected = M.mT @ (d[:, :, None] * M)
+    assert torch.allclose(rows.gram(d), expected, rtol=1e-13, atol=1e-12)
+    dense = torch.rand(B, m, generator=gen, dtype=torch.float64)
+    assert rows._gram_sparse(dense) is None
+    assert torch.allclose(rows.gram(dense), M.mT @ (dense[:, :, None] * M), rtol=1e-13, atol=1e-12)

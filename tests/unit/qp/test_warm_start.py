@@ -1,6 +1,7 @@
 """Warm starts of the condensed solver (:mod:`swarmcast.qp.condensed.warm`): agreement with cold solves on a
 recorded closed-loop DMPC QP sequence, gradients of warm-accepted solves (against cold and finite
-differences), the fallback on a wrong active set, injected bad warm points, and shape changes."""
+differences), the fallback on a wrong active set, injected bad warm points, shape changes, the
+gathered polish against the full one, and the warm-started interior point of the fallback."""
 
 from __future__ import annotations
 
@@ -159,13 +160,13 @@ def test_an_injected_infeasible_or_non_optimal_warm_point_is_caught(sequence, mo
     assert not bool(sol.warm[0]) and bool(sol.warm[1:].all()) and bool(sol.ok.all())
     # A point the active-set solve claims but which is not optimal (moved off the solution): the
     # exact residual check rejects it, and the cold answer is returned.
-    real = warm_module.polish
+    real = warm_module.polish_gathered
 
     def lying_polish(*args, **kwargs):
         y, s, T, L, ok = real(*args, **kwargs)
         return y + 1e-3, s, T, L, torch.ones_like(ok)
 
-    monkeypatch.setattr(warm_module, "polish", lying_polish)
+    monkeypatch.setattr(warm_module, "polish_gathered", lying_polish)
     sol = solve_structured(qp, warm_start=ws)
     assert not sol.warm.any() and sol.ok.all()
     assert ((sol.objective - cold.objective).abs() <= 1e-7 * (1 + cold.objective.abs())).all()
@@ -195,3 +196,102 @@ def test_from_solution_marks_failed_samples_unusable(sequence):
     assert not bool(ws.usable[0]) and bool(ws.usable[1:].all())
     with pytest.raises(ValueError, match="ineq_dual"):
         WarmStart.from_solution(dataclasses.replace(cold, ineq_dual=None))
+
+
+def _reduced(qp: SoftQP):
+    from swarmcast.qp.condensed.interior_point import problem_scales
+    from swarmcast.qp.condensed.reduction import reduce_softqp
+
+    sys, status, _ = reduce_softqp(qp, 1e-10)
+    hscale, qscale, kappa = problem_scales(sys)
+    return sys, status, kappa, 1e-9 * torch.stack([hscale, qscale, qscale], -1)
+
+
+def test_the_gathered_polish_gives_the_full_polish_answers(sequence):
+    """Every round on the soft rows the guess can move only: the same accepted samples and the same
+    points as the polish over every row, on the recorded closed loop (guesses right and wrong)."""
+    from swarmcast.qp.condensed.system import polish
+    from swarmcast.qp.condensed.warm import _scaled, polish_gathered
+
+    compared = accepted = 0
+    for (_, prev), (qp, _) in itertools.pairwise(sequence[:8]):
+        ws = WarmStart.from_solution(prev)
+        sys, _, kappa, tol = _reduced(qp)
+        y, s, L = _scaled(sys, ws.x, ws.ineq_dual)
+        full = polish(sys, y, s, torch.zeros_like(L), L, kappa, tol, rounds=3, active=ws.active)
+        gathered = polish_gathered(sys, y, s, L, ws.active, kappa, tol, rounds=3)
+        assert torch.equal(full[4], gathered[4])
+        ok = full[4]
+        for a, b in zip(full[:4], gathered[:4], strict=True):
+            assert (a[ok] - b[ok]).abs().max() <= 1e-9 * (1 + a[ok].abs().max())
+        compared += qp.batch
+        accepted += int(ok.sum())
+    assert 0 < accepted < compared  # some guesses right, some wrong
+
+
+def test_a_soft_row_the_guess_dropped_enters_the_next_gathered_round(sequence):
+    """A guess that misses an active soft row (the gathered round does not carry it) is rejected by
+    the full-row check and repaired by the active-set correction over every row."""
+    from swarmcast.qp.condensed.warm import _scaled, polish_gathered
+
+    qp, cold = sequence[5]
+    idx = torch.nonzero(soft_active(cold)).flatten()[:4].tolist()
+    assert idx, "the recorded sequence has QPs with an active soft row"
+    qp, cold = take(qp, idx), take_solution(cold, idx)
+    ws = WarmStart.from_solution(cold)
+    ms = qp.n_soft
+    missing = ws.active.clone()
+    missing[:, MH : MH + ms] = False  # every soft row inactive, every slack at its bound
+    missing[:, MH + ms :] = True
+    sys, _, kappa, tol = _reduced(qp)
+    y, s, L = _scaled(sys, ws.x, ws.ineq_dual)
+    one = polish_gathered(sys, y, s, L, missing, kappa, tol, rounds=1)
+    assert not one[4].any()
+    three = polish_gathered(sys, y, s, L, missing, kappa, tol, rounds=3)
+    assert three[4].any()
+    right = polish_gathered(sys, y, s, L, ws.active, kappa, tol, rounds=1)
+    ok = three[4]
+    assert (three[0][ok] - right[0][ok]).abs().max() <= 1e-8 * (1 + right[0].abs().max())
+
+
+def take_solution(sol, idx):
+    return dataclasses.replace(sol, **{f.name: getattr(sol, f.name)[idx] for f in dataclasses.fields(sol)
+                                       if isinstance(getattr(sol, f.name), torch.Tensor)})
+
+
+def test_a_rejected_guess_restarts_the_interior_point_from_the_warm_point(sequence):
+    """The fallback's interior point starts from the previous solution (lifted into the interior):
+    the same answers as a cold start in fewer iterations; ``warm_interior: 0`` is the cold start."""
+    totals = {0.0: 0, 0.3: 0}
+    for (_, prev), (qp, cold) in itertools.pairwise(sequence[:8]):
+        ws = WarmStart.from_solution(prev)
+        # warm_rounds=1 and a wrong guess on every sample: all of them go to the interior point.
+        wrong = ws.active.clone()
+        wrong[:, MH : MH + qp.n_soft] = True
+        wrong[:, MH + qp.n_soft :] = False
+        bad = dataclasses.replace(ws, active=wrong)
+        for theta in totals:
+            sol = solve_structured(qp, warm_start=bad, warm_rounds=1, warm_interior=theta)
+            assert not sol.warm.any() and sol.ok.all()
+            assert ((sol.objective - cold.objective).abs() <= 1e-7 * (1 + cold.objective.abs())).all()
+            totals[theta] += int(sol.iterations.sum())
+        if not totals[0.0]:
+            continue
+    cold_its = sum(int(c.iterations.sum()) for (_, c) in sequence[1:8])
+    assert totals[0.0] == cold_its
+    assert totals[0.3] < 0.8 * totals[0.0]
+
+
+def test_a_warm_interior_start_that_does_not_finish_is_rerun_cold(sequence):
+    """With a budget too small to finish from the warm point (a far-off previous solution), the cold
+    rerun still solves every sample."""
+    qp, _ = sequence[6]
+    _, other = sequence[0]
+    ws = WarmStart.from_solution(other)
+    far = dataclasses.replace(ws, x=ws.x + 5.0, ineq_dual=ws.ineq_dual * 50 + 10,
+                              active=torch.zeros_like(ws.active))
+    sol = solve_structured(qp, warm_start=far, warm_rounds=1, warm_interior=1e-9)
+    assert sol.ok.all() and not sol.warm.any()
+    # Those samples used the whole budget (40) from the warm point, then the cold iterations on top.
+    assert (sol.iterations > 40).any()
+    assert (sol.x - solve_structured(qp).x).abs().max() <= 1e-4
