@@ -148,12 +148,11 @@ def polish_gathered(
         sub, cols, valid = _gather_soft_rows(cur, keep)
         c = cols.shape[1]
 
-        def gather(t: Tensor, pad: float) -> Tensor:
-            return torch.where(valid, t.gather(1, cols), pad)
-
-        act_g = torch.cat([act[:, :mh], gather(act[:, mh : mh + ms], False), gather(act[:, mh + ms :], True)], -1)
-        lam_g = torch.cat([lam[:, :mh], gather(lam[:, mh : mh + ms], 0.0), gather(lam[:, mh + ms :], 1.0)], -1)
-        yg, sg, lg, _, ok = polish_round(sub, y, gather(s, 0.0), lam_g, act_g, tol, refine)
+        act_g = torch.cat([act[:, :mh], _take(act[:, mh : mh + ms], cols, valid, False),
+                           _take(act[:, mh + ms :], cols, valid, True)], -1)
+        lam_g = torch.cat([lam[:, :mh], _take(lam[:, mh : mh + ms], cols, valid, 0.0),
+                           _take(lam[:, mh + ms :], cols, valid, 1.0)], -1)
+        yg, sg, lg, _, ok = polish_round(sub, y, _take(s, cols, valid, 0.0), lam_g, act_g, tol, refine)
         # Back to every row: the dropped soft rows have s = 0, λ₁ = 0, λ₂ = c₁ (stationarity in s).
         y = yg
         s = torch.zeros_like(s).scatter_(1, cols, torch.where(valid, sg, 0.0))
@@ -176,6 +175,11 @@ def polish_gathered(
         y, s, lam, act, kappa, tol = y[rest], s[rest], lam[rest], act[rest], kappa[rest], tol[rest]
     assert out[2].shape[-1] == m
     return (*out, accepted)
+
+
+def _take(t: Tensor, cols: Tensor, valid: Tensor, pad: float | bool) -> Tensor:
+    """``[B, c]`` the entries ``cols`` of ``t [B, ms]``, ``pad`` in the padding slots (``valid`` False)."""
+    return torch.where(valid, t.gather(1, cols), pad)
 
 
 def _gather_soft_rows(sys: ReducedSystem, keep: Tensor) -> tuple[ReducedSystem, Tensor, Tensor]:
