@@ -9,6 +9,8 @@ PYTEST_ARGS ?=
 PYTEST_WORKERS ?= -n 2 --dist loadfile
 # One intra-op thread: the batched QP solvers are 2-5x slower with two threads on a 2-core machine.
 export OMP_NUM_THREADS ?= 1
+# Transparent huge pages for torch's large CPU tensors (one page fault per 2 MiB; docs/dmpc.md §8.2).
+export THP_MEM_ALLOC_ENABLE ?= 1
 
 .PHONY: venv demo test bench bench-gpu lint clean
 

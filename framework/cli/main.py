@@ -325,6 +325,10 @@ def _main(argv: Sequence[str] | None = None) -> int:
     # Small batched factorisations (the QP solvers) run several times slower with 2 intra-op threads
     # than with 1 on small CPUs; scale out with ranks instead. Set OMP_NUM_THREADS to override.
     os.environ.setdefault("OMP_NUM_THREADS", "1")
+    # Tensors of 2 MiB and more get transparent huge pages (torch's CPU allocator reads this before its
+    # first allocation): a closed-loop step allocates many of 5-40 MB, each of which otherwise costs a
+    # page fault per 4 KiB page (docs/dmpc.md §8.2). Set THP_MEM_ALLOC_ENABLE=0 to override.
+    os.environ.setdefault("THP_MEM_ALLOC_ENABLE", "1")
     from swarmcast.core.registry import PluginLoadWarning
 
     # The registry warns of a broken plugin just before the PluginError it raises: the error is the one line.

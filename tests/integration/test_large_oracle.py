@@ -17,7 +17,7 @@ STEPS = 60  # the last drone is past the funnel's narrowest section by then (abo
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="18 collision pair-steps remain at the funnel's gap with the sensed rows "
+@pytest.mark.xfail(strict=True, reason="5 collision pair-steps remain in the funnel with the sensed rows "
                    "(a jam of 150 drones; 64 with the paper's rule): docs/dmpc.md §6.1")
 def test_the_oracle_flies_150_drones_through_the_funnel_without_collision(one_thread):
     from swarmcast.data.simulate import simulate_shard

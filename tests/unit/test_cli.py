@@ -67,3 +67,19 @@ def test_an_error_raised_while_a_ctrl_c_unwinds_ends_as_the_stop_in_one_line(mon
     monkeypatch.setattr(cli, "_main", lambda argv: (_ for _ in ()).throw(RuntimeError("a failure")))
     with pytest.raises(RuntimeError, match="a failure"):
         cli.main(["sweep"])
+
+
+def test_the_cli_gives_torch_huge_pages_unless_told_otherwise():
+    """``swarmcast`` sets ``THP_MEM_ALLOC_ENABLE=1`` before torch's first allocation (a child process
+    sees it) and keeps a value the user set."""
+    import os
+
+    code = ("import os, sys; from swarmcast.cli.main import main\n"
+            "try:\n    main(['--help'])\nexcept SystemExit:\n    pass\n"
+            "sys.stderr.write('THP=' + os.environ.get('THP_MEM_ALLOC_ENABLE', '<unset>'))")
+    env = {k: v for k, v in os.environ.items() if k != "THP_MEM_ALLOC_ENABLE"}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120)
+    assert out.stderr.strip().endswith("THP=1"), out.stderr[-2000:]
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         env={**env, "THP_MEM_ALLOC_ENABLE": "0"}, timeout=120)
+    assert out.stderr.strip().endswith("THP=0"), out.stderr[-2000:]
