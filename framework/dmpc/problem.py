@@ -222,14 +222,27 @@ def build_dmpc_qp(inputs: DMPCInputs, mats: DMPCMatrices) -> tuple[SoftQP, Build
     p_bar = _predicted_positions(mats, zero_pos, vel, own_plan_c)  # [B,P,3]
     free = (torch.cat([zero_pos, vel], -1) @ mats.A0.T).unflatten(-1, (P, 3))  # [B,P,3]
     q, constant, resid = _migration_cost(inputs, mats, origin, free)
-    F_nb, g_nb = _neighbour_rows(inputs, mats, origin, p_bar, free)
+    # Every soft row is written into one buffer, block by block (no concatenated copies of the rows).
+    K, Ks = inputs.neighbour_plans.shape[1], mats.config.sensed_slots
     F_obs, g_obs, k_coll = _obstacle_rows(inputs, mats, origin, p_bar, free)
-    F_sen, g_sen = _sensed_rows(inputs, mats, origin, p_bar, free)
-    slack_linear, slack_quadratic = _slack_weights(mats.config, B, F_nb.shape[1] // 2,
-                                                   F_obs.shape[1] + F_sen.shape[1], origin)
+    n_obs = F_obs.shape[1]
+    F = origin.new_empty(B, 2 * K * P + n_obs + Ks * P, mats.layout.n_control)
+    g = origin.new_empty(B, F.shape[1])
+    blocks = (0, K * P, 2 * K * P, 2 * K * P + n_obs, F.shape[1])  # saf | coh | obs | sensed saf
+    (n_saf, g_saf), (n_coh, g_coh) = _neighbour_rows(inputs, mats, origin, p_bar, free)
+    _rows_into(F[:, blocks[0] : blocks[1]], n_saf, mats)
+    _rows_into(F[:, blocks[1] : blocks[2]], n_coh, mats)
+    F[:, blocks[2] : blocks[3]] = F_obs
+    g[:, blocks[0] : blocks[1]], g[:, blocks[1] : blocks[2]] = g_saf.flatten(1), g_coh.flatten(1)
+    g[:, blocks[2] : blocks[3]] = g_obs
+    if Ks:
+        n_sen, g_sen = _sensed_rows(inputs, mats, origin, p_bar, free)
+        _rows_into(F[:, blocks[3] :], n_sen, mats)
+        g[:, blocks[3] :] = g_sen.flatten(1)
+    slack_linear, slack_quadratic = _slack_weights(mats.config, B, K * P, n_obs + Ks * P, origin)
     qp = SoftQP(
         Q=mats.Q.expand(B, -1, -1), q=q, G=mats.G_dyn.expand(B, -1, -1), h=mats.h_dyn.expand(B, -1),
-        F=torch.cat([F_nb, F_obs, F_sen], dim=1), g=torch.cat([g_nb, g_obs, g_sen], dim=1),
+        F=F, g=g,
         slack_linear=slack_linear, slack_quadratic=slack_quadratic,
         A=mats.Aeq.expand(B, -1, -1), b=_equality_rhs(inputs, mats, origin),
     )
@@ -254,13 +267,12 @@ def _migration_cost(inputs: DMPCInputs, mats: DMPCMatrices, origin: torch.Tensor
 
 
 def _neighbour_rows(inputs: DMPCInputs, mats: DMPCMatrices, origin: torch.Tensor, p_bar: torch.Tensor,
-                    free: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Linearised safety (ε) then cohesion (δ) rows against the K neighbours: ``F [B,2KP,54]``,
-    ``g [B,2KP]``; empty slots are 0 on w with h = 1 (trivially satisfied, shapes fixed)."""
+                    free: torch.Tensor) -> tuple[tuple[torch.Tensor, torch.Tensor], tuple[torch.Tensor, torch.Tensor]]:
+    """Linearised safety (ε) then cohesion (δ) rows against the K neighbours, each as ``(n [B,K,P,3],
+    g [B,K,P])``: the row of slot k at step τ is ``nᵀ Φ_τ w ≤ g`` (:func:`_rows_into`); empty slots have
+    ``n = 0`` and ``g = 1`` (trivially satisfied, shapes fixed)."""
     c = mats.config
     dt = origin.dtype
-    P = mats.layout.horizon
-    Phi_t = mats.Phi.unflatten(0, (P, 3))  # [P,3,54]
     nb_pos_c = inputs.neighbour_pos.to(dt) - origin[:, None, :]
     nb_plan_c = inputs.neighbour_plans.to(dt) - origin[:, None, None, :]
     if c.neighbour_positions == "model":
@@ -269,15 +281,22 @@ def _neighbour_rows(inputs: DMPCInputs, mats: DMPCMatrices, origin: torch.Tensor
         p_tilde = shift_plan(nb_plan_c, 1)
     d_bar = _linearisation_point(p_bar[:, None] - p_tilde, nb_pos_c, c)  # [B,K,P,3]
     valid = inputs.neighbour_valid.to(torch.bool)[:, :, None]  # [B,K,1]
-    F_saf, g_saf = _safety_rows(d_bar, free[:, None] - p_tilde, valid, mats)
-    m_coh = d_bar / d_bar.norm(dim=-1, keepdim=True)
     offset = free[:, None] - p_tilde  # S_τ A0 x̂_i - p̃_j(τ)
-    F_coh = torch.einsum("bkpa,pan->bkpn", m_coh, Phi_t)
-    g_coh = c.r_coh - (m_coh * offset).sum(-1)
-    F_coh = torch.where(valid[..., None], F_coh, 0.0)
-    g_coh = torch.where(valid, g_coh, 1.0)
-    return (torch.cat([F_saf.flatten(1, 2), F_coh.flatten(1, 2)], dim=1),
-            torch.cat([g_saf.flatten(1, 2), g_coh.flatten(1, 2)], dim=1))
+    saf = _safety_rows(d_bar, offset, valid, mats)
+    m_coh = d_bar / d_bar.norm(dim=-1, keepdim=True)
+    g_coh = torch.where(valid, c.r_coh - (m_coh * offset).sum(-1), 1.0)
+    return saf, (torch.where(valid[..., None], m_coh, 0.0), g_coh)
+
+
+def _rows_into(out: torch.Tensor, normals: torch.Tensor, mats: DMPCMatrices) -> None:
+    """Write the rows ``nᵀ Φ_τ`` of ``normals [B,K,P,3]`` into ``out [B, K·P, 54]`` (slot-major), in
+    place: three multiply-adds over ``out`` instead of a product, a mask and a copy of the rows."""
+    B, K, P, _ = normals.shape
+    view = out.view(B, K, P, out.shape[-1])
+    Phi_t = mats.Phi.unflatten(0, (P, 3))  # [P,3,54]
+    torch.mul(normals[..., 0, None], Phi_t[:, 0], out=view)
+    view.addcmul_(normals[..., 1, None], Phi_t[:, 1])
+    view.addcmul_(normals[..., 2, None], Phi_t[:, 2])
 
 
 def _linearisation_point(d_bar: torch.Tensor, other_pos_c: torch.Tensor, c: DMPCConfig) -> torch.Tensor:
@@ -291,26 +310,28 @@ def _linearisation_point(d_bar: torch.Tensor, other_pos_c: torch.Tensor, c: DMPC
 
 def _safety_rows(d_bar: torch.Tensor, offset: torch.Tensor, valid: torch.Tensor, mats: DMPCMatrices
                  ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Linearised E-norm safety rows ``F [B,K,P,54]``, ``g [B,K,P]`` at ``d_bar`` with ``offset`` =
-    free response minus the other drone's predicted position; invalid slots 0 on w with h = 1."""
-    c, P = mats.config, mats.layout.horizon
+    """Linearised E-norm safety rows at ``d_bar`` as ``(n [B,K,P,3], g [B,K,P])`` (the row is
+    ``nᵀ Φ_τ w ≤ g``, :func:`_rows_into`), with ``offset`` = free response minus the other drone's
+    predicted position; invalid slots have ``n = 0`` and ``g = 1``."""
+    c = mats.config
     theta_inv = 1.0 / torch.tensor(c.collision_scaling, dtype=d_bar.dtype, device=d_bar.device)
     xi = (d_bar * theta_inv).norm(dim=-1, keepdim=True)
     n_saf = d_bar * theta_inv**2 / xi  # ∇‖Θ⁻¹d‖
-    F_saf = -torch.einsum("bkpa,pan->bkpn", n_saf, mats.Phi.unflatten(0, (P, 3)))
     g_saf = -c.r_min + (n_saf * offset).sum(-1)
-    return torch.where(valid[..., None], F_saf, 0.0), torch.where(valid, g_saf, 1.0)
+    # where, not a product: a NaN in an empty slot's data must not reach the rows.
+    return torch.where(valid[..., None], -n_saf, 0.0), torch.where(valid, g_saf, 1.0)
 
 
 def _sensed_rows(inputs: DMPCInputs, mats: DMPCMatrices, origin: torch.Tensor, p_bar: torch.Tensor,
                  free: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Safety rows against the ``K_s`` sensed drones: ``F [B,K_s·P,54]``, ``g [B,K_s·P]`` (``K_s = 0``
-    unless ``collision_neighbours: sensed``). A sensed drone's position is predicted at constant
-    velocity, ``p̃(τ) = p̂ + τ ΔT v̂``; empty slots (and absent ``sensed_*`` inputs) are padded."""
+    """Safety rows against the ``K_s`` sensed drones as ``(n [B,K_s,P,3], g [B,K_s,P])`` (``K_s = 0``
+    unless ``collision_neighbours: sensed``; rows as in :func:`_safety_rows`). A sensed drone's
+    position is predicted at constant velocity, ``p̃(τ) = p̂ + τ ΔT v̂``; empty slots (and absent
+    ``sensed_*`` inputs) are padded."""
     B, P, Ks = origin.shape[0], mats.layout.horizon, mats.config.sensed_slots
     dt, dev = origin.dtype, origin.device
     if Ks == 0:
-        return origin.new_zeros(B, 0, mats.layout.n_control), origin.new_zeros(B, 0)
+        return origin.new_zeros(B, 0, P, 3), origin.new_zeros(B, 0, P)
     if inputs.sensed_pos is None:
         pos_c, vel = origin.new_zeros(B, Ks, 3), origin.new_zeros(B, Ks, 3)
         valid = torch.zeros(B, Ks, 1, dtype=torch.bool, device=dev)
@@ -322,8 +343,7 @@ def _sensed_rows(inputs: DMPCInputs, mats: DMPCMatrices, origin: torch.Tensor, p
     tau = torch.arange(1, P + 1, dtype=dt, device=dev)[:, None] * mats.layout.dt  # [P,1]
     p_tilde = pos_c[:, :, None, :] + tau * vel[:, :, None, :]  # [B,K_s,P,3]
     d_bar = _linearisation_point(p_bar[:, None] - p_tilde, pos_c, mats.config)
-    F, g = _safety_rows(d_bar, free[:, None] - p_tilde, valid, mats)
-    return F.flatten(1, 2), g.flatten(1, 2)
+    return _safety_rows(d_bar, free[:, None] - p_tilde, valid, mats)
 
 
 def _obstacle_rows(inputs: DMPCInputs, mats: DMPCMatrices, origin: torch.Tensor, p_bar: torch.Tensor,

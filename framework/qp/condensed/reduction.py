@@ -113,8 +113,9 @@ def _screen(qp: SoftQP, status: Tensor, messages: list[str]) -> tuple[SoftQP, bo
 
     # Symmetry, as the other backends check it (relative to max |Q_ii|): the solver uses ½(Q + Qᵀ), so a
     # non-symmetric Q would be solved as another problem.
-    asym = (Q - Q.mT).abs().flatten(1).amax(-1)
-    diag = Q.diagonal(dim1=-2, dim2=-1).abs().amax(-1).clamp_min(torch.finfo(_F64).tiny)
+    Q1 = Q[:1] if Q.shape[0] > 1 and Q.stride(0) == 0 else Q  # one matrix expanded over the batch
+    asym = (Q1 - Q1.mT).abs().flatten(1).amax(-1)
+    diag = Q1.diagonal(dim1=-2, dim2=-1).abs().amax(-1).clamp_min(torch.finfo(_F64).tiny)
     asymmetric = (asym > SYMMETRY_TOL * diag).expand(B)
     if bool(asymmetric.any()):
         for i in torch.nonzero(asymmetric & (status < 0)).flatten().tolist():
