@@ -38,6 +38,7 @@ AGENT_CONTROL_POINTS: NestedKey = ("agents", "control_points")  # [S, N, C] m, B
 AGENT_NEIGHBOURS: NestedKey = ("agents", "neighbours")  # [S, N, K] int64, ids of nearest, -1 padded
 AGENT_QP_STATUS: NestedKey = ("agents", "qp_status")  # [S, N] int64, QPStatus (0 = solved)
 AGENT_FAIL_STREAK: NestedKey = ("agents", "fail_streak")  # [S, N] int64, consecutive QP failures
+AGENT_GOAL_OFFSET: NestedKey = ("agents", "goal_offset")  # [S, N, 3] m, own migration point - scenario goal
 STEP_COUNT: NestedKey = ("step_count",)  # [S, 1] int64, steps taken
 
 # --- communication (channel transforms) --------------------------------------------------------

@@ -58,9 +58,18 @@ def target_qp_inputs(episodes: TensorDictBase, index: torch.Tensor) -> tuple[DMP
         neighbour_valid=nbrs >= 0,
         obstacle_center=episodes[keys.OBSTACLE_CENTER][s].double(),
         obstacle_axes=episodes[keys.OBSTACLE_AXES][s].double(),
-        goal=episodes[keys.SCENARIO_GOAL][s].double(),
+        goal=_goal(episodes, s, j),
     )
     return inputs, nbrs
+
+
+def _goal(episodes: TensorDictBase, s: torch.Tensor, j: torch.Tensor) -> torch.Tensor:
+    """``[B, 3]`` drone ``j``'s migration point in scenario ``s``: the goal plus its own offset where
+    the scenarios give one (``goal_spread > 0``)."""
+    goal = episodes[keys.SCENARIO_GOAL][s].double()
+    if keys.AGENT_GOAL_OFFSET in episodes.keys(include_nested=True):
+        goal = goal + episodes[keys.AGENT_GOAL_OFFSET][s, j].double()
+    return goal
 
 
 class KKTLayer(torch.nn.Module):

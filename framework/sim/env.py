@@ -107,6 +107,8 @@ class SwarmEnv(EnvBase):
             fail_streak=Bounded(0, 1000, shape=(S, N), dtype=torch.int64, device=dev),
             shape=(S,), device=dev,
         )
+        if self._has_goal_offset:
+            agents["goal_offset"] = u(N, 3)
         scenario = Composite(
             seed=Unbounded(shape=(S,), dtype=torch.int64, device=dev),
             n_agents=Bounded(0, N, shape=(S,), dtype=torch.int64, device=dev),
@@ -129,8 +131,14 @@ class SwarmEnv(EnvBase):
         flag = lambda: Categorical(2, shape=(S, 1), dtype=torch.bool, device=dev)  # noqa: E731
         self.full_done_spec = Composite(done=flag(), terminated=flag(), truncated=flag(), shape=(S,), device=dev)
 
+    @property
+    def _has_goal_offset(self) -> bool:
+        """Whether the scenarios give each drone its own migration point (``goal_spread > 0``)."""
+        return keys.AGENT_GOAL_OFFSET in self.scenarios.keys(include_nested=True)
+
     def _static(self) -> TensorDict:
-        return self.scenarios.select(*_STATIC_KEYS).clone()
+        extra = (keys.AGENT_GOAL_OFFSET,) if self._has_goal_offset else ()
+        return self.scenarios.select(*_STATIC_KEYS, *extra).clone()
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         (S,), N, P = self.batch_size, self.n_agents_max, self.layout.horizon
@@ -171,6 +179,8 @@ class SwarmEnv(EnvBase):
         new_vel = torch.where(real, nxt[..., 3:].to(vel.dtype), vel)
         step_count = tensordict[keys.STEP_COUNT] + 1
         goal = self.scenarios[keys.SCENARIO_GOAL][:, None, :]
+        if self._has_goal_offset:
+            goal = goal + self.scenarios[keys.AGENT_GOAL_OFFSET]
         migration = ((new_pos - goal) ** 2).sum(-1).mul(mask).sum(-1, keepdim=True) * self.q_mig
         truncated = step_count >= self.max_steps
         out = self._static()

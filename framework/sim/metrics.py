@@ -94,8 +94,11 @@ def episode_metrics(episodes: TensorDictBase, config: MetricsConfig | None = Non
     S, T, N, _ = pos.shape
     m = mask[:, None, :].to(torch.float64)
     goal = episodes[keys.SCENARIO_GOAL].to(torch.float64)
+    own_goal = goal[:, None, None]  # [S,1,1,3]; each drone's own point with goal_spread > 0
+    if keys.AGENT_GOAL_OFFSET in episodes.keys(include_nested=True):
+        own_goal = own_goal + episodes[keys.AGENT_GOAL_OFFSET].to(torch.float64)[:, None]
 
-    migration = (c.q_mig * ((pos - goal[:, None, None]) ** 2).sum(-1) * m).sum((1, 2))
+    migration = (c.q_mig * ((pos - own_goal) ** 2).sum(-1) * m).sum((1, 2))
     accel = episodes[keys.AGENT_REFERENCE][..., 2, :].to(torch.float64)
     effort = (c.q_eft * (accel**2).sum(-1) * m).sum((1, 2))
 

@@ -137,6 +137,8 @@ def to_episodes(rollout: TensorDictBase, scenarios: TensorDictBase,
     out = TensorDict({}, batch_size=[S])
     for key in EPISODE_STATIC_KEYS:
         out.set(key, scenarios.get(key).clone())
+    if keys.AGENT_GOAL_OFFSET in scenarios.keys(include_nested=True):  # goal_spread > 0 only
+        out.set(keys.AGENT_GOAL_OFFSET, scenarios.get(keys.AGENT_GOAL_OFFSET).clone())
     for key in (keys.AGENT_POS, keys.AGENT_VEL):
         series = torch.cat([rollout.get(key), rollout.get(("next", *key))[:, -1:]], dim=1)
         out.set(key, series.contiguous())

@@ -68,6 +68,10 @@ class ScenarioConfig:
         min_spacing: Poisson-disk spacing of the initial positions, m.
         obstacle_inflation: starts keep at least this signed distance from every obstacle, m.
         goal: migration point ``p_mig``, m.
+        goal_spread: each drone's own migration point is ``goal + goal_spread · (p_i(0) - centroid)``,
+            its start offset from the swarm's start centroid scaled (written as ``AGENT_GOAL_OFFSET``);
+            0 (default, the paper) gives every drone the one point ``goal``. An extension for large
+            swarms, which otherwise collapse onto one point (docs/dmpc.md §6.1).
         init: ``dart`` (default, the paper's "Poisson disk sampling within the start space": dart
             throwing, spread over the whole box) or ``bridson_compact`` (Bridson's algorithm grown from
             one uniform seed point, first ``n`` points kept: a compact cluster inside r_coh, the
@@ -92,6 +96,7 @@ class ScenarioConfig:
     min_spacing: float = 0.7
     obstacle_inflation: float = 0.3
     goal: Vec3 = (18.0, 0.0, 0.0)
+    goal_spread: float = 0.0
     init: InitMode = "dart"
     bridson_candidates: int = 30
     max_dart_tries: int = 20000
@@ -121,6 +126,9 @@ class ScenarioConfig:
         _check_box("start_box", self.start_box)
         if len(self.goal) != 3:
             _fail("goal", f"needs 3 coordinates, got {self.goal}", "give (x, y, z)")
+        if not self.goal_spread >= 0:
+            _fail("goal_spread", f"must be >= 0, got {self.goal_spread}",
+                  "use 0 (one migration point, the paper) or a positive scale of the start formation")
 
         low, high = self.gap_range
         if not 0 <= low <= high or high <= 0:
@@ -222,7 +230,8 @@ def sample_scenarios(seeds: Sequence[int], config: ScenarioConfig) -> TensorDict
     Returns a TensorDict with batch size ``[S]`` (CPU) holding ``SCENARIO_SEED [S]`` and
     ``SCENARIO_N_AGENTS [S]`` int64, ``SCENARIO_GOAL [S, 3]``, ``OBSTACLE_CENTER [S, M, 3]``,
     ``OBSTACLE_AXES [S, M, 3]``, ``OBSTACLE_GAP [S]``, ``AGENT_POS [S, N, 3]`` float32 (initial
-    positions; padded rows parked as described in ``ScenarioConfig``) and ``AGENT_MASK [S, N]`` bool.
+    positions; padded rows parked as described in ``ScenarioConfig``) and ``AGENT_MASK [S, N]`` bool;
+    with ``goal_spread > 0`` also ``AGENT_GOAL_OFFSET [S, N, 3]`` float32 (0 on padded rows).
 
     Raises ``ValueError`` for an impossible ``config`` (see ``ScenarioConfig.validate``), a negative
     seed, or when a draw fails (``gap_range`` never met in ``max_gap_tries`` draws; ``min_spacing``
@@ -247,7 +256,23 @@ def sample_scenarios(seeds: Sequence[int], config: ScenarioConfig) -> TensorDict
     td.set(keys.OBSTACLE_GAP, stack("gap", torch.float32, ()))
     td.set(keys.AGENT_MASK, stack("mask", torch.bool, (n_max,)))
     td.set(keys.AGENT_POS, stack("positions", torch.float32, (n_max, 3)))
+    if config.goal_spread > 0:
+        td.set(keys.AGENT_GOAL_OFFSET, goal_offsets(td[keys.AGENT_POS], td[keys.AGENT_MASK], config.goal_spread))
     return td
+
+
+def goal_offsets(start: torch.Tensor, mask: torch.Tensor, spread: float) -> torch.Tensor:
+    """``[S, N, 3]`` float32: ``spread · (p_i(0) - centroid)`` of the real drones' start positions
+    ``start [S, N, 3]`` (``mask [S, N]``), 0 on padded rows.
+
+    >>> import torch
+    >>> start = torch.tensor([[[0.0, -1.0, 0.0], [0.0, 1.0, 0.0], [0.0, 50.0, 0.0]]])
+    >>> goal_offsets(start, torch.tensor([[True, True, False]]), 0.5)[0, :, 1].tolist()
+    [-0.5, 0.5, 0.0]
+    """
+    m = mask[..., None].to(start.dtype)
+    centroid = (start * m).sum(1, keepdim=True) / m.sum(1, keepdim=True).clamp_min(1.0)
+    return (spread * (start - centroid) * m).to(torch.float32)
 
 
 def sample_one(seed: int, config: ScenarioConfig) -> TensorDict:

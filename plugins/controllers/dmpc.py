@@ -15,7 +15,9 @@ shape starts it cold); ``warm_start=False`` solves every QP cold::
             each drone's view of its neighbours and sensed drones), ("agents","reference") [S,N,3,3],
             ("agents","prev_plan") [S,N,P,3], ("agents","control_points") [S,N,54],
             ("agents","fail_streak") [S,N], ("agents","mask") [S,N], ("agents","neighbours") [S,N,K],
-            ("pred","mean") [S,N,K,P,3], ("scenario","goal"|"obstacle_center"|"obstacle_axes")
+            ("pred","mean") [S,N,K,P,3], ("scenario","goal"|"obstacle_center"|"obstacle_axes"),
+            ("agents","goal_offset") [S,N,3] m (if present: each drone's own migration point is the
+            goal plus its offset, the scenarios' goal_spread)
     writes  ("agents","plan") [S,N,P,3] m, ("agents","next_reference") [S,N,3,3],
             ("agents","control_points") [S,N,54] (last successful, world frame, float64),
             ("agents","qp_status") [S,N], ("agents","fail_streak") [S,N],
@@ -172,7 +174,7 @@ class DMPC(Controller):
             neighbour_vel=nb_vel[sel].double(), neighbour_valid=ids[sel] >= 0,
             obstacle_center=td[keys.OBSTACLE_CENTER][scen].double(),
             obstacle_axes=td[keys.OBSTACLE_AXES][scen].double(),
-            goal=td[keys.SCENARIO_GOAL][scen].double(),
+            goal=self._goals(td, sel),
             **self._sensed(td, ids, sel),
         )
         inputs.check()
@@ -229,6 +231,14 @@ class DMPC(Controller):
                 value = full
             td.set(key, value)
         return td
+
+    @staticmethod
+    def _goals(td: TensorDictBase, sel: tuple[torch.Tensor, ...]) -> torch.Tensor:
+        """``[B, 3]`` each real drone's migration point: the scenario's goal, plus the drone's own
+        ``AGENT_GOAL_OFFSET`` where the scenarios give one (``goal_spread > 0``)."""
+        goal = td[keys.SCENARIO_GOAL][sel[0]].double()
+        offset = td.get(keys.AGENT_GOAL_OFFSET, None)
+        return goal if offset is None else goal + offset[sel].double()
 
     def _sensed(self, td: TensorDictBase, ids: torch.Tensor, sel: tuple[torch.Tensor, ...]) -> dict[str, Any]:
         """``sensed_pos/vel/valid`` of the real drones (``collision_neighbours: sensed``; else nothing):

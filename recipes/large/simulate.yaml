@@ -3,12 +3,15 @@
 # starts, nearest-4 neighbours within 5 m); the start box grows from 3 x 8 x 2 m to 4 x 12 x 4 m, the
 # obstacles move out in y and the gap they leave widens from 0.6-1.2 m to 2-3 m so that a swarm of
 # 150 fits through it, and the goal moves 6 m further so the swarm clears the funnel. Placement is
-# checked before any simulation. One named extension (docs/dmpc.md §6.1): each drone's QP also keeps
-# safety rows against up to 8 drones it senses within 3 m that are not among its 4 communication
-# neighbours (constant-velocity prediction); messages keep the paper's nearest-4-within-5-m rule. In
-# a crowd of 50+ drones the pairs that collide under the paper's rule enter each other's nearest 4
-# only 1-3 steps before contact, too late for the 1 m/s^2 bound. Not yet collision-free: crowding at the
-# gap and past the goal remains (measured counts in docs/dmpc.md §6.1):
+# checked before any simulation. Three named extensions make its oracle collision-free (measured in
+# docs/dmpc.md §6.1; the paper's presets keep the paper's QP):
+# - dmpc.collision_neighbours: sensed - each drone's QP also keeps safety rows against up to 8 drones
+#   it senses within 3 m that are not among its 4 communication neighbours (constant-velocity
+#   prediction); messages keep the paper's nearest-4-within-5-m rule;
+# - scenario.goal_spread: 0.5 - each drone migrates to the goal plus half its start offset from the
+#   swarm's start centroid, instead of 150 drones to one point (the collapse onto it collided);
+# - dmpc.v_max: 1.0 m/s instead of 1.5 - a denser swarm flies slower (at 1.5 the overshoot past the
+#   goal still collided once in some scenarios).
 #   swarmcast simulate --config recipes/large/simulate.yaml --devices 2 --strategy ddp
 simulation:
   seed: 0
@@ -32,7 +35,9 @@ scenario:
     - [[13.0, -6.0, -2.0], [17.0, -5.0, 2.0]]
   gap_range: [2.0, 3.0]
   goal: [24.0, 0.0, 0.0]
+  goal_spread: 0.5
 dmpc:
+  v_max: 1.0
   collision_neighbours: sensed
   n_sensed: 8
   sensing_range: 3.0

@@ -1,7 +1,7 @@
 """The large family's oracle is collision-free through the funnel (``recipes/large/simulate.yaml``,
 docs/dmpc.md §6.1): a 150-drone episode, shortened to the steps in which the whole swarm crosses the
-funnel, with no collision pair-step and every pair's E-distance at or above the collision radius.
-Not met yet (strict xfail): the sensed rows fix the missing-rows cause, not the jam at the gap."""
+funnel, with no collision pair-step and every pair's E-distance at or above the collision radius
+(the family's sensed rows, per-drone goals and 1 m/s bound; whole episodes: docs/dmpc.md §6.1)."""
 
 import dataclasses
 from pathlib import Path
@@ -13,17 +13,15 @@ from swarmcast.data.simulate_config import load_simulate_config, split_seeds
 from swarmcast.sim.metrics import MetricsConfig, episode_metrics
 
 LARGE = Path(__file__).resolve().parents[2] / "recipes/large/simulate.yaml"
-STEPS = 60  # the last drone is past the funnel's narrowest section by then (about step 55; asserted below)
+STEPS = 90  # the last drone is past the funnel's narrowest section by then (asserted below)
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="5 collision pair-steps remain in the funnel with the sensed rows "
-                   "(a jam of 150 drones; 64 with the paper's rule): docs/dmpc.md §6.1")
 def test_the_oracle_flies_150_drones_through_the_funnel_without_collision(one_thread):
     from swarmcast.data.simulate import simulate_shard
 
     cfg = load_simulate_config(LARGE, steps=STEPS)
-    assert cfg.dmpc.collision_neighbours == "sensed"
+    assert cfg.dmpc.collision_neighbours == "sensed" and cfg.scenario.goal_spread > 0
     cfg.scenario = dataclasses.replace(cfg.scenario, n_agents_range=(150, 150))
     episodes = simulate_shard(cfg, [split_seeds(cfg)["test"][0]])
     mask = episodes[keys.AGENT_MASK][0]

@@ -31,6 +31,7 @@ WRITTEN_BY = {
     **dict.fromkeys(("AGENT_PLAN", "AGENT_NEXT_REFERENCE", "AGENT_CONTROL_POINTS", "AGENT_QP_STATUS",
                      "AGENT_FAIL_STREAK"), "the controller (the env carries them to the next step)"),
     "AGENT_NEIGHBOURS": "the channel (a `MessageChannel`)",
+    "AGENT_GOAL_OFFSET": "the scenario sampler, with `goal_spread > 0` only (carried by the env)",
     "MSG_Z": "a message codec's `encode` (in closed loop, on the sender's behalf)",
 }
 

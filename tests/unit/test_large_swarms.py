@@ -94,3 +94,33 @@ def test_the_large_recipes_place_every_scenario(recipe):
     assert cfg.scenario.max_agents == 150 and cfg.dmpc.n_neighbours == (12 if "k12" in recipe else 4)
     # the family's collision fix (docs/dmpc.md §6.1); the k12 comparison keeps the paper's comm-only rows
     assert cfg.dmpc.collision_neighbours == ("comm" if "k12" in recipe else "sensed")
+
+
+def test_a_drone_with_a_goal_offset_flies_to_its_own_point_and_the_costs_measure_it(one_thread):
+    """With ``goal_spread`` each drone's DMPC migrates to the goal plus its offset: at the end of the
+    flight the drones are nearer their own points than the same swarm flown to the one point, and
+    the incurred migration cost is measured against each drone's own point."""
+    from swarmcast.data.simulate import simulate_shard
+    from swarmcast.data.simulate_config import SimulateConfig
+    from swarmcast.sim.metrics import MetricsConfig, episode_metrics
+
+    end, own = {}, None
+    for spread in (1.0, 0.0):
+        cfg = SimulateConfig()
+        cfg.scenario = dataclasses.replace(cfg.scenario, n_agents_range=(8, 8), goal_spread=spread)
+        episodes = simulate_shard(cfg, [split_seeds(cfg)["test"][0]])
+        mask = episodes[keys.AGENT_MASK][0]
+        end[spread] = episodes[keys.AGENT_POS][0, -1][mask].double()
+        metrics = episode_metrics(episodes, MetricsConfig.from_dmpc(cfg.dmpc))
+        pos = episodes[keys.AGENT_POS][0, 1:][:, mask].double()
+        goal = episodes[keys.SCENARIO_GOAL][0].double()
+        if spread:
+            own = goal + episodes[keys.AGENT_GOAL_OFFSET][0][mask].double()
+            goal = own
+        assert float(metrics["migration"][0]) == pytest.approx(float(((pos - goal) ** 2).sum()), rel=1e-9)
+        assert int(metrics["collisions"].sum()) == 0
+    assert own is not None and float((own - own.mean(0)).norm(dim=-1).mean()) > 1.0  # the points are apart
+    # Each drone's place in the swarm at the end follows its own point's place much more closely.
+    rel_own = own - own.mean(0)
+    fit = {spread: float(((e - e.mean(0)) - rel_own).norm(dim=-1).mean()) for spread, e in end.items()}
+    assert fit[1.0] < 0.6 * fit[0.0], fit

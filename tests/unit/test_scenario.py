@@ -212,3 +212,25 @@ def test_sampling_failures_name_the_field(case: str) -> None:
 
 def _escape(field: str) -> str:
     return field.replace("[", r"\[").replace("]", r"\]")
+
+
+def test_goal_spread_gives_each_drone_its_start_offset_scaled_and_zero_keeps_the_paper():
+    """``goal_spread`` writes ``spread · (p_i(0) - centroid)`` for the real drones (0 on padding); the
+    default writes nothing (every drone flies to the one migration point)."""
+    import dataclasses
+
+    from swarmcast.sim.scenario import ScenarioConfig
+
+    plain = sample_scenarios([3, 4], ScenarioConfig())
+    assert keys.AGENT_GOAL_OFFSET not in plain.keys(include_nested=True)
+    spread = sample_scenarios([3, 4], dataclasses.replace(ScenarioConfig(), goal_spread=0.5))
+    offset, pos, mask = spread[keys.AGENT_GOAL_OFFSET], spread[keys.AGENT_POS], spread[keys.AGENT_MASK]
+    assert torch.equal(pos, plain[keys.AGENT_POS])  # the starts do not move
+    for s in range(2):
+        real = pos[s][mask[s]].double()
+        expected = 0.5 * (real - real.mean(0))
+        assert torch.allclose(offset[s][mask[s]].double(), expected, atol=1e-6)
+        assert float(offset[s][mask[s]].double().mean(0).abs().max()) < 1e-5  # the centroid's goal is the goal
+        assert bool((offset[s][~mask[s]] == 0).all())
+    with pytest.raises(ValueError, match="goal_spread"):
+        dataclasses.replace(ScenarioConfig(), goal_spread=-1.0).validate()
