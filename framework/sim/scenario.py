@@ -69,9 +69,11 @@ class ScenarioConfig:
         obstacle_inflation: starts keep at least this signed distance from every obstacle, m.
         goal: migration point ``p_mig``, m.
         goal_spread: each drone's own migration point is ``goal + goal_spread · (p_i(0) - centroid)``,
-            its start offset from the swarm's start centroid scaled (written as ``AGENT_GOAL_OFFSET``);
-            0 (default, the paper) gives every drone the one point ``goal``. An extension for large
-            swarms, which otherwise collapse onto one point (docs/dmpc.md §6.1).
+            its start offset from the swarm's start centroid scaled (written as ``AGENT_GOAL_OFFSET``),
+            shrunk towards ``goal`` where the point would come within ``obstacle_inflation +
+            min_spacing`` of an obstacle; 0 (default, the paper) gives every drone the one point
+            ``goal``. An extension for large swarms, which otherwise collapse onto one point
+            (docs/dmpc.md §6.1).
         init: ``dart`` (default, the paper's "Poisson disk sampling within the start space": dart
             throwing, spread over the whole box) or ``bridson_compact`` (Bridson's algorithm grown from
             one uniform seed point, first ``n`` points kept: a compact cluster inside r_coh, the
@@ -257,13 +259,19 @@ def sample_scenarios(seeds: Sequence[int], config: ScenarioConfig) -> TensorDict
     td.set(keys.AGENT_MASK, stack("mask", torch.bool, (n_max,)))
     td.set(keys.AGENT_POS, stack("positions", torch.float32, (n_max, 3)))
     if config.goal_spread > 0:
-        td.set(keys.AGENT_GOAL_OFFSET, goal_offsets(td[keys.AGENT_POS], td[keys.AGENT_MASK], config.goal_spread))
+        td.set(keys.AGENT_GOAL_OFFSET, goal_offsets(
+            td[keys.AGENT_POS], td[keys.AGENT_MASK], config.goal_spread, td[keys.SCENARIO_GOAL],
+            td[keys.OBSTACLE_CENTER], td[keys.OBSTACLE_AXES], config.obstacle_inflation + config.min_spacing))
     return td
 
 
-def goal_offsets(start: torch.Tensor, mask: torch.Tensor, spread: float) -> torch.Tensor:
+def goal_offsets(start: torch.Tensor, mask: torch.Tensor, spread: float, goal: torch.Tensor | None = None,
+                 centers: torch.Tensor | None = None, axes: torch.Tensor | None = None,
+                 clearance: float = 0.0) -> torch.Tensor:
     """``[S, N, 3]`` float32: ``spread · (p_i(0) - centroid)`` of the real drones' start positions
-    ``start [S, N, 3]`` (``mask [S, N]``), 0 on padded rows.
+    ``start [S, N, 3]`` (``mask [S, N]``), 0 on padded rows. With the scenarios' ``goal [S, 3]`` and
+    obstacles (``centers``, ``axes [S, M, 3]``), an offset whose point ``goal + offset`` would lie within
+    ``clearance`` of an obstacle is shrunk (by tenths) until it does not (to 0: the goal itself).
 
     >>> import torch
     >>> start = torch.tensor([[[0.0, -1.0, 0.0], [0.0, 1.0, 0.0], [0.0, 50.0, 0.0]]])
@@ -272,7 +280,19 @@ def goal_offsets(start: torch.Tensor, mask: torch.Tensor, spread: float) -> torc
     """
     m = mask[..., None].to(start.dtype)
     centroid = (start * m).sum(1, keepdim=True) / m.sum(1, keepdim=True).clamp_min(1.0)
-    return (spread * (start - centroid) * m).to(torch.float32)
+    offset = (spread * (start - centroid) * m).to(torch.float64)
+    if goal is None or centers is None or axes is None or centers.shape[1] == 0:
+        return offset.to(torch.float32)
+    scale = torch.zeros(offset.shape[:2], dtype=torch.float64)
+    pending = mask.clone()
+    for t in torch.arange(10, 0, -1, dtype=torch.float64) / 10:
+        point = goal.to(torch.float64)[:, None, :] + t * offset  # [S, N, 3]
+        _, sd, _ = ellipsoid_closest_point(point[:, :, None, :], centers.to(torch.float64)[:, None],
+                                           axes.to(torch.float64)[:, None])
+        clear = (sd >= clearance).all(-1) & pending
+        scale = torch.where(clear, t, scale)
+        pending = pending & ~clear
+    return (scale[..., None] * offset).to(torch.float32)
 
 
 def sample_one(seed: int, config: ScenarioConfig) -> TensorDict:

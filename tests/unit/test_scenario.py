@@ -215,22 +215,42 @@ def _escape(field: str) -> str:
 
 
 def test_goal_spread_gives_each_drone_its_start_offset_scaled_and_zero_keeps_the_paper():
-    """``goal_spread`` writes ``spread · (p_i(0) - centroid)`` for the real drones (0 on padding); the
-    default writes nothing (every drone flies to the one migration point)."""
+    """``goal_spread`` writes ``spread · (p_i(0) - centroid)`` for the real drones (0 on padding),
+    shrunk by tenths only where its point would come within ``obstacle_inflation + min_spacing`` of an
+    obstacle; the default writes nothing (every drone flies to the one migration point)."""
     import dataclasses
 
+    from swarmcast.sim.geometry import ellipsoid_closest_point
     from swarmcast.sim.scenario import ScenarioConfig
 
-    plain = sample_scenarios([3, 4], ScenarioConfig())
+    config = dataclasses.replace(ScenarioConfig(), goal_spread=0.5)
+    clearance = config.obstacle_inflation + config.min_spacing
+    plain = sample_scenarios([3, 4, 5, 6], ScenarioConfig())
     assert keys.AGENT_GOAL_OFFSET not in plain.keys(include_nested=True)
-    spread = sample_scenarios([3, 4], dataclasses.replace(ScenarioConfig(), goal_spread=0.5))
+    spread = sample_scenarios([3, 4, 5, 6], config)
     offset, pos, mask = spread[keys.AGENT_GOAL_OFFSET], spread[keys.AGENT_POS], spread[keys.AGENT_MASK]
     assert torch.equal(pos, plain[keys.AGENT_POS])  # the starts do not move
-    for s in range(2):
+
+    def clearance_of(points: torch.Tensor, s: int) -> torch.Tensor:
+        _, sd, _ = ellipsoid_closest_point(points[:, None].double(), spread[keys.OBSTACLE_CENTER][s].double(),
+                                           spread[keys.OBSTACLE_AXES][s].double())
+        return sd.amin(-1)
+
+    kept = shrunk = 0
+    for s in range(4):
         real = pos[s][mask[s]].double()
-        expected = 0.5 * (real - real.mean(0))
-        assert torch.allclose(offset[s][mask[s]].double(), expected, atol=1e-6)
-        assert float(offset[s][mask[s]].double().mean(0).abs().max()) < 1e-5  # the centroid's goal is the goal
+        full = 0.5 * (real - real.mean(0))
+        got = offset[s][mask[s]].double()
+        goal = spread[keys.SCENARIO_GOAL][s].double()
+        scale = (got * full).sum(-1) / (full * full).sum(-1).clamp_min(1e-12)
+        assert torch.allclose(got, scale[:, None] * full, atol=1e-5)  # along its own offset
+        assert torch.allclose(scale * 10, (scale * 10).round(), atol=1e-4) and bool((scale <= 1 + 1e-6).all())
+        full_clear = clearance_of(goal + full, s) >= clearance
+        assert bool((scale[full_clear] > 1 - 1e-5).all())  # a clear point is never shrunk
+        moved = scale > 1e-6
+        assert bool((clearance_of(goal + got, s)[moved] >= clearance - 1e-6).all())
+        kept, shrunk = kept + int(full_clear.sum()), shrunk + int((~full_clear).sum())
         assert bool((offset[s][~mask[s]] == 0).all())
+    assert kept > 0 and shrunk > 0  # both cases occur on these scenarios
     with pytest.raises(ValueError, match="goal_spread"):
         dataclasses.replace(ScenarioConfig(), goal_spread=-1.0).validate()
