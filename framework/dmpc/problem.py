@@ -290,10 +290,15 @@ def _neighbour_rows(inputs: DMPCInputs, mats: DMPCMatrices, origin: torch.Tensor
 
 def _rows_into(out: torch.Tensor, normals: torch.Tensor, mats: DMPCMatrices) -> None:
     """Write the rows ``nᵀ Φ_τ`` of ``normals [B,K,P,3]`` into ``out [B, K·P, 54]`` (slot-major), in
-    place: three multiply-adds over ``out`` instead of a product, a mask and a copy of the rows."""
+    place: three multiply-adds over ``out`` instead of a product, a mask and a copy of the rows (one
+    differentiable copy when the normals carry gradients)."""
     B, K, P, _ = normals.shape
     view = out.view(B, K, P, out.shape[-1])
     Phi_t = mats.Phi.unflatten(0, (P, 3))  # [P,3,54]
+    if torch.is_grad_enabled() and (normals.requires_grad or Phi_t.requires_grad):
+        # Differentiated (the KKT loss through the neighbour's QP): out= has no autograd, copy_ has.
+        view.copy_(torch.einsum("bkpa,pan->bkpn", normals, Phi_t))
+        return
     torch.mul(normals[..., 0, None], Phi_t[:, 0], out=view)
     view.addcmul_(normals[..., 1, None], Phi_t[:, 1])
     view.addcmul_(normals[..., 2, None], Phi_t[:, 2])

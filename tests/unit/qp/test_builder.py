@@ -112,3 +112,32 @@ def test_backends_agree_with_clarabel_on_built_qps(built, backend):
     assert bool(sol.ok.all()), sol.message
     assert (sol.x - tight.x).abs().max() <= 1e-5
     del ref
+
+
+def test_the_rows_carry_gradients_to_the_neighbour_plans_as_finite_differences_say():
+    """The KKT loss differentiates the build w.r.t. the predicted neighbour plans: the rows built with
+    gradients equal those built without, and d(Σ c·F + Σ d·g)/d(plans) matches central differences."""
+    inputs = example_inputs(batch=3, seed=2)
+    plans = inputs.neighbour_plans.detach().clone().requires_grad_(True)
+    qp, _ = build_dmpc_qp(dataclasses.replace(inputs, neighbour_plans=plans), MATS)
+    with torch.no_grad():
+        plain, _ = build_dmpc_qp(inputs, MATS)
+    assert torch.equal(qp.F.detach(), plain.F) and torch.equal(qp.g.detach(), plain.g)
+    gen = torch.Generator().manual_seed(0)
+    cF = torch.randn(qp.F.shape, generator=gen, dtype=torch.float64)
+    cg = torch.randn(qp.g.shape, generator=gen, dtype=torch.float64)
+    (grad,) = torch.autograd.grad((cF * qp.F).sum() + (cg * qp.g).sum(), plans)
+    assert float(grad.abs().max()) > 0
+
+    def value(p: torch.Tensor) -> float:
+        with torch.no_grad():
+            q, _ = build_dmpc_qp(dataclasses.replace(inputs, neighbour_plans=p), MATS)
+        return float((cF * q.F).sum() + (cg * q.g).sum())
+
+    eps = 1e-6
+    for idx in ((0, 0, 3, 0), (1, 2, 10, 1), (2, 1, 15, 2)):
+        up, down = plans.detach().clone(), plans.detach().clone()
+        up[idx] += eps
+        down[idx] -= eps
+        fd = (value(up) - value(down)) / (2 * eps)
+        assert fd == pytest.approx(float(grad[idx]), rel=1e-5, abs=1e-7), idx
