@@ -529,18 +529,34 @@ def polish(
     idx, cur = torch.arange(y.shape[0], device=y.device), sys
     for rnd in range(rounds):
         y, s, lam, t, ok = polish_round(cur, y, s, lam, act, tol, refine)
-        done = idx[ok]
-        for buf, val in zip(out, (y, s, t.clamp_min(0.0), lam.clamp_min(0.0)), strict=True):
-            buf[done] = val[ok]
-        accepted[done] = True
+        accept_round(out, accepted, idx, ok, (y, s, t, lam))
         if rnd == rounds - 1 or bool(ok.all()):
             break
-        act = (lam - kappa[:, None] * t) > 0
-        lam = torch.where(act, lam.clamp_min(0.0), 0.0)
-        keep = torch.nonzero(~ok).flatten()
-        idx, cur = idx[keep], cur.subset(keep)
-        y, s, lam, act, kappa, tol = y[keep], s[keep], lam[keep], act[keep], kappa[keep], tol[keep]
+        idx, cur, y, s, lam, act, kappa, tol = correct_active_set(ok, idx, cur, y, s, lam, t, kappa, tol)
     return (*out, accepted)
+
+
+def accept_round(out: list[Tensor], accepted: Tensor, idx: Tensor, ok: Tensor,
+                 point: tuple[Tensor, Tensor, Tensor, Tensor]) -> None:
+    """Write the samples ``ok [b]`` of a polish round's ``point = (y, s, t, λ)`` into ``out`` (the full
+    batch's ``y, s, T, L``; ``idx [b]`` their indices there) with ``t₊, λ₊``, and flag them accepted."""
+    y, s, t, lam = point
+    done = idx[ok]
+    for buf, val in zip(out, (y, s, t.clamp_min(0.0), lam.clamp_min(0.0)), strict=True):
+        buf[done] = val[ok]
+    accepted[done] = True
+
+
+def correct_active_set(
+    ok: Tensor, idx: Tensor, cur: ReducedSystem, y: Tensor, s: Tensor, lam: Tensor, t: Tensor,
+    kappa: Tensor, tol: Tensor,
+) -> tuple[Tensor, ReducedSystem, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor]:
+    """The primal–dual active-set correction (``active ← λ - κt > 0``) of the samples a round rejected,
+    and everything compacted to them: ``idx, system, y, s, λ, active, κ, tol``."""
+    act = (lam - kappa[:, None] * t) > 0
+    lam = torch.where(act, lam.clamp_min(0.0), 0.0)
+    keep = torch.nonzero(~ok).flatten()
+    return idx[keep], cur.subset(keep), y[keep], s[keep], lam[keep], act[keep], kappa[keep], tol[keep]
 
 
 # --------------------------------------------------------------------------------------------------

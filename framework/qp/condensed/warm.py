@@ -31,7 +31,15 @@ import torch
 
 from swarmcast.qp.condensed.interior_point import merit, problem_scales, starting_point
 from swarmcast.qp.condensed.options import CondensedOptions
-from swarmcast.qp.condensed.system import ReducedSystem, RowBlock, Tensor, amax, polish_round
+from swarmcast.qp.condensed.system import (
+    ReducedSystem,
+    RowBlock,
+    Tensor,
+    accept_round,
+    amax,
+    correct_active_set,
+    polish_round,
+)
 from swarmcast.qp.solution import QPSolution
 
 #: A multiplier counts as active above this fraction of ``1 + ‖λ‖∞`` of its sample.
@@ -138,7 +146,6 @@ def polish_gathered(
     """
     mh, ms = sys.hard.m, sys.soft.m
     B = sys.batch
-    m = mh + 2 * ms
     out = [y.clone(), s.clone(), torch.zeros_like(L), L.clone()]
     accepted = torch.zeros(B, dtype=torch.bool, device=y.device)
     act, lam = active, torch.where(active, L, 0.0)
@@ -162,18 +169,10 @@ def polish_gathered(
                          c1.clone().scatter_(1, cols, torch.where(valid, lg[:, mh + c :], c1.gather(1, cols)))], -1)
         t = cur.rhs - cur.rows(y, s)
         ok = ok & (amax(t.clamp_max(0.0)) <= tol[:, 0])
-        done = idx[ok]
-        for buf, val in zip(out, (y, s, t.clamp_min(0.0), lam.clamp_min(0.0)), strict=True):
-            buf[done] = val[ok]
-        accepted[done] = True
+        accept_round(out, accepted, idx, ok, (y, s, t, lam))
         if rnd == rounds - 1 or bool(ok.all()):
             break
-        act = (lam - kappa[:, None] * t) > 0
-        lam = torch.where(act, lam.clamp_min(0.0), 0.0)
-        rest = torch.nonzero(~ok).flatten()
-        idx, cur = idx[rest], cur.subset(rest)
-        y, s, lam, act, kappa, tol = y[rest], s[rest], lam[rest], act[rest], kappa[rest], tol[rest]
-    assert out[2].shape[-1] == m
+        idx, cur, y, s, lam, act, kappa, tol = correct_active_set(ok, idx, cur, y, s, lam, t, kappa, tol)
     return (*out, accepted)
 
 
