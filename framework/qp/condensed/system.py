@@ -92,17 +92,19 @@ class RowBlock:
         out.M, out.Mt = self.M[rows], self.Mt[rows]
         return out
 
-    def gram(self, d: Tensor) -> Tensor:
-        """``[B, k, k]`` ``Mᵀ diag(d) M`` for ``d [B, m]``."""
+    def gram(self, d: Tensor, sparse: bool = False) -> Tensor:
+        """``[B, k, k]`` ``Mᵀ diag(d) M`` for ``d [B, m]``; ``sparse``: the caller expects most weights
+        to be 0 (the polish's active sets), so the weighted rows are gathered where that pays."""
         B = d.shape[0]
         if self.m == 0:
             return d.new_zeros(B, self.k, self.k)
         if self.shared:
             return torch.mm(d, self.outer).view(B, self.k, self.k)
         assert self.Mt is not None
-        sparse = self._gram_sparse(d)
-        if sparse is not None:
-            return sparse
+        if sparse:
+            gathered = self._gram_sparse(d)
+            if gathered is not None:
+                return gathered
         if B <= _GRAM_CHUNK:
             return torch.bmm(self.Mt * d[:, None, :], self.M)
         H = d.new_empty(B, self.k, self.k)
@@ -114,8 +116,8 @@ class RowBlock:
 
     def _gram_sparse(self, d: Tensor) -> Tensor | None:
         """``Mᵀ diag(d) M`` reading only the rows with ``d ≠ 0`` (the polish's active sets: a few of
-        the DMPC QP's 130 soft rows), or ``None`` when most samples weight most rows (the interior
-        point). The samples that weight at most ``_SPARSE_GRAM_FRACTION`` of their rows have those rows
+        the DMPC QP's 130 soft rows), or ``None`` when most samples weight most rows. The samples
+        that weight at most ``_SPARSE_GRAM_FRACTION`` of their rows have those rows
         gathered to ``[b, c, k]`` (``c`` the most of them, zero-weight rows padding the others); the
         few that weight more take the dense product."""
         B = d.shape[0]
@@ -208,7 +210,7 @@ class UnitSplitRows(RowBlock):
         coef = self.coef if self.coef.shape[0] == 1 else self.coef[rows]
         return UnitSplitRows(self.dense.subset(rows), self.dense_rows, self.unit_rows, self.unit_cols, coef)
 
-    def gram(self, d: Tensor) -> Tensor:
+    def gram(self, d: Tensor, sparse: bool = False) -> Tensor:
         return self.add_gram_(d.new_zeros(d.shape[0], self.k, self.k), d)
 
     def add_gram_(self, H: Tensor, d: Tensor) -> Tensor:
@@ -290,14 +292,15 @@ class ReducedSystem:
         QN = self.QN
         return y @ QN[0] if QN.shape[0] == 1 else torch.bmm(y.unsqueeze(1), QN).squeeze(1)
 
-    def factor(self, D: Tensor, reg: float = 0.0) -> Factor:
-        """Factorise ``H(D) + reg·I`` for row weights ``D [B, m]`` (see :class:`Factor`)."""
+    def factor(self, D: Tensor, reg: float = 0.0, sparse: bool = False) -> Factor:
+        """Factorise ``H(D) + reg·I`` for row weights ``D [B, m]`` (see :class:`Factor`); ``sparse``:
+        most weights are 0 (an active set), read only the weighted soft rows (:meth:`RowBlock.gram`)."""
         B, mh, ms = self.batch, self.hard.m, self.soft.m
         D1, D2 = D[:, mh : mh + ms], D[:, mh + ms :]
         Kinv = (self.c2s + D1 + D2).clamp_min_(1e-300).reciprocal_()
         D1K = D1 * Kinv
         # Without soft rows there is no H_s to keep (F'ᵀdλ₁ = 0).
-        Hs = self.soft.gram(D1K * (self.c2s + D2)) if ms else None
+        Hs = self.soft.gram(D1K * (self.c2s + D2), sparse=sparse) if ms else None
         k = self.QN.shape[-1]
         # A fresh row-major H: the in-place Gram updates below view it flat, and QN may be the
         # caller's (possibly column-major) Q itself.
@@ -484,7 +487,7 @@ def polish_round(
     primal violation, negative multipliers and stationarity are below ``tol [B, 3]``.
     """
     D = torch.where(act, _active_weight(sys)[:, None], 0.0)
-    fac = sys.factor(D)
+    fac = sys.factor(D, sparse=True)
     zero = torch.zeros_like(D)
     for it in range(refine + 1):
         ry, rs, r = kkt_residuals(sys, y, s, lam)

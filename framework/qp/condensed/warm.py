@@ -39,6 +39,7 @@ from swarmcast.qp.condensed.system import (
     amax,
     correct_active_set,
     polish_round,
+    where_rows,
 )
 from swarmcast.qp.solution import QPSolution
 
@@ -88,24 +89,32 @@ def _scaled(sys: ReducedSystem, x: Tensor, lam: Tensor) -> tuple[Tensor, Tensor,
     return y, s, L
 
 
+def _usable_point(warm: WarmStart, dev: torch.device, rows: Tensor, undecided: Tensor | None = None
+                  ) -> tuple[Tensor, Tensor, Tensor]:
+    """``(x, λ, usable)`` of the warm start's samples ``rows``: usable where flagged, finite (and
+    ``undecided`` if given); the others zeroed (so no NaN reaches a solve)."""
+    x, lam = warm.x.to(dev)[rows], warm.ineq_dual.to(dev)[rows]
+    usable = warm.usable.to(dev)[rows] & torch.isfinite(x).all(-1) & torch.isfinite(lam).all(-1)
+    if undecided is not None:
+        usable = usable & undecided
+    return torch.where(usable[:, None], x, 0.0), torch.where(usable[:, None], lam, 0.0), usable
+
+
 def warm_interior_start(
     sys: ReducedSystem, warm: WarmStart, rows: Tensor, opts: CondensedOptions
 ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
     """The interior point's start for the samples ``rows [b]`` (``sys`` is their system) whose warm
     guess was rejected: the warm start's point with its row slacks lifted to ``≥ θ`` and multipliers to
     ``≥ θκ`` (``θ = opts.warm_interior``), the cold start where the warm start is not usable."""
-    dev = sys.qN.device
-    x, lam = warm.x.to(dev)[rows], warm.ineq_dual.to(dev)[rows]
-    usable = warm.usable.to(dev)[rows] & torch.isfinite(x).all(-1) & torch.isfinite(lam).all(-1)
-    y, s, L = _scaled(sys, torch.where(usable[:, None], x, 0.0), torch.where(usable[:, None], lam, 0.0))
+    x, lam, usable = _usable_point(warm, sys.qN.device, rows)
+    y, s, L = _scaled(sys, x, lam)
     _, _, kappa = problem_scales(sys)
     theta = opts.warm_interior
     T = (sys.rhs - sys.rows(y, s)).clamp_min(theta)
     L = torch.maximum(L, theta * kappa[:, None])
     if not bool(usable.all()):
         cold = starting_point(sys, opts.regularisation, None)
-        y, s, T, L = (torch.where(usable.view(-1, *([1] * (a.dim() - 1))), a, b)
-                      for a, b in ((y, cold.y), (s, cold.s), (T, cold.T), (L, cold.L)))
+        y, s, T, L = (where_rows(usable, a, b) for a, b in ((y, cold.y), (s, cold.s), (T, cold.T), (L, cold.L)))
     return y, s, T, L
 
 
@@ -115,10 +124,7 @@ def warm_solve(
     """Solve the guessed active set of every sample and verify it; returns the scaled ``y, s, T, L``
     of the reduced problem and ``[B]`` accepted (only ``undecided`` usable samples can be)."""
     dev = sys.qN.device
-    x, lam = warm.x.to(dev), warm.ineq_dual.to(dev)
-    usable = warm.usable.to(dev) & undecided & torch.isfinite(x).all(-1) & torch.isfinite(lam).all(-1)
-    x = torch.where(usable[:, None], x, 0.0)
-    lam = torch.where(usable[:, None], lam, 0.0)
+    x, lam, usable = _usable_point(warm, dev, torch.arange(sys.batch, device=dev), undecided)
     y, s, L = _scaled(sys, x, lam)
     hscale, qscale, kappa = problem_scales(sys)
     tol = opts.tol * torch.stack([hscale, qscale, qscale], -1)
@@ -192,11 +198,8 @@ def _gather_soft_rows(sys: ReducedSystem, keep: Tensor) -> tuple[ReducedSystem, 
     M = sys.soft.M if not sys.soft.shared else sys.soft.M.expand(B, *sys.soft.M.shape)
     Mg = M[torch.arange(B, device=keep.device)[:, None], cols] * valid[..., None]
 
-    def gather(t: Tensor, pad: float) -> Tensor:
-        return torch.where(valid, t.expand(B, ms).gather(1, cols), pad)
-
     sub = dataclasses.replace(
-        sys, soft=RowBlock(Mg, shared=False), nu_s=gather(sys.nu_s, 1.0), gg=gather(sys.gg, 1.0),
-        c1s=gather(sys.c1s, 1.0), c2s=gather(sys.c2s, 1.0),
+        sys, soft=RowBlock(Mg, shared=False),
+        **{name: _take(getattr(sys, name).expand(B, ms), cols, valid, 1.0) for name in ("nu_s", "gg", "c1s", "c2s")},
         Q=sys.Q[:0], G=sys.G[:0], F=sys.F[:0], A=sys.A[:0])
     return sub, cols, valid

@@ -141,7 +141,7 @@ def test_a_gram_product_of_sparse_weights_reads_only_the_weighted_rows_and_is_ex
     rows = RowBlock(M, shared=False)
     assert rows._gram_sparse(d) is not None  # the gathered path is the one taken
     expected = M.mT @ (d[:, :, None] * M)
-    assert torch.allclose(rows.gram(d), expected, rtol=1e-13, atol=1e-12)
+    assert torch.allclose(rows.gram(d, sparse=True), expected, rtol=1e-13, atol=1e-12)
     dense = torch.rand(B, m, generator=gen, dtype=torch.float64)
     assert rows._gram_sparse(dense) is None
-    assert torch.allclose(rows.gram(dense), M.mT @ (dense[:, :, None] * M), rtol=1e-13, atol=1e-12)
+    assert torch.allclose(rows.gram(dense, sparse=True), M.mT @ (dense[:, :, None] * M), rtol=1e-13, atol=1e-12)
