@@ -147,6 +147,22 @@ class _RetriedLockFilter(logging.Filter):
                     any(text in record.getMessage() for text in LOCKED))
 
 
+class _ClosedConnectionFilter(logging.Filter):
+    """SQLAlchemy's pool logs, with a traceback, every cursor it cannot close and every connection it
+    cannot reset once a stop (Ctrl-C, SIGTERM) closed the sqlite connection under them ("Cannot operate
+    on a closed database"). The cursor and the transaction went with their connection: nothing is lost."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        error = record.exc_info[1] if record.exc_info else None
+        return not (isinstance(error, sqlite3.ProgrammingError) and "closed database" in str(error))
+
+
+def _pool_loggers() -> list[logging.Logger]:
+    """The loggers SQLAlchemy's pools write through (one per pool class, named after it)."""
+    classes = [getattr(sqlalchemy.pool, name) for name in dir(sqlalchemy.pool) if name.endswith("Pool")]
+    return [logging.getLogger(f"{cls.__module__}.{cls.__name__}") for cls in classes if isinstance(cls, type)]
+
+
 def _on_connect(dbapi_connection: Any, connection_record: Any) -> None:
     if isinstance(dbapi_connection, sqlite3.Connection):
         dbapi_connection.execute(f"PRAGMA busy_timeout = {int(BUSY_TIMEOUT_S * 1000)}")
@@ -155,11 +171,14 @@ def _on_connect(dbapi_connection: Any, connection_record: Any) -> None:
 def configure_sqlite() -> None:
     """Once per process: every new sqlite connection of any SQLAlchemy engine (MLflow's) waits up to
     :data:`BUSY_TIMEOUT_S` for a lock (MLflow's sessions then set their own 20 s, on top of which
-    :class:`StoreClient` retries), and MLflow's tracebacks of locked writes are silenced."""
+    :class:`StoreClient` retries), and MLflow's tracebacks of locked writes are silenced, as is the
+    tracebacks of cursors and connections a stop closed."""
     if sqlalchemy.event.contains(sqlalchemy.pool.Pool, "connect", _on_connect):
         return
     sqlalchemy.event.listen(sqlalchemy.pool.Pool, "connect", _on_connect)
     logging.getLogger("mlflow.store.db.utils").addFilter(_RetriedLockFilter())
+    for logger in _pool_loggers():
+        logger.addFilter(_ClosedConnectionFilter())
 
 
 def _use_wal(path: Path) -> None:

@@ -106,6 +106,37 @@ def test_three_processes_writing_one_store_while_one_is_stopped_all_end_terminal
         assert _runs(tmp_path, "stress") == expected
 
 
+CLOSED_CURSOR = textwrap.dedent("""
+    import sqlite3, sys, sqlalchemy
+    from swarmcast.core.store import configure_sqlite
+    if sys.argv[1] == "configured":
+        configure_sqlite()
+    engine = sqlalchemy.create_engine("sqlite:///store.db")
+    with engine.connect() as connection:
+        cursor = connection.connection.dbapi_connection.cursor()
+        connection.connection.dbapi_connection.close()  # what a stop does under a cursor
+        connection._safe_close_cursor(cursor)  # SQLAlchemy logs "Error closing cursor" with a traceback
+        class Other:  # an unrelated cursor failure: still reported
+            def close(self):
+                raise sqlite3.ProgrammingError("something else")
+        connection._safe_close_cursor(Other())
+""")
+
+
+@pytest.mark.parametrize("mode", ["plain", "configured"])
+def test_a_connection_a_stop_closed_leaves_no_pool_traceback_other_cursor_errors_still_do(tmp_path, mode):
+    """The store-stop flake: a writer stopped mid-query printed SQLAlchemy's "Error closing cursor"
+    traceback (``Cannot operate on a closed database``), and returning that connection to the pool
+    another one. The store silences exactly those; without it (``plain``) they show, so the check can
+    fail."""
+    atomic_write_text(tmp_path / "cursor.py", CLOSED_CURSOR)
+    done = subprocess.run([sys.executable, "cursor.py", mode], cwd=tmp_path, capture_output=True, text=True,
+                          timeout=120)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "something else" in done.stderr, done.stderr[-3000:]
+    assert ("closed database" in done.stderr) == (mode == "plain"), done.stderr[-3000:]
+
+
 @pytest.mark.parametrize("hold", ["briefly", pytest.param("throughout", marks=pytest.mark.slow)])
 def test_ctrl_c_while_another_process_holds_the_store_locked_is_one_line_and_exit_130(tmp_path, hold):
     """Item 13: Lightning's ``logger.finalize("failed")`` met ``database is locked`` and a Ctrl-C
