@@ -172,3 +172,23 @@ def test_frontier_breaking_points_and_files(tmp_path):
     assert "failed: 15 QP failures" in md and "rate/unplaced" in md
     assert paths[0].stat().st_size > 10_000
     assert write_frontier(tmp_path / "runs", "syn", ["nosuch"], tmp_path / "empty") == []
+
+
+def test_breaking_points_beside_the_ideal_channel_leave_out_only_the_scenarios_the_ideal_control_loses(tmp_path):
+    # The ideal-channel control collides on scenario 102 by itself: by the absolute rule nothing is ever
+    # safe. Beside it, "VAE" (collides on 102 only above 200 b/s, on 104 at 100 b/s) breaks at 200 b/s;
+    # "LIA" collides on 103 at the top and never is.
+    cells = [{"label": "ideal", "reference": True, "totals": [1.0] * 5, "collisions": [0, 1, 0, 0, 0],
+              "tags": {"bits_per_second": "800", "row": "hold", "axis": "rate", "control": "true"}}]
+    for bits, collide in ((100, [0, 1, 0, 1, 0]), (200, [0, 1, 0, 0, 0]), (400, [0, 2, 0, 0, 0])):
+        cells.append({"label": f"VAE {bits}", "totals": [1.0] * 5, "collisions": collide,
+                      "tags": {"bits_per_second": str(float(bits)), "row": "VAE", "axis": "rate"}})
+    cells.append({"label": "LIA", "totals": [1.0] * 5, "collisions": [0, 0, 1, 0, 0],
+                  "tags": {"bits_per_second": "800", "row": "LIA", "axis": "rate"}})
+    _write_sweep(tmp_path, "rate", cells)
+    points, _ = frontier({"rate": collect_cells(tmp_path / "runs", "syn", "rate")}, r_min=0.15)
+    absolute, beside = breaking_points(points), breaking_points(points, "vs_ideal")
+    assert absolute["VAE"]["all"] is None and absolute["hold"]["all"] is None
+    assert beside["VAE"]["all"] == 200.0 and beside["hold"]["all"] == 800.0 and beside["LIA"]["all"] is None
+    md = write_frontier(tmp_path / "runs", "syn", ["rate"], tmp_path / "report")[1].read_text()
+    assert "left out: the scenarios it does not, 102)" in md and "unsafe, safe beside ideal" in md
