@@ -3,6 +3,8 @@
 # communication link (a new neighbour has none until one arrives); "broadcast" is the earlier
 # deviation (every drone hears every broadcast at any distance); and the same at a message every 8th step
 # (compare with rate.yaml's point 8, graph delivery).
+# The two "no sensing noise" points take the sensing noise away (graph and broadcast delivery): what
+# the ideal-channel oracle's own collisions owe to the sensors.
 # swarmcast sweep --config recipes/benchmark/sweeps/radio.yaml
 sweep: radio
 preset: benchmark
@@ -34,4 +36,17 @@ points:
   - class_path: Periodic
     init_args:
       period: 8
+      delivery: broadcast
+- label: graph, no sensing noise
+  tags:
+    noise: '0'
+  noise: 0.0
+- label: broadcast, no sensing noise
+  tags:
+    delivery: broadcast
+    noise: '0'
+  noise: 0.0
+  channels:
+  - class_path: Ideal
+    init_args:
       delivery: broadcast
