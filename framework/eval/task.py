@@ -65,6 +65,24 @@ from swarmcast.sim.rollout import build_rollout, build_transforms, run_episodes,
 from swarmcast.sim.scenario import sample_scenarios
 
 
+#: Scenario settings that choose which of the same kind of scenarios a dataset holds, not their kind:
+#: the benchmark's test set draws its sizes in turn (``stratified``) from the range a training set
+#: drew them from at random, and its weights fly it.
+SAMPLING_ONLY = {"scenario": ("n_agents_draw",)}
+
+
+def _comparable(section: str, config: dict[str, Any]) -> dict[str, Any]:
+    """A dataset config's ``section`` without the settings that only pick scenarios (:data:`SAMPLING_ONLY`).
+
+    >>> _comparable("scenario", {"scenario": {"n_agents_draw": "stratified", "init": "dart"}})
+    {'init': 'dart'}
+    """
+    values = dict(config.get(section) or {})
+    for key in SAMPLING_ONLY.get(section, ()):
+        values.pop(key, None)
+    return values
+
+
 class ScenarioDataModule(L.LightningDataModule):
     """Seeds of one split of a dataset, in batches of ``scenarios_per_batch`` (one env batch each).
 
@@ -252,7 +270,7 @@ class ClosedLoopEval(L.LightningModule):
     def _check_trained_on(self, recipe: str, trained_on: str, theirs: dict[str, Any]) -> None:
         mine = self._dm.manifest["config"]
         for section in ("scenario", "dmpc", "model", "channel"):
-            if config_hash(theirs.get(section, {})) != config_hash(mine.get(section, {})):
+            if config_hash(_comparable(section, theirs)) != config_hash(_comparable(section, mine)):
                 raise DatasetError(
                     f"{recipe} was trained on {trained_on}, whose {section} settings differ from "
                     f"{self._dm.dataset}'s; evaluate on a dataset of the same scenarios "

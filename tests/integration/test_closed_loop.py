@@ -247,7 +247,10 @@ def test_checkpoint_of_another_predictor_is_refused(tmp_path):
         trained_predictor(REPO / "recipes/tiny/eg.yaml", checkpoint=ckpt)
 
 
-def test_evaluation_on_a_dataset_of_other_scenarios_is_refused(workdir, tmp_path):
+@pytest.mark.parametrize("change", ["range", "draw"])
+def test_evaluation_on_a_dataset_of_other_scenarios_is_refused(workdir, tmp_path, change):
+    """Weights trained on other scenarios (another size range) are refused; a test set that draws the
+    same sizes in turn (``n_agents_draw: stratified``, the benchmark's) is flown."""
     import yaml
 
     from swarmcast.data.manifest import DatasetError, read_manifest, write_manifest
@@ -255,7 +258,10 @@ def test_evaluation_on_a_dataset_of_other_scenarios_is_refused(workdir, tmp_path
     other = tmp_path / "datasets" / "other"
     other.mkdir(parents=True)
     manifest = read_manifest(workdir / "datasets/tiny")
-    manifest["config"]["scenario"]["n_agents_range"] = [10, 14]
+    if change == "range":
+        manifest["config"]["scenario"]["n_agents_range"] = [10, 14]
+    else:
+        manifest["config"]["scenario"]["n_agents_draw"] = "stratified"
     from swarmcast.core.config import config_hash
     from swarmcast.data.manifest import CONFIG_SECTIONS
 
@@ -274,6 +280,9 @@ def test_evaluation_on_a_dataset_of_other_scenarios_is_refused(workdir, tmp_path
                old)
     module = ClosedLoopEval(row="EG", recipe=str(recipe), checkpoint=str(old))
     dm = ScenarioDataModule(str(workdir / "datasets/tiny"))
+    if change == "draw":
+        module.prepare(dm)
+        return
     with pytest.raises(DatasetError, match="scenario settings differ"):
         module.prepare(dm)
 
