@@ -64,7 +64,6 @@ from swarmcast.sim.quantize import FLOAT_BITS, check_bits
 from swarmcast.sim.rollout import build_rollout, build_transforms, run_episodes, to_episodes
 from swarmcast.sim.scenario import sample_scenarios
 
-
 #: Scenario settings that choose which of the same kind of scenarios a dataset holds, not their kind:
 #: the benchmark's test set draws its sizes in turn (``stratified``) from the range a training set
 #: drew them from at random, and its weights fly it.
