@@ -11,6 +11,9 @@ preset: benchmark
 dataset: ${cwd}/datasets/benchmark
 split: test
 scenarios_per_batch: 32
+# The first 32 of the 64 test scenarios: a learned 64-scenario cell takes 2-9 min here with two at
+# once (docs/results/benchmark.md, "Cost"); Table I flies all 64.
+max_scenarios: 32
 output_dir: ${cwd}/runs/eval/benchmark
 axis: delivery
 control: Oracle (stale)
