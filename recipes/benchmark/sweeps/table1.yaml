@@ -1,5 +1,7 @@
 # Table I on the benchmark's 64 stratified test scenarios (the small preset's weights), nominal
 # channel. The control row is the DMPC oracle itself (the ideal channel's fresh plans).
+# Y-Net is not flown here: one 64-scenario Y-Net cell takes about an hour on this 2-core machine
+# (11.8 s per step of 32 scenarios, measured); it is in the small preset's Table I.
 sweep: table1
 preset: benchmark
 dataset: ${cwd}/datasets/benchmark
@@ -13,7 +15,6 @@ rows:
   predictor: {class_path: Oracle}
 - {label: CV, recipe: ../../small/cv.yaml}
 - {label: LIA, recipe: ../../small/lia.yaml}
-- {label: Y-Net, recipe: ../../small/ynet.yaml}
 - {label: EG, recipe: ../../small/eg.yaml}
 - {label: VAE, recipe: ../../small/vae.yaml}
 - {label: EG + KKT, recipe: ../../small/eg_kkt.yaml}
