@@ -38,6 +38,14 @@ points:
     init_args:
       p_good_to_bad: 1.0
       p_bad_to_good: 1.0
+- label: '5'
+  tags:
+    burst: '5'
+  channels:
+  - class_path: GilbertElliott
+    init_args:
+      p_good_to_bad: 0.2
+      p_bad_to_good: 0.2
 - label: '10'
   tags:
     burst: '10'
