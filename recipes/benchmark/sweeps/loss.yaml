@@ -19,8 +19,6 @@ rows:
   message_policy: hold
 - label: VAE + EG + KKT
   recipe: ../../small/vae_eg_kkt.yaml
-- label: VAE + EG + KKT (cutoff)
-  recipe: ../../small/vae_eg_kkt_cutoff.yaml
 - label: EG
   recipe: ../../small/eg.yaml
   only_points:
