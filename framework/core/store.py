@@ -171,7 +171,7 @@ def _on_connect(dbapi_connection: Any, connection_record: Any) -> None:
 def configure_sqlite() -> None:
     """Once per process: every new sqlite connection of any SQLAlchemy engine (MLflow's) waits up to
     :data:`BUSY_TIMEOUT_S` for a lock (MLflow's sessions then set their own 20 s, on top of which
-    :class:`StoreClient` retries), and MLflow's tracebacks of locked writes are silenced, as is the
+    :class:`StoreClient` retries), and MLflow's tracebacks of locked writes are silenced, as are SQLAlchemy's
     tracebacks of cursors and connections a stop closed."""
     if sqlalchemy.event.contains(sqlalchemy.pool.Pool, "connect", _on_connect):
         return

@@ -131,12 +131,13 @@ def _point(sweep: str, cell: Cell, r_min: float, ideal_unsafe: set[int] | None =
                  worst, failed, bool(safe), bool(beside))
 
 
-def frontier(sweeps: Mapping[str, Mapping[str, Cell]], r_min: float | None = None
-             ) -> tuple[dict[str, list[Point]], list[str]]:
+def frontier(sweeps: Mapping[str, Mapping[str, Cell]], r_min: float | None = None,
+             ideal_unsafe: set[int] | None = None) -> tuple[dict[str, list[Point]], list[str]]:
     """``({method: its points by bits/s}, [cells not placed])`` from ``{sweep: collect_cells(...)}``;
-    ``r_min`` (m, E-norm) defaults to the paper's safety radius."""
+    ``r_min`` (m, E-norm) defaults to the paper's safety radius; ``ideal_unsafe``: the caller's
+    :func:`ideal_unsafe_scenarios` of ``sweeps`` (derived here when None)."""
     r = CostWeights().r_min if r_min is None else r_min
-    ideal_unsafe = ideal_unsafe_scenarios(sweeps, r)
+    ideal_unsafe = ideal_unsafe_scenarios(sweeps, r) if ideal_unsafe is None else ideal_unsafe
     methods: dict[str, list[Point]] = {}
     unplaced = []
     for sweep, cells in sweeps.items():
@@ -245,10 +246,11 @@ def write_frontier(runs_dir: str | Path, preset: str | None, sweeps: list[str], 
     if not found:
         return []
     r = CostWeights().r_min if r_min is None else r_min
-    points, unplaced = frontier(found, r)
+    ideal_unsafe = ideal_unsafe_scenarios(found, r)
+    points, unplaced = frontier(found, r, ideal_unsafe)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    text = frontier_markdown(points, unplaced, r, ideal_unsafe_scenarios(found, r))
+    text = frontier_markdown(points, unplaced, r, ideal_unsafe)
     md = atomic_write_text(out / "frontier.md", text)
     fig = frontier_figure(figure_series(points), f"{preset or 'all presets'}")
     png = atomic_save_figure(fig, out / "frontier.png", dpi=120, bbox_inches="tight")
